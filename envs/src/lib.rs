@@ -1,1 +1,250 @@
-//! envs
+//! Confounded environments for imitation learning.
+//!
+//! Every environment hides a latent θ from the imitator: a step returns what the expert
+//! sees (θ included) and what the imitator sees (θ excluded), and θ itself stays readable
+//! through [`Env::latent`] for oracle baselines and evaluation.
+
+mod ant;
+mod bandit;
+mod halfcheetah;
+mod sim;
+mod vec_env;
+
+pub use ant::{ant_reward, AntGoal, AntParams};
+pub use bandit::{Bandit, BanditParams};
+pub use halfcheetah::{halfcheetah_reward, HalfCheetahParams, HalfCheetahSpeed};
+pub use mujoco_sys::{Data, GeomType, MjError, Model};
+pub use vec_env::VecEnv;
+
+use rand::Rng;
+use serde::Serialize;
+use std::fmt;
+use std::str::FromStr;
+
+/// An action handed to [`Env::step`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Action<'a> {
+    /// A vector in the action box (clipped to it).
+    Continuous(&'a [f64]),
+    /// The index of a discrete choice (a bandit arm, 0-based).
+    Discrete(usize),
+}
+
+/// What an environment accepts as an action.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "type", rename_all = "lowercase")]
+pub enum ActionSpace {
+    Box { low: Vec<f64>, high: Vec<f64> },
+    Discrete { n: usize },
+}
+
+impl ActionSpace {
+    /// Length of a continuous action, or number of discrete choices.
+    pub fn dim(&self) -> usize {
+        match self {
+            ActionSpace::Box { low, .. } => low.len(),
+            ActionSpace::Discrete { n } => *n,
+        }
+    }
+
+    /// A uniformly random action (box: uniform per coordinate; discrete: uniform index),
+    /// written into `buf` for continuous spaces.
+    pub fn sample<'a, R: Rng>(&self, rng: &mut R, buf: &'a mut Vec<f64>) -> Action<'a> {
+        match self {
+            ActionSpace::Box { low, high } => {
+                buf.clear();
+                buf.extend(low.iter().zip(high).map(|(&l, &h)| rng.random_range(l..=h)));
+                Action::Continuous(buf)
+            }
+            ActionSpace::Discrete { n } => Action::Discrete(rng.random_range(0..*n)),
+        }
+    }
+}
+
+/// Static description of an environment.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EnvSpec {
+    pub name: &'static str,
+    pub expert_obs_dim: usize,
+    pub imitator_obs_dim: usize,
+    /// Length of a continuous action or number of discrete actions.
+    pub action_dim: usize,
+    pub action_space: ActionSpace,
+    pub horizon: usize,
+    /// Length of [`Env::latent`].
+    pub latent_dim: usize,
+    /// Name of the episode metric reported by [`Env::metric`].
+    pub metric_name: &'static str,
+}
+
+/// The two views of the state after a reset or step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Observation {
+    /// What the expert acts on: the imitator's base observation plus θ.
+    pub expert: Vec<f64>,
+    /// What every imitator sees: θ is never part of it.
+    pub imitator: Vec<f64>,
+}
+
+/// The outcome of one environment step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Step {
+    pub obs: Observation,
+    pub reward: f64,
+    /// The episode reached its horizon (these environments never terminate early).
+    pub done: bool,
+}
+
+/// Errors an environment reports instead of stepping silently.
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum EnvError {
+    #[error("action has {got} entries but {env} takes {expected}")]
+    ActionLength { env: &'static str, expected: usize, got: usize },
+    #[error("action entry {index} is {value}: actions must be finite numbers")]
+    NonFiniteAction { index: usize, value: f64 },
+    #[error("{env} takes {expected} actions, got a {got} one")]
+    ActionKind { env: &'static str, expected: &'static str, got: &'static str },
+    #[error("arm {arm} does not exist: {env} has arms 0..{arms}")]
+    ArmOutOfRange { env: &'static str, arm: usize, arms: usize },
+    #[error("{env}: the episode is over (or was never started); call reset first")]
+    NotRunning { env: &'static str },
+    #[error("{env}: simulation diverged at step {step}: {detail}")]
+    Diverged { env: &'static str, step: usize, detail: String },
+    #[error("invalid {env} parameter: {detail}")]
+    BadParameter { env: &'static str, detail: String },
+    #[error(transparent)]
+    MuJoCo(#[from] MjError),
+}
+
+/// A confounded environment.
+pub trait Env: Send {
+    fn spec(&self) -> &EnvSpec;
+    /// Starts an episode. The same seed gives a bit-identical episode for the same actions.
+    fn reset(&mut self, seed: u64) -> Result<Observation, EnvError>;
+    /// Advances one step. Invalid actions are errors, never silent steps.
+    fn step(&mut self, action: Action<'_>) -> Result<Step, EnvError>;
+    /// The hidden θ of the current episode, in the form the expert sees it.
+    fn latent(&self) -> Vec<f64>;
+    /// The episode's task metric so far (see [`EnvSpec::metric_name`]).
+    fn metric(&self) -> f64;
+    /// Steps taken in the current episode.
+    fn t(&self) -> usize;
+    /// The MuJoCo state, for recording scenes (`None` for non-MuJoCo environments).
+    fn physics(&self) -> Option<&Data> {
+        None
+    }
+}
+
+/// The environments this harness ships.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum EnvKind {
+    HalfCheetahSpeed,
+    AntGoal,
+    Bandit,
+}
+
+impl EnvKind {
+    pub const ALL: [EnvKind; 3] = [EnvKind::HalfCheetahSpeed, EnvKind::AntGoal, EnvKind::Bandit];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            EnvKind::HalfCheetahSpeed => "halfcheetah-speed",
+            EnvKind::AntGoal => "ant-goal",
+            EnvKind::Bandit => "bandit",
+        }
+    }
+
+    pub fn is_mujoco(self) -> bool {
+        !matches!(self, EnvKind::Bandit)
+    }
+
+    /// Builds the environment with its default parameters, with optional overrides.
+    pub fn make(self, options: &EnvOptions) -> Result<Box<dyn Env>, EnvError> {
+        Ok(match self {
+            EnvKind::HalfCheetahSpeed => {
+                let mut p = HalfCheetahParams::default();
+                if let Some(h) = options.horizon {
+                    p.horizon = h;
+                }
+                if let Some(n) = options.indicator_noise {
+                    p.indicator_noise = n;
+                }
+                Box::new(HalfCheetahSpeed::new(p)?)
+            }
+            EnvKind::AntGoal => {
+                let mut p = AntParams::default();
+                if let Some(h) = options.horizon {
+                    p.horizon = h;
+                }
+                if let Some(n) = options.indicator_noise {
+                    p.indicator_std = n;
+                }
+                Box::new(AntGoal::new(p)?)
+            }
+            EnvKind::Bandit => {
+                let mut p = BanditParams::default();
+                if let Some(h) = options.horizon {
+                    p.horizon = h;
+                }
+                if options.indicator_noise.is_some() {
+                    return Err(EnvError::BadParameter {
+                        env: "bandit",
+                        detail: "the bandit has no indicator noise".into(),
+                    });
+                }
+                Box::new(Bandit::new(p)?)
+            }
+        })
+    }
+}
+
+impl fmt::Display for EnvKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for EnvKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        EnvKind::ALL.into_iter().find(|k| k.name() == s).ok_or_else(|| {
+            let names: Vec<_> = EnvKind::ALL.iter().map(|k| k.name()).collect();
+            format!("unknown environment `{s}`; choose one of {}", names.join(", "))
+        })
+    }
+}
+
+/// Overrides of an environment's default parameters.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct EnvOptions {
+    /// Episode length (reduced horizons for tests).
+    pub horizon: Option<usize>,
+    /// HalfCheetah: probability that the indicator is replaced by a random sign;
+    /// Ant: standard deviation of the indicator noise.
+    pub indicator_noise: Option<f64>,
+}
+
+/// Checks a continuous action and clips it into `[low, high]`, writing into `out`.
+pub(crate) fn clip_action(
+    env: &'static str,
+    action: Action<'_>,
+    ranges: &[[f64; 2]],
+    out: &mut [f64],
+) -> Result<(), EnvError> {
+    let a = match action {
+        Action::Continuous(a) => a,
+        Action::Discrete(_) => {
+            return Err(EnvError::ActionKind { env, expected: "continuous", got: "discrete" })
+        }
+    };
+    if a.len() != ranges.len() {
+        return Err(EnvError::ActionLength { env, expected: ranges.len(), got: a.len() });
+    }
+    for (i, ((&x, [lo, hi]), o)) in a.iter().zip(ranges).zip(out.iter_mut()).enumerate() {
+        if !x.is_finite() {
+            return Err(EnvError::NonFiniteAction { index: i, value: x });
+        }
+        *o = x.clamp(*lo, *hi);
+    }
+    Ok(())
+}
