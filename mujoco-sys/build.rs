@@ -7,7 +7,8 @@ use std::env;
 use std::path::PathBuf;
 use std::process::exit;
 
-const INSTALL_HINT: &str = "install Debian's MuJoCo 2.2.2 headers with `apt-get install libmujoco-dev libclang-dev` \
+const INSTALL_HINT: &str =
+    "install Debian's MuJoCo 2.2.2 headers with `apt-get install libmujoco-dev libclang-dev` \
      (or point MUJOCO_INCLUDE_DIR / MUJOCO_LIB_DIR at another install)";
 
 fn main() {
@@ -18,7 +19,10 @@ fn main() {
         PathBuf::from(env::var("MUJOCO_INCLUDE_DIR").unwrap_or_else(|_| "/usr/include".into()));
     let header = include_dir.join("mujoco").join("mujoco.h");
     if !header.is_file() {
-        fail(&format!("MuJoCo header {} not found: {INSTALL_HINT}", header.display()));
+        fail(&format!(
+            "MuJoCo header {} not found: {INSTALL_HINT}",
+            header.display()
+        ));
     }
     println!("cargo:rerun-if-changed={}", header.display());
 
@@ -42,7 +46,9 @@ fn main() {
         .generate();
     let bindings = match bindings {
         Ok(b) => b,
-        Err(e) => fail(&format!("bindgen could not read the MuJoCo headers ({e}): {INSTALL_HINT}")),
+        Err(e) => fail(&format!(
+            "bindgen could not read the MuJoCo headers ({e}): {INSTALL_HINT}"
+        )),
     };
     let out = PathBuf::from(env::var("OUT_DIR").expect("cargo sets OUT_DIR")).join("bindings.rs");
     if let Err(e) = bindings.write_to_file(&out) {

@@ -1,1 +1,26 @@
-fn main() {}
+//! `deconfound`: the command-line interface of the benchmark harness (DESIGN.md §7).
+//! Parsing and error reporting live here; each subcommand is a module of `commands`.
+
+mod commands;
+
+use clap::Parser;
+use std::process::ExitCode;
+
+fn main() -> ExitCode {
+    // A panic is a bug: report it in one line instead of a trace.
+    std::panic::set_hook(Box::new(|info| {
+        let text = info.to_string().replace('\n', " ");
+        eprintln!("error: internal error ({text}); please report it");
+    }));
+    let cli = match commands::Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => return commands::report_usage_error(e),
+    };
+    match commands::run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {}", commands::one_line(&format!("{e:#}")));
+            ExitCode::FAILURE
+        }
+    }
+}

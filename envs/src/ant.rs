@@ -31,7 +31,12 @@ pub struct AntParams {
 
 impl Default for AntParams {
     fn default() -> Self {
-        AntParams { horizon: 200, indicator_std: 0.1, goal_radius: 10.0, frame_skip: 5 }
+        AntParams {
+            horizon: 200,
+            indicator_std: 0.1,
+            goal_radius: 10.0,
+            frame_skip: 5,
+        }
     }
 }
 
@@ -65,11 +70,20 @@ impl AntGoal {
             return bad("horizon and frame skip must be positive".into());
         }
         let std_ok = params.indicator_std >= 0.0;
-        let Some(noise) = Normal::new(0.0, params.indicator_std).ok().filter(|_| std_ok) else {
-            return bad(format!("indicator noise std {} must be finite and ≥ 0", params.indicator_std));
+        let Some(noise) = Normal::new(0.0, params.indicator_std)
+            .ok()
+            .filter(|_| std_ok)
+        else {
+            return bad(format!(
+                "indicator noise std {} must be finite and ≥ 0",
+                params.indicator_std
+            ));
         };
         if !(params.goal_radius.is_finite() && params.goal_radius > 0.0) {
-            return bad(format!("goal radius {} must be positive", params.goal_radius));
+            return bad(format!(
+                "goal radius {} must be positive",
+                params.goal_radius
+            ));
         }
         let sim = Sim::new(NAME, &Self::model()?, params.frame_skip);
         let ranges = sim.action_ranges();
@@ -83,6 +97,7 @@ impl AntGoal {
                 high: ranges.iter().map(|r| r[1]).collect(),
             },
             horizon: params.horizon,
+            frame_skip: params.frame_skip,
             latent_dim: 2,
             metric_name: "final distance to the goal",
         };

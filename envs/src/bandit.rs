@@ -26,7 +26,13 @@ pub struct BanditParams {
 
 impl Default for BanditParams {
     fn default() -> Self {
-        BanditParams { arms: 5, horizon: 100, p_good: 0.75, p_bad: 0.25, expert_p_good: 0.6 }
+        BanditParams {
+            arms: 5,
+            horizon: 100,
+            p_good: 0.75,
+            p_bad: 0.25,
+            expert_p_good: 0.6,
+        }
     }
 }
 
@@ -34,7 +40,15 @@ impl BanditParams {
     /// The expert's action distribution given θ.
     pub fn expert_probs(&self, theta: usize) -> Vec<f64> {
         let other = (1.0 - self.expert_p_good) / (self.arms - 1) as f64;
-        (0..self.arms).map(|a| if a == theta { self.expert_p_good } else { other }).collect()
+        (0..self.arms)
+            .map(|a| {
+                if a == theta {
+                    self.expert_p_good
+                } else {
+                    other
+                }
+            })
+            .collect()
     }
 
     /// P(s' = 1 | a, θ).
@@ -75,6 +89,7 @@ impl Bandit {
             action_dim: params.arms,
             action_space: ActionSpace::Discrete { n: params.arms },
             horizon: params.horizon,
+            frame_skip: 1,
             latent_dim: params.arms,
             metric_name: "best-arm rate",
         };
@@ -102,7 +117,11 @@ impl Bandit {
     /// Overrides θ for the current episode (analysis and tests).
     pub fn set_theta(&mut self, theta: usize) -> Result<(), EnvError> {
         if theta >= self.params.arms {
-            return Err(EnvError::ArmOutOfRange { env: NAME, arm: theta, arms: self.params.arms });
+            return Err(EnvError::ArmOutOfRange {
+                env: NAME,
+                arm: theta,
+                arms: self.params.arms,
+            });
         }
         self.theta = theta;
         Ok(())
@@ -113,7 +132,10 @@ impl Bandit {
         let mut expert = vec![0.0; 1 + self.params.arms];
         expert[0] = s;
         expert[1 + self.theta] = 1.0;
-        Observation { expert, imitator: vec![s] }
+        Observation {
+            expert,
+            imitator: vec![s],
+        }
     }
 }
 
@@ -139,11 +161,19 @@ impl Env for Bandit {
         let arm = match action {
             Action::Discrete(a) => a,
             Action::Continuous(_) => {
-                return Err(EnvError::ActionKind { env: NAME, expected: "discrete", got: "continuous" })
+                return Err(EnvError::ActionKind {
+                    env: NAME,
+                    expected: "discrete",
+                    got: "continuous",
+                })
             }
         };
         if arm >= self.params.arms {
-            return Err(EnvError::ArmOutOfRange { env: NAME, arm, arms: self.params.arms });
+            return Err(EnvError::ArmOutOfRange {
+                env: NAME,
+                arm,
+                arms: self.params.arms,
+            });
         }
         let p = self.params.p_next_one(arm, self.theta);
         self.state = u8::from(self.rng.random::<f64>() < p);
@@ -151,7 +181,11 @@ impl Env for Bandit {
         self.t += 1;
         let done = self.t >= self.params.horizon;
         self.running = !done;
-        Ok(Step { obs: self.observe(), reward: f64::from(self.state), done })
+        Ok(Step {
+            obs: self.observe(),
+            reward: f64::from(self.state),
+            done,
+        })
     }
 
     fn latent(&self) -> Vec<f64> {

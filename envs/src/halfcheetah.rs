@@ -72,7 +72,10 @@ impl HalfCheetahSpeed {
             return bad("horizon and frame skip must be positive".into());
         }
         if !(0.0..=1.0).contains(&params.indicator_noise) {
-            return bad(format!("indicator noise {} is not a probability", params.indicator_noise));
+            return bad(format!(
+                "indicator noise {} is not a probability",
+                params.indicator_noise
+            ));
         }
         let (lo, hi) = params.target_speed;
         if !(lo.is_finite() && hi.is_finite() && lo < hi) {
@@ -90,6 +93,7 @@ impl HalfCheetahSpeed {
                 high: ranges.iter().map(|r| r[1]).collect(),
             },
             horizon: params.horizon,
+            frame_skip: params.frame_skip,
             latent_dim: 1,
             metric_name: "mean |v - target| after step 50",
         };
@@ -172,7 +176,12 @@ impl Env for HalfCheetahSpeed {
         }
         self.t += 1;
         self.speed = (self.sim.data.qpos()[0] - x_before) / self.sim.dt();
-        let reward = halfcheetah_reward(self.speed, self.target, &self.sim.action, self.params.ctrl_cost);
+        let reward = halfcheetah_reward(
+            self.speed,
+            self.target,
+            &self.sim.action,
+            self.params.ctrl_cost,
+        );
 
         // Always draw both numbers so the random stream does not depend on the outcome.
         let replace = self.rng.random::<f64>() < self.params.indicator_noise;
@@ -186,7 +195,11 @@ impl Env for HalfCheetahSpeed {
         }
         let done = self.t >= self.params.horizon;
         self.running = !done;
-        Ok(Step { obs: self.observe(), reward, done })
+        Ok(Step {
+            obs: self.observe(),
+            reward,
+            done,
+        })
     }
 
     fn latent(&self) -> Vec<f64> {

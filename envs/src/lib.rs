@@ -7,6 +7,8 @@
 mod ant;
 mod bandit;
 mod halfcheetah;
+pub mod perf;
+mod rollout;
 mod sim;
 mod vec_env;
 
@@ -14,6 +16,7 @@ pub use ant::{ant_reward, AntGoal, AntParams};
 pub use bandit::{Bandit, BanditParams};
 pub use halfcheetah::{halfcheetah_reward, HalfCheetahParams, HalfCheetahSpeed};
 pub use mujoco_sys::{Data, GeomType, MjError, Model};
+pub use rollout::{run_episode, EpisodeResult};
 pub use vec_env::VecEnv;
 
 use rand::Rng;
@@ -28,6 +31,22 @@ pub enum Action<'a> {
     Continuous(&'a [f64]),
     /// The index of a discrete choice (a bandit arm, 0-based).
     Discrete(usize),
+}
+
+/// An action that owns its data, as a policy returns it.
+#[derive(Debug, Clone, PartialEq)]
+pub enum OwnedAction {
+    Continuous(Vec<f64>),
+    Discrete(usize),
+}
+
+impl OwnedAction {
+    pub fn as_action(&self) -> Action<'_> {
+        match self {
+            OwnedAction::Continuous(a) => Action::Continuous(a),
+            OwnedAction::Discrete(i) => Action::Discrete(*i),
+        }
+    }
 }
 
 /// What an environment accepts as an action.
@@ -59,6 +78,15 @@ impl ActionSpace {
             ActionSpace::Discrete { n } => Action::Discrete(rng.random_range(0..*n)),
         }
     }
+
+    /// As [`ActionSpace::sample`], returning an owned action.
+    pub fn sample_owned<R: Rng>(&self, rng: &mut R) -> OwnedAction {
+        let mut buf = Vec::new();
+        match self.sample(rng, &mut buf) {
+            Action::Continuous(_) => OwnedAction::Continuous(buf),
+            Action::Discrete(i) => OwnedAction::Discrete(i),
+        }
+    }
 }
 
 /// Static description of an environment.
@@ -71,6 +99,8 @@ pub struct EnvSpec {
     pub action_dim: usize,
     pub action_space: ActionSpace,
     pub horizon: usize,
+    /// Physics steps per environment step (1 for the bandit).
+    pub frame_skip: usize,
     /// Length of [`Env::latent`].
     pub latent_dim: usize,
     /// Name of the episode metric reported by [`Env::metric`].
@@ -99,19 +129,37 @@ pub struct Step {
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
 pub enum EnvError {
     #[error("action has {got} entries but {env} takes {expected}")]
-    ActionLength { env: &'static str, expected: usize, got: usize },
+    ActionLength {
+        env: &'static str,
+        expected: usize,
+        got: usize,
+    },
     #[error("action entry {index} is {value}: actions must be finite numbers")]
     NonFiniteAction { index: usize, value: f64 },
     #[error("{env} takes {expected} actions, got a {got} one")]
-    ActionKind { env: &'static str, expected: &'static str, got: &'static str },
+    ActionKind {
+        env: &'static str,
+        expected: &'static str,
+        got: &'static str,
+    },
     #[error("arm {arm} does not exist: {env} has arms 0..{arms}")]
-    ArmOutOfRange { env: &'static str, arm: usize, arms: usize },
+    ArmOutOfRange {
+        env: &'static str,
+        arm: usize,
+        arms: usize,
+    },
     #[error("{env}: the episode is over (or was never started); call reset first")]
     NotRunning { env: &'static str },
     #[error("{env}: simulation diverged at step {step}: {detail}")]
-    Diverged { env: &'static str, step: usize, detail: String },
+    Diverged {
+        env: &'static str,
+        step: usize,
+        detail: String,
+    },
     #[error("invalid {env} parameter: {detail}")]
     BadParameter { env: &'static str, detail: String },
+    #[error("policy failed: {0}")]
+    Policy(String),
     #[error(transparent)]
     MuJoCo(#[from] MjError),
 }
@@ -207,10 +255,16 @@ impl fmt::Display for EnvKind {
 impl FromStr for EnvKind {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        EnvKind::ALL.into_iter().find(|k| k.name() == s).ok_or_else(|| {
-            let names: Vec<_> = EnvKind::ALL.iter().map(|k| k.name()).collect();
-            format!("unknown environment `{s}`; choose one of {}", names.join(", "))
-        })
+        EnvKind::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<_> = EnvKind::ALL.iter().map(|k| k.name()).collect();
+                format!(
+                    "unknown environment `{s}`; choose one of {}",
+                    names.join(", ")
+                )
+            })
     }
 }
 
@@ -234,11 +288,19 @@ pub(crate) fn clip_action(
     let a = match action {
         Action::Continuous(a) => a,
         Action::Discrete(_) => {
-            return Err(EnvError::ActionKind { env, expected: "continuous", got: "discrete" })
+            return Err(EnvError::ActionKind {
+                env,
+                expected: "continuous",
+                got: "discrete",
+            })
         }
     };
     if a.len() != ranges.len() {
-        return Err(EnvError::ActionLength { env, expected: ranges.len(), got: a.len() });
+        return Err(EnvError::ActionLength {
+            env,
+            expected: ranges.len(),
+            got: a.len(),
+        });
     }
     for (i, ((&x, [lo, hi]), o)) in a.iter().zip(ranges).zip(out.iter_mut()).enumerate() {
         if !x.is_finite() {

@@ -28,7 +28,13 @@ pub(crate) struct Sim {
 impl Sim {
     pub fn new(env: &'static str, model: &Arc<Model>, frame_skip: usize) -> Sim {
         let ranges = model.actuator_ctrlrange().to_vec();
-        Sim { env, data: Data::new(model), frame_skip, action: vec![0.0; ranges.len()], ranges }
+        Sim {
+            env,
+            data: Data::new(model),
+            frame_skip,
+            action: vec![0.0; ranges.len()],
+            ranges,
+        }
     }
 
     /// Duration of one environment step (timestep × frame skip).
@@ -60,7 +66,11 @@ impl Sim {
         if qpos.len() != nq || qvel.len() != nv {
             return Err(EnvError::BadParameter {
                 env: self.env,
-                detail: format!("state needs {nq} qpos and {nv} qvel, got {} and {}", qpos.len(), qvel.len()),
+                detail: format!(
+                    "state needs {nq} qpos and {nv} qvel, got {} and {}",
+                    qpos.len(),
+                    qvel.len()
+                ),
             });
         }
         self.data.qpos_mut().copy_from_slice(qpos);
@@ -79,13 +89,30 @@ impl Sim {
         for _ in 0..self.frame_skip {
             self.data.step();
             if let Some((kind, text)) = self.data.take_warning() {
-                let detail = if text.is_empty() { format!("MuJoCo warning {kind:?}") } else { text };
-                return Err(EnvError::Diverged { env: self.env, step: t, detail });
+                let detail = if text.is_empty() {
+                    format!("MuJoCo warning {kind:?}")
+                } else {
+                    text
+                };
+                return Err(EnvError::Diverged {
+                    env: self.env,
+                    step: t,
+                    detail,
+                });
             }
         }
-        let finite = self.data.qpos().iter().chain(self.data.qvel()).all(|x| x.is_finite());
+        let finite = self
+            .data
+            .qpos()
+            .iter()
+            .chain(self.data.qvel())
+            .all(|x| x.is_finite());
         if !finite {
-            return Err(EnvError::Diverged { env: self.env, step: t, detail: "non-finite state".into() });
+            return Err(EnvError::Diverged {
+                env: self.env,
+                step: t,
+                detail: "non-finite state".into(),
+            });
         }
         Ok(())
     }

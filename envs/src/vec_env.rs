@@ -39,12 +39,20 @@ impl VecEnv {
     /// Resets environment i with `seeds[i]`.
     pub fn reset(&mut self, seeds: &[u64]) -> Result<Vec<Observation>, EnvError> {
         assert_eq!(seeds.len(), self.envs.len(), "one seed per environment");
-        self.envs.par_iter_mut().zip(seeds).map(|(env, &seed)| env.reset(seed)).collect()
+        self.envs
+            .par_iter_mut()
+            .zip(seeds)
+            .map(|(env, &seed)| env.reset(seed))
+            .collect()
     }
 
     /// Steps environment i with `actions[i]`, all in parallel; each result is that env's own.
     pub fn step(&mut self, actions: &[Action<'_>]) -> Vec<Result<Step, EnvError>> {
         assert_eq!(actions.len(), self.envs.len(), "one action per environment");
-        self.envs.par_iter_mut().zip(actions).map(|(env, &action)| env.step(action)).collect()
+        self.envs
+            .par_iter_mut()
+            .zip(actions)
+            .map(|(env, &action)| env.step(action))
+            .collect()
     }
 }

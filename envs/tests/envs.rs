@@ -5,7 +5,11 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 fn make(kind: EnvKind, horizon: Option<usize>) -> Box<dyn Env> {
-    kind.make(&EnvOptions { horizon, ..Default::default() }).unwrap()
+    kind.make(&EnvOptions {
+        horizon,
+        ..Default::default()
+    })
+    .unwrap()
 }
 
 /// Runs one episode with a seeded random policy and returns every step's data.
@@ -47,7 +51,12 @@ fn observation_and_action_sizes_match_the_design() {
     let dims = |k: EnvKind| {
         let env = make(k, None);
         let s = env.spec();
-        (s.expert_obs_dim, s.imitator_obs_dim, s.action_dim, s.horizon)
+        (
+            s.expert_obs_dim,
+            s.imitator_obs_dim,
+            s.action_dim,
+            s.horizon,
+        )
     };
     assert_eq!(dims(EnvKind::HalfCheetahSpeed), (19, 18, 6, 1000));
     assert_eq!(dims(EnvKind::AntGoal), (115, 115, 8, 200));
@@ -68,8 +77,14 @@ fn halfcheetah_model_has_the_standard_robot_parameters() {
     assert_eq!((m.nq(), m.nv(), m.nu(), m.nbody()), (9, 9, 6, 8));
     assert_eq!(m.timestep(), 0.01);
     assert!(!m.uses_rk4());
-    assert_eq!(m.actuator_gear(), vec![120.0, 90.0, 60.0, 120.0, 60.0, 30.0]);
-    assert!((m.body_mass().iter().sum::<f64>() - 14.0).abs() < 1e-9, "settotalmass 14");
+    assert_eq!(
+        m.actuator_gear(),
+        vec![120.0, 90.0, 60.0, 120.0, 60.0, 30.0]
+    );
+    assert!(
+        (m.body_mass().iter().sum::<f64>() - 14.0).abs() < 1e-9,
+        "settotalmass 14"
+    );
     let ranges = m.jnt_range();
     assert_eq!(ranges[3], [-0.52, 1.05], "bthigh range");
     assert_eq!(ranges[8], [-0.5, 0.5], "ffoot range");
@@ -113,13 +128,22 @@ fn halfcheetah_step_reward_uses_the_torso_displacement_and_clipped_action() {
     env.set_target_speed(2.0);
     let x_before = env.physics().unwrap().qpos()[0];
     // 3.0 is outside the box and is clipped to 1.0.
-    let step = env.step(Action::Continuous(&[3.0, 0.0, 0.0, 0.0, 0.0, -0.5])).unwrap();
+    let step = env
+        .step(Action::Continuous(&[3.0, 0.0, 0.0, 0.0, 0.0, -0.5]))
+        .unwrap();
     let x_after = env.physics().unwrap().qpos()[0];
     let v = (x_after - x_before) / 0.05;
     let expected = -(v - 2.0).abs() - 0.05 * (1.0 + 0.25);
-    assert!((step.reward - expected).abs() < 1e-12, "{} vs {expected}", step.reward);
+    assert!(
+        (step.reward - expected).abs() < 1e-12,
+        "{} vs {expected}",
+        step.reward
+    );
     assert!((env.speed() - v).abs() < 1e-12);
-    assert!(v > 0.5 && v < 2.5, "a torso launched at 1.2 m/s keeps moving forward, got {v}");
+    assert!(
+        v > 0.5 && v < 2.5,
+        "a torso launched at 1.2 m/s keeps moving forward, got {v}"
+    );
 }
 
 #[test]
@@ -143,7 +167,11 @@ fn halfcheetah_observations_hold_qpos_without_x_qvel_indicator_and_theta() {
 
 /// Fraction of steps whose indicator disagrees with the true sign of v − θ.
 fn indicator_disagreement(noise: f64) -> f64 {
-    let params = HalfCheetahParams { horizon: 200, indicator_noise: noise, ..Default::default() };
+    let params = HalfCheetahParams {
+        horizon: 200,
+        indicator_noise: noise,
+        ..Default::default()
+    };
     let mut env = HalfCheetahSpeed::new(params).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let (mut wrong, mut total) = (0usize, 0usize);
@@ -152,7 +180,11 @@ fn indicator_disagreement(noise: f64) -> f64 {
         loop {
             let a: Vec<f64> = (0..6).map(|_| rng.random_range(-1.0..1.0)).collect();
             let step = env.step(Action::Continuous(&a)).unwrap();
-            let truth = if env.speed() > env.latent()[0] { 1.0 } else { -1.0 };
+            let truth = if env.speed() > env.latent()[0] {
+                1.0
+            } else {
+                -1.0
+            };
             wrong += usize::from(step.obs.imitator[17] != truth);
             total += 1;
             if step.done {
@@ -168,15 +200,27 @@ fn indicator_is_replaced_by_a_random_sign_twenty_percent_of_the_time() {
     // A replaced indicator is a fair coin, so it is wrong half the time: 0.2 · 0.5 = 0.1.
     // 5000 steps give a standard error of 0.004 on the disagreement rate.
     let rate = indicator_disagreement(0.2);
-    assert!((2.0 * rate - 0.2).abs() < 0.02, "replacement rate {}", 2.0 * rate);
-    assert_eq!(indicator_disagreement(0.0), 0.0, "no noise: the indicator is exact");
+    assert!(
+        (2.0 * rate - 0.2).abs() < 0.02,
+        "replacement rate {}",
+        2.0 * rate
+    );
+    assert_eq!(
+        indicator_disagreement(0.0),
+        0.0,
+        "no noise: the indicator is exact"
+    );
     let coin = indicator_disagreement(1.0);
     assert!((coin - 0.5).abs() < 0.03, "all noise: a coin, got {coin}");
 }
 
 #[test]
 fn metric_is_mean_speed_error_after_step_50() {
-    let mut env = HalfCheetahSpeed::new(HalfCheetahParams { horizon: 120, ..Default::default() }).unwrap();
+    let mut env = HalfCheetahSpeed::new(HalfCheetahParams {
+        horizon: 120,
+        ..Default::default()
+    })
+    .unwrap();
     env.reset(3).unwrap();
     let mut errors = Vec::new();
     for _ in 0..120 {
@@ -201,7 +245,10 @@ fn ant_reward_is_minus_l1_distance_minus_contact_cost() {
 
 #[test]
 fn ant_in_the_air_earns_exactly_the_distance_term() {
-    let params = AntParams { indicator_std: 0.0, ..Default::default() };
+    let params = AntParams {
+        indicator_std: 0.0,
+        ..Default::default()
+    };
     let mut env = AntGoal::new(params).unwrap();
     env.reset(0).unwrap();
     let qpos0 = AntGoal::model().unwrap().qpos0().to_vec();
@@ -214,7 +261,10 @@ fn ant_in_the_air_earns_exactly_the_distance_term() {
     assert!((step.reward + 7.0).abs() < 1e-9, "{}", step.reward);
     // Noise-free indicator: distance 5 and heading atan2(4, 3).
     let ind = &step.obs.imitator[113..];
-    assert!((ind[0] - 5.0).abs() < 1e-6 && (ind[1] - 4f64.atan2(3.0)).abs() < 1e-6, "{ind:?}");
+    assert!(
+        (ind[0] - 5.0).abs() < 1e-6 && (ind[1] - 4f64.atan2(3.0)).abs() < 1e-6,
+        "{ind:?}"
+    );
     assert_eq!(&step.obs.expert[113..], &[3.0, 4.0]);
     assert!((env.metric() - 5.0).abs() < 1e-6);
 }
@@ -223,11 +273,18 @@ fn ant_in_the_air_earns_exactly_the_distance_term() {
 fn ant_observations_hold_state_contact_forces_and_the_right_extra() {
     let mut env = AntGoal::new(AntParams::default()).unwrap();
     let obs = env.reset(2).unwrap();
-    assert_eq!(&obs.imitator[113..], &[1.0, 1.0], "indicator is [1, 1] at reset");
+    assert_eq!(
+        &obs.imitator[113..],
+        &[1.0, 1.0],
+        "indicator is [1, 1] at reset"
+    );
     assert_eq!(&obs.expert[113..], &env.latent()[..]);
     assert_eq!(&obs.expert[..113], &obs.imitator[..113]);
     for _ in 0..40 {
-        env.step(Action::Continuous(&[0.5, -0.5, 0.5, -0.5, 0.5, -0.5, 0.5, -0.5])).unwrap();
+        env.step(Action::Continuous(&[
+            0.5, -0.5, 0.5, -0.5, 0.5, -0.5, 0.5, -0.5,
+        ]))
+        .unwrap();
     }
     let step = env.step(Action::Continuous(&[0.0; 8])).unwrap();
     let d = env.physics().unwrap();
@@ -235,7 +292,10 @@ fn ant_observations_hold_state_contact_forces_and_the_right_extra() {
     assert_eq!(&step.obs.imitator[15..29], d.qvel());
     let contact = &step.obs.imitator[29..113];
     assert!(contact.iter().all(|f| (-1.0..=1.0).contains(f)));
-    assert!(contact.iter().any(|&f| f != 0.0), "after 40 steps the feet touch the floor");
+    assert!(
+        contact.iter().any(|&f| f != 0.0),
+        "after 40 steps the feet touch the floor"
+    );
     let goal = env.latent();
     let xy = env.torso_xy();
     let expected = -((xy[0] - goal[0]).abs() + (xy[1] - goal[1]).abs())
@@ -261,7 +321,10 @@ fn goals_are_uniform_on_the_disk_of_radius_ten() {
     }
     let chi2 = |counts: &[usize]| {
         let e = n as f64 / counts.len() as f64;
-        counts.iter().map(|&c| (c as f64 - e).powi(2) / e).sum::<f64>()
+        counts
+            .iter()
+            .map(|&c| (c as f64 - e).powi(2) / e)
+            .sum::<f64>()
     };
     // 99.9% quantiles of χ² with 9 and 7 degrees of freedom: 27.9 and 24.3.
     assert!(chi2(&rings) < 27.9, "radius not uniform in area: {rings:?}");
@@ -302,7 +365,10 @@ fn bandit_dynamics_follow_the_design_frequencies() {
             }
         }
     }
-    let (p_good, p_bad) = (good_ones as f64 / good_n as f64, bad_ones as f64 / bad_n as f64);
+    let (p_good, p_bad) = (
+        good_ones as f64 / good_n as f64,
+        bad_ones as f64 / bad_n as f64,
+    );
     assert!((p_good - 0.75).abs() < 0.02, "P(s'=1 | a=θ) = {p_good}");
     assert!((p_bad - 0.25).abs() < 0.01, "P(s'=1 | a≠θ) = {p_bad}");
 }
@@ -315,8 +381,14 @@ fn bandit_theta_is_uniform_and_expert_probs_are_the_design_ones() {
         env.reset(seed).unwrap();
         counts[env.theta()] += 1;
     }
-    assert!(counts.iter().all(|&c| (c as f64 - 1000.0).abs() < 110.0), "{counts:?}");
-    assert_eq!(BanditParams::default().expert_probs(2), vec![0.1, 0.1, 0.6, 0.1, 0.1]);
+    assert!(
+        counts.iter().all(|&c| (c as f64 - 1000.0).abs() < 110.0),
+        "{counts:?}"
+    );
+    assert_eq!(
+        BanditParams::default().expert_probs(2),
+        vec![0.1, 0.1, 0.6, 0.1, 0.1]
+    );
     env.reset(0).unwrap();
     let theta = env.theta();
     for _ in 0..4 {
@@ -336,7 +408,10 @@ fn same_seed_gives_a_bit_identical_episode_and_another_seed_differs() {
         let b = episode(env.as_mut(), 42);
         let mut fresh = make(kind, Some(60));
         let c = episode(fresh.as_mut(), 42);
-        assert!(same_bits(&a, &b) && same_bits(&a, &c), "{kind}: same seed must repeat exactly");
+        assert!(
+            same_bits(&a, &b) && same_bits(&a, &c),
+            "{kind}: same seed must repeat exactly"
+        );
         let d = episode(env.as_mut(), 43);
         assert!(!same_bits(&a, &d), "{kind}: another seed must differ");
     }
@@ -352,7 +427,10 @@ fn vectorised_stepping_equals_sequential_stepping() {
         let mut vec_env = VecEnv::new((0..n).map(|_| make(kind, Some(horizon))).collect());
         let first = vec_env.reset(&seeds).unwrap();
         for (env, (seed, obs)) in sequential.iter_mut().zip(seeds.iter().zip(&first)) {
-            assert_eq!(bits(&env.reset(*seed).unwrap().imitator), bits(&obs.imitator));
+            assert_eq!(
+                bits(&env.reset(*seed).unwrap().imitator),
+                bits(&obs.imitator)
+            );
         }
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let space = sequential[0].spec().action_space.clone();
@@ -378,28 +456,54 @@ fn bad_actions_are_errors_never_silent_steps() {
         let mut env = make(kind, Some(5));
         let dim = env.spec().action_dim;
         let zeros = vec![0.0; dim];
-        assert!(matches!(env.step(Action::Continuous(&zeros)), Err(EnvError::NotRunning { .. })));
+        assert!(matches!(
+            env.step(Action::Continuous(&zeros)),
+            Err(EnvError::NotRunning { .. })
+        ));
         env.reset(0).unwrap();
         let mut a = zeros.clone();
         a[1] = f64::NAN;
         let err = env.step(Action::Continuous(&a)).unwrap_err();
-        assert!(matches!(err, EnvError::NonFiniteAction { index: 1, value } if value.is_nan()), "{err:?}");
+        assert!(
+            matches!(err, EnvError::NonFiniteAction { index: 1, value } if value.is_nan()),
+            "{err:?}"
+        );
         assert!(err.to_string().contains("finite"), "{err}");
         a[1] = f64::NEG_INFINITY;
-        assert!(matches!(env.step(Action::Continuous(&a)), Err(EnvError::NonFiniteAction { index: 1, .. })));
-        let err = env.step(Action::Continuous(&vec![0.0; dim + 1])).unwrap_err();
-        assert_eq!(err.to_string(), format!("action has {} entries but {kind} takes {dim}", dim + 1));
-        assert!(matches!(env.step(Action::Discrete(0)), Err(EnvError::ActionKind { .. })));
+        assert!(matches!(
+            env.step(Action::Continuous(&a)),
+            Err(EnvError::NonFiniteAction { index: 1, .. })
+        ));
+        let err = env
+            .step(Action::Continuous(&vec![0.0; dim + 1]))
+            .unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            format!("action has {} entries but {kind} takes {dim}", dim + 1)
+        );
+        assert!(matches!(
+            env.step(Action::Discrete(0)),
+            Err(EnvError::ActionKind { .. })
+        ));
         assert_eq!(env.t(), 0, "rejected actions do not advance the episode");
         for _ in 0..5 {
             env.step(Action::Continuous(&zeros)).unwrap();
         }
-        assert!(matches!(env.step(Action::Continuous(&zeros)), Err(EnvError::NotRunning { .. })));
+        assert!(matches!(
+            env.step(Action::Continuous(&zeros)),
+            Err(EnvError::NotRunning { .. })
+        ));
     }
     let mut bandit = make(EnvKind::Bandit, None);
     bandit.reset(0).unwrap();
-    assert!(matches!(bandit.step(Action::Discrete(5)), Err(EnvError::ArmOutOfRange { arm: 5, .. })));
-    assert!(matches!(bandit.step(Action::Continuous(&[1.0])), Err(EnvError::ActionKind { .. })));
+    assert!(matches!(
+        bandit.step(Action::Discrete(5)),
+        Err(EnvError::ArmOutOfRange { arm: 5, .. })
+    ));
+    assert!(matches!(
+        bandit.step(Action::Continuous(&[1.0])),
+        Err(EnvError::ActionKind { .. })
+    ));
 }
 
 #[test]
@@ -411,7 +515,9 @@ fn out_of_box_actions_are_clipped() {
         b.reset(4).unwrap();
         let dim = a.spec().action_dim;
         for i in 0..10 {
-            let big: Vec<f64> = (0..dim).map(|j| if (i + j) % 2 == 0 { 7.0 } else { -3.0 }).collect();
+            let big: Vec<f64> = (0..dim)
+                .map(|j| if (i + j) % 2 == 0 { 7.0 } else { -3.0 })
+                .collect();
             let clipped: Vec<f64> = big.iter().map(|x| x.clamp(-1.0, 1.0)).collect();
             let x = a.step(Action::Continuous(&big)).unwrap();
             let y = b.step(Action::Continuous(&clipped)).unwrap();
@@ -431,27 +537,57 @@ fn a_diverging_simulation_ends_the_episode_with_an_error_that_says_so() {
     let err = env.step(Action::Continuous(&[0.0; 6])).unwrap_err();
     assert!(matches!(err, EnvError::Diverged { step: 0, .. }), "{err:?}");
     assert!(err.to_string().contains("diverged"), "{err}");
-    assert!(matches!(env.step(Action::Continuous(&[0.0; 6])), Err(EnvError::NotRunning { .. })));
+    assert!(matches!(
+        env.step(Action::Continuous(&[0.0; 6])),
+        Err(EnvError::NotRunning { .. })
+    ));
     env.reset(0).unwrap();
-    env.step(Action::Continuous(&[0.0; 6])).expect("a reset recovers");
+    env.step(Action::Continuous(&[0.0; 6]))
+        .expect("a reset recovers");
 
     let mut ant = AntGoal::new(AntParams::default()).unwrap();
     ant.reset(0).unwrap();
     let mut qvel = vec![0.0; 14];
     qvel[6] = f64::NAN;
-    ant.set_state(AntGoal::model().unwrap().qpos0(), &qvel).unwrap();
-    assert!(matches!(ant.step(Action::Continuous(&[0.0; 8])), Err(EnvError::Diverged { .. })));
+    ant.set_state(AntGoal::model().unwrap().qpos0(), &qvel)
+        .unwrap();
+    assert!(matches!(
+        ant.step(Action::Continuous(&[0.0; 8])),
+        Err(EnvError::Diverged { .. })
+    ));
 }
 
 #[test]
 fn bad_parameters_and_names_are_errors() {
-    assert!(HalfCheetahSpeed::new(HalfCheetahParams { indicator_noise: 1.5, ..Default::default() }).is_err());
-    assert!(HalfCheetahSpeed::new(HalfCheetahParams { horizon: 0, ..Default::default() }).is_err());
-    assert!(AntGoal::new(AntParams { indicator_std: -1.0, ..Default::default() }).is_err());
-    assert!(Bandit::new(BanditParams { arms: 1, ..Default::default() }).is_err());
-    let err = EnvKind::Bandit.make(&EnvOptions { indicator_noise: Some(0.1), ..Default::default() });
+    assert!(HalfCheetahSpeed::new(HalfCheetahParams {
+        indicator_noise: 1.5,
+        ..Default::default()
+    })
+    .is_err());
+    assert!(HalfCheetahSpeed::new(HalfCheetahParams {
+        horizon: 0,
+        ..Default::default()
+    })
+    .is_err());
+    assert!(AntGoal::new(AntParams {
+        indicator_std: -1.0,
+        ..Default::default()
+    })
+    .is_err());
+    assert!(Bandit::new(BanditParams {
+        arms: 1,
+        ..Default::default()
+    })
+    .is_err());
+    let err = EnvKind::Bandit.make(&EnvOptions {
+        indicator_noise: Some(0.1),
+        ..Default::default()
+    });
     assert!(err.is_err());
     let err = "hopper".parse::<EnvKind>().unwrap_err();
-    assert_eq!(err, "unknown environment `hopper`; choose one of halfcheetah-speed, ant-goal, bandit");
+    assert_eq!(
+        err,
+        "unknown environment `hopper`; choose one of halfcheetah-speed, ant-goal, bandit"
+    );
     assert_eq!("ant-goal".parse::<EnvKind>(), Ok(EnvKind::AntGoal));
 }

@@ -20,7 +20,9 @@ unsafe extern "C" fn on_warning(msg: *const c_char) {
         return;
     }
     // SAFETY: MuJoCo passes a NUL-terminated message that lives for the call.
-    let text = unsafe { CStr::from_ptr(msg) }.to_string_lossy().into_owned();
+    let text = unsafe { CStr::from_ptr(msg) }
+        .to_string_lossy()
+        .into_owned();
     LAST_WARNING.with(|w| *w.borrow_mut() = Some(text));
 }
 
@@ -29,7 +31,9 @@ unsafe extern "C" fn on_error(msg: *const c_char) {
         "unknown error".to_string()
     } else {
         // SAFETY: as above.
-        unsafe { CStr::from_ptr(msg) }.to_string_lossy().into_owned()
+        unsafe { CStr::from_ptr(msg) }
+            .to_string_lossy()
+            .into_owned()
     };
     // MuJoCo's own default would print, wait for Enter and exit; returning would let the
     // engine continue in a broken state. One line and a non-zero exit is the honest option.
@@ -126,19 +130,31 @@ impl Model {
         let model = unsafe {
             let vfs = alloc_zeroed(layout) as *mut ffi::mjVFS;
             if vfs.is_null() {
-                return Err(MjError::Load("out of memory allocating the virtual file system".into()));
+                return Err(MjError::Load(
+                    "out of memory allocating the virtual file system".into(),
+                ));
             }
             ffi::mj_defaultVFS(vfs);
             let model = if ffi::mj_makeEmptyFileVFS(vfs, name.as_ptr(), size) != 0 {
-                Err(MjError::Load("MuJoCo's virtual file system refused the file".into()))
+                Err(MjError::Load(
+                    "MuJoCo's virtual file system refused the file".into(),
+                ))
             } else {
                 let idx = ffi::mj_findFileVFS(vfs, name.as_ptr());
                 let dst = (*vfs).filedata[idx as usize] as *mut u8;
                 std::ptr::copy_nonoverlapping(xml.as_ptr(), dst, xml.len());
-                let m = ffi::mj_loadXML(name.as_ptr(), vfs, error.as_mut_ptr(), error.len() as c_int);
+                let m =
+                    ffi::mj_loadXML(name.as_ptr(), vfs, error.as_mut_ptr(), error.len() as c_int);
                 NonNull::new(m).ok_or_else(|| {
-                    let text = CStr::from_ptr(error.as_ptr()).to_string_lossy().trim().to_string();
-                    MjError::Load(if text.is_empty() { "unknown error".into() } else { text })
+                    let text = CStr::from_ptr(error.as_ptr())
+                        .to_string_lossy()
+                        .trim()
+                        .to_string();
+                    MjError::Load(if text.is_empty() {
+                        "unknown error".into()
+                    } else {
+                        text
+                    })
                 })
             };
             ffi::mj_deleteVFS(vfs);
@@ -194,7 +210,8 @@ impl Model {
     /// Gear ratio of each actuator (first of its six gear entries).
     pub fn actuator_gear(&self) -> Vec<f64> {
         // SAFETY: nu × 6 entries.
-        let gear: &[[f64; 6]] = unsafe { slice(self.raw().actuator_gear as *const [f64; 6], self.nu()) };
+        let gear: &[[f64; 6]] =
+            unsafe { slice(self.raw().actuator_gear as *const [f64; 6], self.nu()) };
         gear.iter().map(|g| g[0]).collect()
     }
     /// Mass of each body.
@@ -205,7 +222,12 @@ impl Model {
     /// Range of each joint (`[lo, hi]`, radians for hinges).
     pub fn jnt_range(&self) -> &[[f64; 2]] {
         // SAFETY: njnt × 2 entries.
-        unsafe { slice(self.raw().jnt_range as *const [f64; 2], self.raw().njnt as usize) }
+        unsafe {
+            slice(
+                self.raw().jnt_range as *const [f64; 2],
+                self.raw().njnt as usize,
+            )
+        }
     }
     /// Shape of each geom.
     pub fn geom_type(&self, geom: usize) -> GeomType {
@@ -250,7 +272,10 @@ impl Model {
     }
 
     fn name_to_id(&self, obj: u32, kind: &'static str, name: &str) -> Result<usize, MjError> {
-        let unknown = || MjError::UnknownName { kind, name: name.to_string() };
+        let unknown = || MjError::UnknownName {
+            kind,
+            name: name.to_string(),
+        };
         let c = CString::new(name).map_err(|_| unknown())?;
         // SAFETY: valid model pointer and NUL-terminated name.
         let id = unsafe { ffi::mj_name2id(self.ptr.as_ptr(), obj as c_int, c.as_ptr()) };
@@ -329,7 +354,11 @@ impl Data {
             eprintln!("error: MuJoCo could not allocate simulation data (out of memory)");
             std::process::exit(3)
         });
-        Data { model: Arc::clone(model), ptr, seen_warnings: [0; ffi::mjNWARNING as usize] }
+        Data {
+            model: Arc::clone(model),
+            ptr,
+            seen_warnings: [0; ffi::mjNWARNING as usize],
+        }
     }
 
     pub fn model(&self) -> &Arc<Model> {
@@ -440,7 +469,9 @@ impl Data {
         }
         self.seen_warnings = counts;
         let kind = found?;
-        let text = LAST_WARNING.with(|w| w.borrow_mut().take()).unwrap_or_default();
+        let text = LAST_WARNING
+            .with(|w| w.borrow_mut().take())
+            .unwrap_or_default();
         Some((kind, text))
     }
 }
@@ -464,7 +495,10 @@ mod tests {
     #[test]
     fn loads_a_model_and_reports_its_sizes() {
         let m = Model::from_xml_str(PENDULUM).unwrap();
-        assert_eq!((m.nq(), m.nv(), m.nu(), m.nbody(), m.ngeom()), (1, 1, 1, 2, 1));
+        assert_eq!(
+            (m.nq(), m.nv(), m.nu(), m.nbody(), m.ngeom()),
+            (1, 1, 1, 2, 1)
+        );
         assert_eq!(m.timestep(), 0.01);
         assert_eq!(m.actuator_ctrlrange(), &[[-1.0, 1.0]]);
         assert_eq!(m.actuator_gear(), vec![2.0]);
@@ -477,13 +511,18 @@ mod tests {
 
     #[test]
     fn broken_xml_is_an_error_with_mujocos_message() {
-        let err = Model::from_xml_str("<mujoco><worldbody><body></mujoco>").err().unwrap();
-        let MjError::Load(text) = &err else { panic!("wrong error {err:?}") };
-        assert!(!text.is_empty());
-        assert!(Model::from_xml_str("").is_err());
-        let err = Model::from_xml_str("<mujoco><worldbody><geom type=\"sphere\"/></worldbody></mujoco>")
+        let err = Model::from_xml_str("<mujoco><worldbody><body></mujoco>")
             .err()
             .unwrap();
+        let MjError::Load(text) = &err else {
+            panic!("wrong error {err:?}")
+        };
+        assert!(!text.is_empty());
+        assert!(Model::from_xml_str("").is_err());
+        let err =
+            Model::from_xml_str("<mujoco><worldbody><geom type=\"sphere\"/></worldbody></mujoco>")
+                .err()
+                .unwrap();
         assert!(err.to_string().contains("size"), "{err}");
     }
 
@@ -513,7 +552,10 @@ mod tests {
         d.qvel_mut()[0] = f64::NAN;
         d.step();
         let (kind, _) = d.take_warning().expect("NaN velocity must warn");
-        assert!(matches!(kind, Warning::BadQvel | Warning::BadQacc), "{kind:?}");
+        assert!(
+            matches!(kind, Warning::BadQvel | Warning::BadQacc),
+            "{kind:?}"
+        );
         d.step();
         assert!(d.take_warning().is_none(), "the warning is reported once");
     }

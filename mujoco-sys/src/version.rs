@@ -43,7 +43,13 @@ mod tests {
     #[test]
     fn mismatched_versions_are_refused_with_both_numbers() {
         let err = check_version(222, 310).unwrap_err();
-        assert_eq!(err, MjError::VersionMismatch { header: 222, library: 310 });
+        assert_eq!(
+            err,
+            MjError::VersionMismatch {
+                header: 222,
+                library: 310
+            }
+        );
         let text = err.to_string();
         assert!(text.contains("222") && text.contains("310"), "{text}");
     }

@@ -1,0 +1,79 @@
+//! The subcommands. Every one prints a single JSON object on stdout with `--json` and
+//! keeps human text on stderr then.
+
+mod envs_cmd;
+mod perf;
+mod rollout;
+
+use clap::{Parser, Subcommand};
+use serde::Serialize;
+use std::process::ExitCode;
+
+/// The commit this binary was built from (`-dirty` when built with uncommitted changes).
+pub const COMMIT: &str = env!("DECONFOUND_COMMIT");
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "deconfound",
+    version,
+    about = "Benchmark harness for confounded imitation learning on MuJoCo"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// List the environments with their observation and action sizes.
+    Envs(envs_cmd::EnvsArgs),
+    /// Run episodes of a policy and report returns and the task metric.
+    Rollout(rollout::RolloutArgs),
+    /// Measure environment throughput against bare mj_step.
+    Perf(perf::PerfArgs),
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Envs(args) => envs_cmd::run(args),
+        Command::Rollout(args) => rollout::run(args),
+        Command::Perf(args) => perf::run(args),
+    }
+}
+
+/// Help and version go to stdout with success; a usage error becomes one line.
+pub fn report_usage_error(e: clap::Error) -> ExitCode {
+    use clap::error::ErrorKind;
+    match e.kind() {
+        ErrorKind::DisplayHelp | ErrorKind::DisplayVersion => {
+            print!("{e}");
+            ExitCode::SUCCESS
+        }
+        ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand | ErrorKind::MissingSubcommand => {
+            eprintln!("error: a subcommand is required (run `deconfound --help` to list them)");
+            ExitCode::from(2)
+        }
+        _ => {
+            let rendered = e.render().to_string();
+            let first = rendered.lines().next().unwrap_or("invalid arguments");
+            let first = first.strip_prefix("error: ").unwrap_or(first);
+            eprintln!("error: {first} (run `deconfound --help` for usage)");
+            ExitCode::from(2)
+        }
+    }
+}
+
+/// Error chains may carry MuJoCo's multi-line messages: keep the report on one line.
+pub fn one_line(text: &str) -> String {
+    text.split('\n')
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
+/// Prints one JSON object on stdout.
+fn print_json<T: Serialize>(value: &T) -> anyhow::Result<()> {
+    println!("{}", serde_json::to_string_pretty(value)?);
+    Ok(())
+}

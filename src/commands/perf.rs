@@ -1,0 +1,72 @@
+use super::{print_json, COMMIT};
+use anyhow::bail;
+use clap::Args;
+use envs::perf::{measure_env, EnvThroughput};
+use envs::EnvKind;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::time::Duration;
+
+#[derive(Args, Debug)]
+pub struct PerfArgs {
+    /// Measurement time per environment, in seconds.
+    #[arg(long, default_value_t = 6.0)]
+    seconds: f64,
+    /// Measure only this environment.
+    #[arg(long)]
+    env: Option<EnvKind>,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Serialize)]
+struct PerfOut {
+    envs: BTreeMap<&'static str, EnvThroughput>,
+    commit: &'static str,
+    threads: usize,
+}
+
+pub fn run(args: PerfArgs) -> anyhow::Result<()> {
+    if !(args.seconds.is_finite() && args.seconds > 0.0 && args.seconds <= 3600.0) {
+        bail!("--seconds must be a positive number of seconds (at most 3600)");
+    }
+    let budget = Duration::from_secs_f64(args.seconds);
+    let kinds: Vec<EnvKind> = match args.env {
+        Some(k) if !k.is_mujoco() => bail!("--env {k}: perf measures the MuJoCo environments only"),
+        Some(k) => vec![k],
+        None => EnvKind::ALL.into_iter().filter(|k| k.is_mujoco()).collect(),
+    };
+    let mut envs = BTreeMap::new();
+    for kind in kinds {
+        eprintln!("measuring {kind} for {:.1} s ...", args.seconds);
+        envs.insert(kind.name(), measure_env(kind, budget)?);
+    }
+    let out = PerfOut {
+        envs,
+        commit: COMMIT,
+        threads: rayon::current_num_threads(),
+    };
+    if args.json {
+        return print_json(&out);
+    }
+    println!(
+        "{:<18} {:>14} {:>16} {:>10} {:>18}",
+        "env", "env steps/s", "raw mj_step/s", "env/raw", "all cores steps/s"
+    );
+    for (name, t) in &out.envs {
+        println!(
+            "{:<18} {:>14.0} {:>16.0} {:>10.3} {:>18.0}",
+            name,
+            t.env_steps_per_s,
+            t.raw_env_steps_per_s,
+            t.env_over_raw,
+            t.env_steps_per_s_all_cores
+        );
+    }
+    println!(
+        "raw = frame_skip bare mj_step calls per env step on the same model, same run; {} threads",
+        out.threads
+    );
+    Ok(())
+}

@@ -1,0 +1,158 @@
+//! The command-line contract of DESIGN.md §7: JSON shapes, determinism, one-line errors.
+
+use serde_json::Value;
+use std::process::{Command, Output};
+
+fn deconfound(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_deconfound"))
+        .args(args)
+        .output()
+        .expect("binary runs")
+}
+
+fn json(args: &[&str]) -> Value {
+    let out = deconfound(args);
+    assert!(
+        out.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{args:?}: stdout is not one JSON object: {e}"))
+}
+
+/// A failing command exits non-zero, prints nothing on stdout and one line on stderr.
+fn one_line_error(args: &[&str]) -> String {
+    let out = deconfound(args);
+    assert!(!out.status.success(), "{args:?} should fail");
+    assert!(out.stdout.is_empty(), "{args:?} printed on stdout");
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(
+        err.trim_end().lines().count(),
+        1,
+        "{args:?}: not one line: {err}"
+    );
+    assert!(err.starts_with("error: "), "{err}");
+    assert!(
+        !err.contains("panicked") && !err.contains("RUST_BACKTRACE"),
+        "{err}"
+    );
+    err
+}
+
+#[test]
+fn envs_json_lists_the_three_environments_with_their_sizes() {
+    let v = json(&["envs", "--json"]);
+    let envs = v["envs"].as_array().unwrap();
+    let row = |name: &str| {
+        let e = envs
+            .iter()
+            .find(|e| e["name"] == name)
+            .unwrap_or_else(|| panic!("{name} missing"));
+        (
+            e["expert_obs_dim"].as_u64(),
+            e["imitator_obs_dim"].as_u64(),
+            e["action_dim"].as_u64(),
+            e["horizon"].as_u64(),
+        )
+    };
+    assert_eq!(
+        row("halfcheetah-speed"),
+        (Some(19), Some(18), Some(6), Some(1000))
+    );
+    assert_eq!(row("ant-goal"), (Some(115), Some(115), Some(8), Some(200)));
+    assert_eq!(row("bandit"), (Some(6), Some(1), Some(5), Some(100)));
+}
+
+#[test]
+fn rollout_with_the_same_seed_repeats_and_another_seed_differs() {
+    for env in ["halfcheetah-speed", "ant-goal", "bandit"] {
+        let run = |seed: &str| {
+            json(&[
+                "rollout",
+                "--env",
+                env,
+                "--policy",
+                "random",
+                "--episodes",
+                "3",
+                "--seed",
+                seed,
+                "--horizon",
+                "60",
+                "--json",
+            ])
+        };
+        let (a, b, c) = (run("5"), run("5"), run("6"));
+        assert_eq!(a["env"], env);
+        assert_eq!(a["policy"], "random");
+        let episodes = a["episodes"].as_array().unwrap();
+        assert_eq!(episodes.len(), 3);
+        assert_eq!(episodes[0]["seed"], 5);
+        assert_eq!(episodes[2]["seed"], 7);
+        assert!(episodes
+            .iter()
+            .all(|e| e["length"] == 60 && e["return"].is_f64() && e["metric"].is_f64()));
+        assert_eq!(a["episodes"], b["episodes"], "{env}: same seed must repeat");
+        assert_eq!(a["mean_return"], b["mean_return"]);
+        assert_ne!(
+            a["episodes"], c["episodes"],
+            "{env}: another seed must differ"
+        );
+        let mean: f64 = episodes
+            .iter()
+            .map(|e| e["return"].as_f64().unwrap())
+            .sum::<f64>()
+            / 3.0;
+        assert!((a["mean_return"].as_f64().unwrap() - mean).abs() < 1e-9);
+        assert!(a["commit"].is_string() && a["wall_s"].is_f64());
+    }
+}
+
+#[test]
+fn perf_json_reports_env_and_raw_rates() {
+    let v = json(&[
+        "perf",
+        "--json",
+        "--seconds",
+        "0.5",
+        "--env",
+        "halfcheetah-speed",
+    ]);
+    let t = &v["envs"]["halfcheetah-speed"];
+    for key in [
+        "env_steps_per_s",
+        "raw_env_steps_per_s",
+        "env_steps_per_s_all_cores",
+        "env_over_raw",
+    ] {
+        assert!(t[key].as_f64().is_some_and(|x| x > 0.0), "{key}: {t}");
+    }
+}
+
+#[test]
+fn bad_input_gives_one_line_errors() {
+    let e = one_line_error(&["rollout", "--env", "hopper"]);
+    assert!(e.contains("unknown environment `hopper`"), "{e}");
+    let e = one_line_error(&["rollout", "--env", "bandit", "--frobnicate"]);
+    assert!(e.contains("--frobnicate"), "{e}");
+    let e = one_line_error(&["rollout", "--env", "bandit", "--episodes", "many"]);
+    assert!(e.contains("--episodes"), "{e}");
+    one_line_error(&["rollout", "--env", "bandit", "--episodes", "0"]);
+    let e = one_line_error(&["rollout", "--env", "bandit", "--policy", "/no/such/policy"]);
+    assert!(e.contains("--policy"), "{e}");
+    one_line_error(&["rollout", "--env", "ant-goal", "--horizon", "0"]);
+    one_line_error(&["perf", "--seconds", "-1"]);
+    one_line_error(&["perf", "--env", "bandit"]);
+    one_line_error(&["launch-rockets"]);
+    one_line_error(&[]);
+}
+
+#[test]
+fn help_and_version_succeed() {
+    for args in [&["--help"][..], &["--version"], &["rollout", "--help"]] {
+        let out = deconfound(args);
+        assert!(out.status.success());
+        assert!(!out.stdout.is_empty());
+    }
+}
