@@ -1,1 +1,50 @@
-//! agents
+//! Networks (candle) and learners.
+//!
+//! Tensors are f32 on the CPU. Networks here are tiny, where candle's per-op cost and
+//! its matmul thread pool dominate: call [`configure_threads`] once at start-up so that
+//! matmuls run single-threaded and rayon's pool is kept for stepping environments.
+
+pub mod checkpoint;
+pub mod nn;
+pub mod normalizer;
+pub mod optim;
+pub mod ppo;
+
+pub use candle_core::{Device, Tensor};
+
+use std::sync::Once;
+
+/// Errors of the learners.
+#[derive(Debug, thiserror::Error)]
+pub enum AgentError {
+    #[error("tensor error: {0}")]
+    Candle(#[from] candle_core::Error),
+    #[error(transparent)]
+    Env(#[from] envs::EnvError),
+    #[error("checkpoint {path}: {detail}")]
+    Checkpoint { path: String, detail: String },
+    #[error("{0}")]
+    Config(String),
+    #[error("training diverged: {0}")]
+    Diverged(String),
+}
+
+pub type Result<T> = std::result::Result<T, AgentError>;
+
+/// Sets up threading once per process: rayon's global pool gets `env_threads` workers
+/// (0 = one per core) for parallel environments, and candle's matmuls run on the calling
+/// thread. Measured on the design's 2-core machine: a 64×64 MLP fwd+bwd+AdamW at batch 64
+/// costs 315 µs on one thread and 460 µs on two, so splitting tiny matmuls only loses.
+pub fn configure_threads(env_threads: usize) {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        let mut builder = rayon::ThreadPoolBuilder::new();
+        if env_threads > 0 {
+            builder = builder.num_threads(env_threads);
+        }
+        // Fails only if the pool was already built (by a caller that chose its own size).
+        let _ = builder.build_global();
+        // candle reads RAYON_NUM_THREADS before every matmul; rayon has already read it.
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+    });
+}

@@ -1,0 +1,124 @@
+//! Network building blocks. MLP hidden layers are Linear → ELU → LayerNorm (DESIGN.md §4).
+
+use crate::Result;
+use candle_core::{Device, Tensor, Var, D};
+use candle_nn::VarMap;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Named trainable parameters with seeded initialisation (candle's own initialisers draw
+/// from an unseeded generator, which would make runs irreproducible).
+pub struct Params {
+    map: VarMap,
+    rng: ChaCha8Rng,
+}
+
+impl Params {
+    pub fn new(seed: u64) -> Params {
+        Params { map: VarMap::new(), rng: ChaCha8Rng::seed_from_u64(seed) }
+    }
+
+    /// Registers a parameter of `shape` filled by `init`.
+    pub fn tensor(&mut self, name: &str, shape: &[usize], mut init: impl FnMut(&mut ChaCha8Rng) -> f32) -> Result<Tensor> {
+        let n = shape.iter().product();
+        let values: Vec<f32> = (0..n).map(|_| init(&mut self.rng)).collect();
+        let var = Var::from_tensor(&Tensor::from_vec(values, shape, &Device::Cpu)?)?;
+        let tensor = var.as_tensor().clone();
+        self.map.data().lock().unwrap_or_else(|p| p.into_inner()).insert(name.to_string(), var);
+        Ok(tensor)
+    }
+
+    /// The variables in a stable (name-sorted) order.
+    pub fn vars(&self) -> Vec<(String, Var)> {
+        let data = self.map.data().lock().unwrap_or_else(|p| p.into_inner());
+        let mut vars: Vec<(String, Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        vars
+    }
+
+    pub fn varmap(&self) -> &VarMap {
+        &self.map
+    }
+}
+
+/// A dense layer `x Wᵀ + b`.
+#[derive(Clone, Debug)]
+pub struct Linear {
+    pub weight: Tensor,
+    pub bias: Tensor,
+}
+
+impl Linear {
+    /// Kaiming-uniform weights scaled by `gain`, zero bias.
+    pub fn new(p: &mut Params, name: &str, inputs: usize, outputs: usize, gain: f64) -> Result<Linear> {
+        let bound = (gain * (3.0 / inputs as f64).sqrt()) as f32;
+        let weight = p.tensor(&format!("{name}.weight"), &[outputs, inputs], |r| r.random_range(-bound..=bound))?;
+        let bias = p.tensor(&format!("{name}.bias"), &[outputs], |_| 0.0)?;
+        Ok(Linear { weight, bias })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        Ok(x.matmul(&self.weight.t()?)?.broadcast_add(&self.bias)?)
+    }
+}
+
+/// Layer normalisation over the last dimension, from differentiable primitives (candle's
+/// fused layer-norm op has no backward pass).
+#[derive(Clone, Debug)]
+pub struct LayerNorm {
+    pub gamma: Tensor,
+    pub beta: Tensor,
+}
+
+impl LayerNorm {
+    pub fn new(p: &mut Params, name: &str, size: usize) -> Result<LayerNorm> {
+        Ok(LayerNorm {
+            gamma: p.tensor(&format!("{name}.gamma"), &[size], |_| 1.0)?,
+            beta: p.tensor(&format!("{name}.beta"), &[size], |_| 0.0)?,
+        })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let centred = x.broadcast_sub(&x.mean_keepdim(D::Minus1)?)?;
+        let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
+        let normed = centred.broadcast_div(&(var + 1e-5)?.sqrt()?)?;
+        Ok(normed.broadcast_mul(&self.gamma)?.broadcast_add(&self.beta)?)
+    }
+}
+
+/// Multi-layer perceptron: hidden layers Linear → ELU → LayerNorm, then a linear output.
+#[derive(Clone, Debug)]
+pub struct Mlp {
+    hidden: Vec<(Linear, LayerNorm)>,
+    out: Linear,
+}
+
+impl Mlp {
+    /// `out_gain` scales the output layer's initial weights (small for policy heads, so
+    /// that the initial policy is close to its mean-zero prior).
+    pub fn new(p: &mut Params, name: &str, inputs: usize, hidden: &[usize], outputs: usize, out_gain: f64) -> Result<Mlp> {
+        let mut layers = Vec::with_capacity(hidden.len());
+        let mut width = inputs;
+        for (i, &h) in hidden.iter().enumerate() {
+            let lin = Linear::new(p, &format!("{name}.l{i}"), width, h, 1.0)?;
+            let ln = LayerNorm::new(p, &format!("{name}.ln{i}"), h)?;
+            layers.push((lin, ln));
+            width = h;
+        }
+        let out = Linear::new(p, &format!("{name}.out"), width, outputs, out_gain)?;
+        Ok(Mlp { hidden: layers, out })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let mut h = x.clone();
+        for (lin, ln) in &self.hidden {
+            h = ln.forward(&lin.forward(&h)?.elu(1.0)?)?;
+        }
+        self.out.forward(&h)
+    }
+}
+
+/// A `[rows, cols]` f32 tensor from row-major data.
+pub fn matrix(data: Vec<f32>, rows: usize, cols: usize) -> Result<Tensor> {
+    Ok(Tensor::from_vec(data, (rows, cols), &Device::Cpu)?)
+}

@@ -1,0 +1,76 @@
+//! Running mean and variance of observations (Chan et al.'s parallel update), frozen after
+//! training and saved with the checkpoint so that the policy sees the inputs it learned on.
+
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunningNorm {
+    pub mean: Vec<f64>,
+    pub var: Vec<f64>,
+    pub count: f64,
+    /// Normalised values are clipped to ±clip.
+    pub clip: f64,
+    /// A frozen normaliser ignores updates.
+    pub frozen: bool,
+}
+
+impl RunningNorm {
+    pub fn new(dim: usize) -> RunningNorm {
+        RunningNorm { mean: vec![0.0; dim], var: vec![1.0; dim], count: 1e-4, clip: 10.0, frozen: false }
+    }
+
+    pub fn dim(&self) -> usize {
+        self.mean.len()
+    }
+
+    /// Folds a batch of rows (each of length `dim`) into the statistics.
+    pub fn update(&mut self, rows: &[Vec<f64>]) {
+        if self.frozen || rows.is_empty() {
+            return;
+        }
+        let n = rows.len() as f64;
+        let dim = self.dim();
+        for i in 0..dim {
+            let batch_mean = rows.iter().map(|r| r[i]).sum::<f64>() / n;
+            let batch_var = rows.iter().map(|r| (r[i] - batch_mean).powi(2)).sum::<f64>() / n;
+            let delta = batch_mean - self.mean[i];
+            let total = self.count + n;
+            self.mean[i] += delta * n / total;
+            let m2 = self.var[i] * self.count + batch_var * n + delta * delta * self.count * n / total;
+            self.var[i] = m2 / total;
+        }
+        self.count += n;
+    }
+
+    /// Normalises one row into `out` as f32.
+    pub fn normalize_into(&self, row: &[f64], out: &mut Vec<f32>) {
+        for ((x, m), v) in row.iter().zip(&self.mean).zip(&self.var) {
+            let z = (x - m) / (v + 1e-8).sqrt();
+            out.push(z.clamp(-self.clip, self.clip) as f32);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn batched_updates_match_the_whole_sample_statistics() {
+        let rows: Vec<Vec<f64>> = (0..100).map(|i| vec![i as f64, (i * i) as f64 * 0.01]).collect();
+        let mut norm = RunningNorm::new(2);
+        for chunk in rows.chunks(7) {
+            norm.update(chunk);
+        }
+        let mean0 = 49.5;
+        let var0 = rows.iter().map(|r| (r[0] - mean0).powi(2)).sum::<f64>() / 100.0;
+        assert!((norm.mean[0] - mean0).abs() < 1e-3);
+        assert!((norm.var[0] - var0).abs() / var0 < 1e-3);
+        norm.frozen = true;
+        norm.update(&[vec![1e9, 1e9]]);
+        assert!((norm.mean[0] - mean0).abs() < 1e-3, "frozen statistics do not move");
+        let mut out = Vec::new();
+        norm.normalize_into(&[1e9, mean0], &mut out);
+        assert_eq!(out[0], 10.0, "clipped");
+    }
+}

@@ -1,0 +1,400 @@
+//! Proximal policy optimisation (clipped surrogate, GAE, value head, advantage
+//! normalisation, entropy bonus, gradient-norm clipping, minibatch epochs, linear learning
+//! rate decay, running observation and return normalisation).
+//!
+//! One iteration collects whole episodes from `num_envs` environments in lockstep (every
+//! episode runs to the horizon, so a rollout is `num_envs × horizon` steps), then updates.
+//! Episode seeds and sampling noise derive from (seed, iteration), so a run resumed from a
+//! checkpoint continues exactly as the uninterrupted run would have.
+
+use crate::nn::{matrix, Mlp, Params};
+use crate::normalizer::RunningNorm;
+use crate::optim::{AdamW, AdamWConfig};
+use crate::{AgentError, Result};
+use candle_core::{Device, Tensor, D};
+use envs::{Action, EnvKind, EnvOptions, EnvSpec, Observation, VecEnv};
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::time::Instant;
+
+const LN_2PI: f64 = 1.837_877_066_409_345_3;
+
+/// Every PPO hyperparameter in one place.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PpoConfig {
+    /// Environments stepped in lockstep; a rollout is `num_envs × horizon` steps.
+    pub num_envs: usize,
+    /// Hidden layer widths of the policy and value MLPs.
+    pub hidden: Vec<usize>,
+    pub epochs: usize,
+    pub minibatch_size: usize,
+    pub gamma: f64,
+    pub gae_lambda: f64,
+    pub clip: f64,
+    pub ent_coef: f64,
+    pub vf_coef: f64,
+    pub max_grad_norm: f64,
+    pub lr: f64,
+    /// Decay the learning rate linearly to zero over `total_steps`.
+    pub lr_decay: bool,
+    pub init_log_std: f64,
+    /// Scale rewards by the running standard deviation of the discounted return.
+    pub normalize_reward: bool,
+    pub total_steps: u64,
+}
+
+/// Splits a 64-bit seed into independent streams (SplitMix64 finaliser).
+pub fn mix_seed(a: u64, b: u64) -> u64 {
+    let mut z = a ^ b.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(0x632B_E59B_D9B4_E019);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// A Gaussian policy with a state-independent learned log-std, and a value network.
+pub struct GaussianActorCritic {
+    pub params: Params,
+    pub actor: Mlp,
+    pub log_std: Tensor,
+    pub critic: Mlp,
+    pub obs_norm: RunningNorm,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+}
+
+impl GaussianActorCritic {
+    pub fn new(obs_dim: usize, act_dim: usize, hidden: &[usize], init_log_std: f64, seed: u64) -> Result<Self> {
+        let mut params = Params::new(seed);
+        let actor = Mlp::new(&mut params, "actor", obs_dim, hidden, act_dim, 0.01)?;
+        let log_std = params.tensor("log_std", &[act_dim], |_| init_log_std as f32)?;
+        let critic = Mlp::new(&mut params, "critic", obs_dim, hidden, 1, 1.0)?;
+        Ok(GaussianActorCritic { params, actor, log_std, critic, obs_norm: RunningNorm::new(obs_dim), obs_dim, act_dim })
+    }
+
+    /// Normalised observations as a `[rows, obs_dim]` tensor.
+    pub fn obs_tensor(&self, rows: &[&[f64]]) -> Result<Tensor> {
+        let mut data = Vec::with_capacity(rows.len() * self.obs_dim);
+        for r in rows {
+            if r.len() != self.obs_dim {
+                return Err(AgentError::Config(format!(
+                    "observation has {} entries, the policy takes {}",
+                    r.len(),
+                    self.obs_dim
+                )));
+            }
+            self.obs_norm.normalize_into(r, &mut data);
+        }
+        matrix(data, rows.len(), self.obs_dim)
+    }
+
+    /// Action means for a batch of raw observations.
+    pub fn mean_actions(&self, rows: &[&[f64]]) -> Result<Vec<Vec<f32>>> {
+        Ok(self.actor.forward(&self.obs_tensor(rows)?)?.to_vec2::<f32>()?)
+    }
+
+    fn log_std_vec(&self) -> Result<Vec<f32>> {
+        Ok(self.log_std.to_vec1::<f32>()?)
+    }
+
+    /// Log-density of `actions` under N(mean, exp(log_std)²), per row.
+    fn log_prob(&self, mean: &Tensor, actions: &Tensor) -> Result<Tensor> {
+        let z = actions.broadcast_sub(mean)?.broadcast_div(&self.log_std.exp()?)?;
+        let quad = (z.sqr()?.sum(D::Minus1)? * -0.5)?;
+        let norm = (self.log_std.sum_all()? + 0.5 * self.act_dim as f64 * LN_2PI)?;
+        Ok(quad.broadcast_sub(&norm)?)
+    }
+
+    fn entropy(&self) -> Result<Tensor> {
+        Ok((self.log_std.sum_all()? + 0.5 * self.act_dim as f64 * (1.0 + LN_2PI))?)
+    }
+}
+
+/// Statistics of one iteration.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct IterationStats {
+    pub iteration: u64,
+    pub env_steps: u64,
+    pub mean_return: f64,
+    pub mean_metric: f64,
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    pub approx_kl: f64,
+    pub clip_fraction: f64,
+    pub lr: f64,
+    /// Seconds spent in physics, in policy inference and in the update.
+    pub physics_s: f64,
+    pub inference_s: f64,
+    pub update_s: f64,
+}
+
+/// The PPO learner over a vectorised environment, acting on the *expert* observation.
+pub struct PpoTrainer {
+    pub config: PpoConfig,
+    pub model: GaussianActorCritic,
+    opt: AdamW,
+    envs: VecEnv,
+    spec: EnvSpec,
+    pub return_norm: RunningNorm,
+    pub seed: u64,
+    pub iteration: u64,
+    pub env_steps: u64,
+}
+
+struct Rollout {
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    logp: Vec<f32>,
+    advantages: Vec<f32>,
+    returns: Vec<f32>,
+}
+
+impl PpoTrainer {
+    pub fn new(kind: EnvKind, options: &EnvOptions, config: PpoConfig, seed: u64) -> Result<PpoTrainer> {
+        if config.num_envs == 0 || config.epochs == 0 || config.minibatch_size == 0 {
+            return Err(AgentError::Config("num_envs, epochs and minibatch_size must be positive".into()));
+        }
+        let envs = (0..config.num_envs).map(|_| kind.make(options)).collect::<std::result::Result<Vec<_>, _>>()?;
+        let envs = VecEnv::new(envs);
+        let spec = envs.envs()[0].spec().clone();
+        if !matches!(spec.action_space, envs::ActionSpace::Box { .. }) {
+            return Err(AgentError::Config(format!("PPO experts need continuous actions; {} has discrete ones", spec.name)));
+        }
+        let model = GaussianActorCritic::new(spec.expert_obs_dim, spec.action_dim, &config.hidden, config.init_log_std, mix_seed(seed, 1))?;
+        let opt = AdamW::new(model.params.vars(), AdamWConfig { lr: config.lr, eps: 1e-5, ..Default::default() });
+        Ok(PpoTrainer { config, model, opt, envs, spec, return_norm: RunningNorm::new(1), seed, iteration: 0, env_steps: 0 })
+    }
+
+    pub fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    pub fn steps_per_iteration(&self) -> u64 {
+        (self.config.num_envs * self.spec.horizon) as u64
+    }
+
+    pub fn done(&self) -> bool {
+        self.env_steps >= self.config.total_steps
+    }
+
+    /// One rollout of whole episodes and one update.
+    pub fn iterate(&mut self) -> Result<IterationStats> {
+        let mut stats = IterationStats { iteration: self.iteration, ..Default::default() };
+        let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(self.seed, 1000 + self.iteration));
+        let rollout = self.collect(&mut rng, &mut stats)?;
+        let progress = self.env_steps as f64 / self.config.total_steps.max(1) as f64;
+        self.opt.config.lr = if self.config.lr_decay { self.config.lr * (1.0 - progress).max(0.0) } else { self.config.lr };
+        stats.lr = self.opt.config.lr;
+        let t = Instant::now();
+        self.update(&rollout, &mut rng, &mut stats)?;
+        stats.update_s = t.elapsed().as_secs_f64();
+        self.iteration += 1;
+        self.env_steps += self.steps_per_iteration();
+        stats.env_steps = self.env_steps;
+        Ok(stats)
+    }
+
+    fn collect(&mut self, rng: &mut ChaCha8Rng, stats: &mut IterationStats) -> Result<Rollout> {
+        let (n, horizon) = (self.config.num_envs, self.spec.horizon);
+        let (obs_dim, act_dim) = (self.model.obs_dim, self.model.act_dim);
+        let seeds: Vec<u64> = (0..n as u64).map(|i| mix_seed(mix_seed(self.seed, self.iteration), i)).collect();
+        let mut t0 = Instant::now();
+        let mut current: Vec<Observation> = self.envs.reset(&seeds)?;
+        stats.physics_s += t0.elapsed().as_secs_f64();
+
+        let steps = n * horizon;
+        let mut obs = Vec::with_capacity(steps * obs_dim);
+        let mut actions = Vec::with_capacity(steps * act_dim);
+        let mut logp = Vec::with_capacity(steps);
+        let mut values = Vec::with_capacity(steps);
+        let mut rewards = Vec::with_capacity(steps);
+        let mut episode_returns = vec![0.0f64; n];
+        let mut discounted = vec![0.0f64; n];
+        let log_std = self.model.log_std_vec()?;
+        let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
+        let logp_norm = log_std.iter().sum::<f32>() + 0.5 * act_dim as f32 * LN_2PI as f32;
+        let mut action_buf = vec![0.0f64; n * act_dim];
+
+        for _ in 0..horizon {
+            t0 = Instant::now();
+            let rows: Vec<Vec<f64>> = current.iter().map(|o| o.expert.clone()).collect();
+            self.model.obs_norm.update(&rows);
+            let row_refs: Vec<&[f64]> = rows.iter().map(|r| r.as_slice()).collect();
+            let x = self.model.obs_tensor(&row_refs)?;
+            let mean = self.model.actor.forward(&x)?.flatten_all()?.to_vec1::<f32>()?;
+            let value = self.model.critic.forward(&x)?.flatten_all()?.to_vec1::<f32>()?;
+            obs.extend(x.flatten_all()?.to_vec1::<f32>()?);
+            for i in 0..n {
+                let mut quad = 0.0f32;
+                for j in 0..act_dim {
+                    let eps: f32 = StandardNormal.sample(rng);
+                    let a = mean[i * act_dim + j] + std[j] * eps;
+                    actions.push(a);
+                    action_buf[i * act_dim + j] = f64::from(a);
+                    quad += eps * eps;
+                }
+                logp.push(-0.5 * quad - logp_norm);
+            }
+            values.extend(value);
+            stats.inference_s += t0.elapsed().as_secs_f64();
+
+            t0 = Instant::now();
+            let batch: Vec<Action> = action_buf.chunks(act_dim).map(Action::Continuous).collect();
+            let results = self.envs.step(&batch);
+            stats.physics_s += t0.elapsed().as_secs_f64();
+            for (i, r) in results.into_iter().enumerate() {
+                let step = r?;
+                episode_returns[i] += step.reward;
+                let mut reward = step.reward;
+                if self.config.normalize_reward {
+                    discounted[i] = discounted[i] * self.config.gamma + step.reward;
+                    self.return_norm.update(&[vec![discounted[i]]]);
+                    reward /= (self.return_norm.var[0] + 1e-8).sqrt();
+                }
+                rewards.push(reward as f32);
+                current[i] = step.obs;
+            }
+        }
+        // Every episode was truncated at the horizon: bootstrap from the final state.
+        t0 = Instant::now();
+        let rows: Vec<&[f64]> = current.iter().map(|o| o.expert.as_slice()).collect();
+        let last_values = self.model.critic.forward(&self.model.obs_tensor(&rows)?)?.flatten_all()?.to_vec1::<f32>()?;
+        stats.inference_s += t0.elapsed().as_secs_f64();
+        stats.mean_return = episode_returns.iter().sum::<f64>() / n as f64;
+        stats.mean_metric = self.envs.envs().iter().map(|e| e.metric()).sum::<f64>() / n as f64;
+
+        let (advantages, returns) = gae(&rewards, &values, &last_values, n, self.config.gamma, self.config.gae_lambda);
+        Ok(Rollout { obs, actions, logp, advantages, returns })
+    }
+
+    fn update(&mut self, r: &Rollout, rng: &mut ChaCha8Rng, stats: &mut IterationStats) -> Result<()> {
+        let b = r.logp.len();
+        let (obs_dim, act_dim) = (self.model.obs_dim, self.model.act_dim);
+        let mean_adv = r.advantages.iter().sum::<f32>() / b as f32;
+        let std_adv = (r.advantages.iter().map(|a| (a - mean_adv).powi(2)).sum::<f32>() / b as f32).sqrt();
+        let adv: Vec<f32> = r.advantages.iter().map(|a| (a - mean_adv) / (std_adv + 1e-8)).collect();
+        let dev = Device::Cpu;
+        let obs = Tensor::from_slice(&r.obs, (b, obs_dim), &dev)?;
+        let actions = Tensor::from_slice(&r.actions, (b, act_dim), &dev)?;
+        let old_logp = Tensor::from_slice(&r.logp, b, &dev)?;
+        let adv = Tensor::from_vec(adv, b, &dev)?;
+        let returns = Tensor::from_slice(&r.returns, b, &dev)?;
+        let mb = self.config.minibatch_size.min(b);
+        let mut order: Vec<u32> = (0..b as u32).collect();
+        let (mut n_mb, mut pl, mut vl, mut kl, mut cf) = (0usize, 0.0, 0.0, 0.0, 0.0);
+        let (lo, hi) = (1.0 - self.config.clip, 1.0 + self.config.clip);
+        for _ in 0..self.config.epochs {
+            order.shuffle(rng);
+            for chunk in order.chunks(mb) {
+                if chunk.len() < mb {
+                    continue; // equal-sized minibatches keep the gradient scale constant
+                }
+                let idx = Tensor::from_slice(chunk, chunk.len(), &dev)?;
+                let o = obs.index_select(&idx, 0)?;
+                let a = actions.index_select(&idx, 0)?;
+                let old = old_logp.index_select(&idx, 0)?;
+                let ad = adv.index_select(&idx, 0)?;
+                let ret = returns.index_select(&idx, 0)?;
+
+                let mean = self.model.actor.forward(&o)?;
+                let new_logp = self.model.log_prob(&mean, &a)?;
+                let log_ratio = (&new_logp - &old)?;
+                let ratio = log_ratio.exp()?;
+                let surr1 = (&ratio * &ad)?;
+                let surr2 = (ratio.clamp(lo, hi)? * &ad)?;
+                let policy_loss = surr1.minimum(&surr2)?.mean_all()?.neg()?;
+                let value = self.model.critic.forward(&o)?.squeeze(1)?;
+                let value_loss = ((value - &ret)?.sqr()?.mean_all()? * 0.5)?;
+                let entropy = self.model.entropy()?;
+                let loss = ((&policy_loss + (&value_loss * self.config.vf_coef)?)? - (&entropy * self.config.ent_coef)?)?;
+                let grads = loss.backward()?;
+                self.opt.step(&grads, Some(self.config.max_grad_norm))?;
+
+                pl += f64::from(policy_loss.to_scalar::<f32>()?);
+                vl += f64::from(value_loss.to_scalar::<f32>()?);
+                let ratio_v = ratio.to_vec1::<f32>()?;
+                let lr_v = log_ratio.to_vec1::<f32>()?;
+                kl += ratio_v.iter().zip(&lr_v).map(|(r, l)| f64::from(r - 1.0 - l)).sum::<f64>() / mb as f64;
+                cf += ratio_v.iter().filter(|&&r| f64::from(r) < lo || f64::from(r) > hi).count() as f64 / mb as f64;
+                n_mb += 1;
+            }
+        }
+        let n = n_mb.max(1) as f64;
+        stats.policy_loss = pl / n;
+        stats.value_loss = vl / n;
+        stats.approx_kl = kl / n;
+        stats.clip_fraction = cf / n;
+        stats.entropy = f64::from(self.model.entropy()?.to_scalar::<f32>()?);
+        if !(stats.policy_loss.is_finite() && stats.value_loss.is_finite()) {
+            return Err(AgentError::Diverged(format!("losses {} / {}", stats.policy_loss, stats.value_loss)));
+        }
+        Ok(())
+    }
+
+    /// Weights and optimizer state as named tensors (for checkpoints).
+    pub fn state_tensors(&self) -> Result<HashMap<String, Tensor>> {
+        let mut out = self.opt.state()?;
+        for (name, var) in self.model.params.vars() {
+            out.insert(name, var.as_tensor().clone());
+        }
+        Ok(out)
+    }
+
+    /// Restores weights and optimizer state saved by [`PpoTrainer::state_tensors`].
+    pub fn load_state_tensors(&mut self, path: &std::path::Path, saved: &HashMap<String, Tensor>) -> Result<()> {
+        crate::checkpoint::restore_vars(path, &self.model.params.vars(), saved)?;
+        self.opt.load_state(saved)
+    }
+}
+
+/// Generalised advantage estimation over a `[T, N]` step-major rollout whose episodes all
+/// end (truncated) at T, bootstrapped from `last_values`.
+pub fn gae(rewards: &[f32], values: &[f32], last_values: &[f32], n: usize, gamma: f64, lambda: f64) -> (Vec<f32>, Vec<f32>) {
+    let t_len = rewards.len() / n;
+    let (g, l) = (gamma as f32, lambda as f32);
+    let mut adv = vec![0.0f32; rewards.len()];
+    for i in 0..n {
+        let mut running = 0.0f32;
+        for t in (0..t_len).rev() {
+            let k = t * n + i;
+            let next_value = if t + 1 == t_len { last_values[i] } else { values[k + n] };
+            let delta = rewards[k] + g * next_value - values[k];
+            running = delta + g * l * running;
+            adv[k] = running;
+        }
+    }
+    let returns = adv.iter().zip(values).map(|(a, v)| a + v).collect();
+    (adv, returns)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gae_matches_a_hand_computed_two_step_case() {
+        // One env, two steps, γ = 0.5, λ = 1: δ1 = 1 + 0.5·4 − 3 = 0, δ0 = 2 + 0.5·3 − 1 = 2.5,
+        // A1 = 0, A0 = 2.5 + 0.5·0 = 2.5.
+        let (adv, ret) = gae(&[2.0, 1.0], &[1.0, 3.0], &[4.0], 1, 0.5, 1.0);
+        assert_eq!(adv, vec![2.5, 0.0]);
+        assert_eq!(ret, vec![3.5, 3.0]);
+        // λ = 0: one-step TD errors.
+        let (adv, _) = gae(&[2.0, 1.0], &[1.0, 3.0], &[4.0], 1, 0.5, 0.0);
+        assert_eq!(adv, vec![2.5, 0.0]);
+    }
+
+    #[test]
+    fn log_prob_matches_the_closed_form() {
+        let m = GaussianActorCritic::new(2, 2, &[8], -0.5, 0).unwrap();
+        let mean = Tensor::new(&[[0.0f32, 1.0]], &Device::Cpu).unwrap();
+        let a = Tensor::new(&[[0.5f32, 0.0]], &Device::Cpu).unwrap();
+        let lp = m.log_prob(&mean, &a).unwrap().to_vec1::<f32>().unwrap()[0] as f64;
+        let s = (-0.5f64).exp();
+        let expected = -0.5 * ((0.5 / s).powi(2) + (1.0 / s).powi(2)) - 2.0 * (-0.5) - LN_2PI;
+        assert!((lp - expected).abs() < 1e-5, "{lp} vs {expected}");
+    }
+}
