@@ -5,6 +5,8 @@
 //! matmuls run single-threaded and rayon's pool is kept for stepping environments.
 
 pub mod checkpoint;
+pub mod eval;
+pub mod fused;
 pub mod nn;
 pub mod normalizer;
 pub mod optim;

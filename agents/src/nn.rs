@@ -1,7 +1,9 @@
-//! Network building blocks. MLP hidden layers are Linear → ELU → LayerNorm (DESIGN.md §4).
+//! Network building blocks. MLP hidden layers are Linear → ELU → LayerNorm (DESIGN.md §4),
+//! the part after the matmul fused into one op ([`crate::fused`]).
 
+use crate::fused::elu_layer_norm;
 use crate::Result;
-use candle_core::{Device, Tensor, Var, D};
+use candle_core::{Device, Tensor, Var};
 use candle_nn::VarMap;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -62,34 +64,11 @@ impl Linear {
     }
 }
 
-/// Layer normalisation over the last dimension, from differentiable primitives (candle's
-/// fused layer-norm op has no backward pass).
-#[derive(Clone, Debug)]
-pub struct LayerNorm {
-    pub gamma: Tensor,
-    pub beta: Tensor,
-}
-
-impl LayerNorm {
-    pub fn new(p: &mut Params, name: &str, size: usize) -> Result<LayerNorm> {
-        Ok(LayerNorm {
-            gamma: p.tensor(&format!("{name}.gamma"), &[size], |_| 1.0)?,
-            beta: p.tensor(&format!("{name}.beta"), &[size], |_| 0.0)?,
-        })
-    }
-
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let centred = x.broadcast_sub(&x.mean_keepdim(D::Minus1)?)?;
-        let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
-        let normed = centred.broadcast_div(&(var + 1e-5)?.sqrt()?)?;
-        Ok(normed.broadcast_mul(&self.gamma)?.broadcast_add(&self.beta)?)
-    }
-}
-
 /// Multi-layer perceptron: hidden layers Linear → ELU → LayerNorm, then a linear output.
 #[derive(Clone, Debug)]
 pub struct Mlp {
-    hidden: Vec<(Linear, LayerNorm)>,
+    /// Per hidden layer: the linear map and the LayerNorm's `[γ; β]` (shape `[2, H]`).
+    hidden: Vec<(Linear, Tensor)>,
     out: Linear,
 }
 
@@ -101,8 +80,18 @@ impl Mlp {
         let mut width = inputs;
         for (i, &h) in hidden.iter().enumerate() {
             let lin = Linear::new(p, &format!("{name}.l{i}"), width, h, 1.0)?;
-            let ln = LayerNorm::new(p, &format!("{name}.ln{i}"), h)?;
-            layers.push((lin, ln));
+            let affine = p.tensor(&format!("{name}.ln{i}.affine"), &[2, h], {
+                let mut k = 0;
+                move |_| {
+                    k += 1;
+                    if k <= h {
+                        1.0
+                    } else {
+                        0.0
+                    }
+                }
+            })?;
+            layers.push((lin, affine));
             width = h;
         }
         let out = Linear::new(p, &format!("{name}.out"), width, outputs, out_gain)?;
@@ -111,8 +100,9 @@ impl Mlp {
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let mut h = x.clone();
-        for (lin, ln) in &self.hidden {
-            h = ln.forward(&lin.forward(&h)?.elu(1.0)?)?;
+        for (lin, affine) in &self.hidden {
+            let z = h.matmul(&lin.weight.t()?)?;
+            h = elu_layer_norm(&z, &lin.bias, affine)?;
         }
         self.out.forward(&h)
     }

@@ -1,1 +1,321 @@
-//! experts
+//! PPO experts for the robot environments: the config used for each env, training with
+//! periodic checkpoints and exact resume, the shipped weights in `experts/<env>/`, and
+//! loading them for every later learner.
+
+use agents::checkpoint::{load_json, load_tensors, restore_vars, save_json, save_tensors, write_atomic};
+use agents::eval::{eval_seeds, mean_sem, run_lockstep};
+use agents::normalizer::RunningNorm;
+use agents::ppo::{GaussianActorCritic, IterationStats, PpoConfig, PpoTrainer};
+use agents::{AgentError, Result};
+use candle_core::{DType, Device, Tensor};
+use envs::{EnvKind, EnvOptions, EpisodeResult, Observation, OwnedAction};
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Version of the expert file format.
+pub const FORMAT: u32 = 1;
+
+/// The PPO hyperparameters used to train each env's expert.
+pub fn ppo_config(kind: EnvKind) -> Result<PpoConfig> {
+    let base = PpoConfig {
+        num_envs: 16,
+        hidden: vec![64, 64],
+        epochs: 10,
+        minibatch_size: 1024,
+        gamma: 0.99,
+        gae_lambda: 0.95,
+        clip: 0.2,
+        ent_coef: 0.0,
+        vf_coef: 0.5,
+        max_grad_norm: 0.5,
+        lr: 3e-4,
+        lr_decay: true,
+        init_log_std: -0.5,
+        normalize_reward: true,
+        total_steps: 5_000_000,
+    };
+    match kind {
+        EnvKind::HalfCheetahSpeed => Ok(base),
+        EnvKind::AntGoal => Ok(PpoConfig { num_envs: 32, hidden: vec![128, 128], total_steps: 20_000_000, ..base }),
+        EnvKind::Bandit => Err(AgentError::Config(
+            "the bandit's expert is known exactly (DESIGN.md §3.3); it is not trained".into(),
+        )),
+    }
+}
+
+/// Where the shipped expert of an env lives.
+pub fn shipped_dir(kind: EnvKind) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(kind.name())
+}
+
+/// Evaluation of an expert on the fixed evaluation seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalSummary {
+    pub episodes: usize,
+    pub mean_return: f64,
+    pub sem_return: f64,
+    pub metric_name: String,
+    pub mean_metric: f64,
+    pub sem_metric: f64,
+}
+
+impl EvalSummary {
+    pub fn from_episodes(kind: EnvKind, episodes: &[EpisodeResult]) -> Result<EvalSummary> {
+        let spec = kind.make(&EnvOptions::default())?.spec().clone();
+        let (mean_return, sem_return) = mean_sem(&episodes.iter().map(|e| e.ret).collect::<Vec<_>>());
+        let (mean_metric, sem_metric) = mean_sem(&episodes.iter().map(|e| e.metric).collect::<Vec<_>>());
+        Ok(EvalSummary {
+            episodes: episodes.len(),
+            mean_return,
+            sem_return,
+            metric_name: spec.metric_name.to_string(),
+            mean_metric,
+            sem_metric,
+        })
+    }
+}
+
+/// The JSON beside an expert's weights.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ExpertMeta {
+    pub format: u32,
+    pub env: String,
+    pub expert_obs_dim: usize,
+    pub action_dim: usize,
+    pub config: PpoConfig,
+    pub seed: u64,
+    pub env_steps: u64,
+    pub iterations: u64,
+    pub wall_s: f64,
+    pub commit: String,
+    pub obs_norm: RunningNorm,
+    pub eval: Option<EvalSummary>,
+}
+
+/// A trained expert: acts deterministically (the Gaussian's mean) on expert observations.
+pub struct Expert {
+    pub model: GaussianActorCritic,
+    pub meta: ExpertMeta,
+}
+
+impl Expert {
+    /// Loads `expert.json` and `expert.safetensors` from `dir`, checking that they belong
+    /// to `kind` and fit its observation and action sizes.
+    pub fn load(dir: &Path, kind: EnvKind) -> Result<Expert> {
+        let json = dir.join("expert.json");
+        if !json.is_file() {
+            return Err(AgentError::Checkpoint {
+                path: json.display().to_string(),
+                detail: format!("no expert here; train one with `deconfound expert train --env {kind}`"),
+            });
+        }
+        let meta: ExpertMeta = load_json(&json)?;
+        let spec = kind.make(&EnvOptions::default())?.spec().clone();
+        let bad = |detail: String| AgentError::Checkpoint { path: json.display().to_string(), detail };
+        if meta.env != kind.name() {
+            return Err(bad(format!("this expert is for `{}`, not `{kind}`", meta.env)));
+        }
+        if meta.expert_obs_dim != spec.expert_obs_dim || meta.action_dim != spec.action_dim {
+            return Err(bad(format!(
+                "expert takes {} observations and {} actions; {kind} has {} and {}",
+                meta.expert_obs_dim, meta.action_dim, spec.expert_obs_dim, spec.action_dim
+            )));
+        }
+        if meta.obs_norm.dim() != spec.expert_obs_dim {
+            return Err(bad("observation normaliser has the wrong size".into()));
+        }
+        let mut model = GaussianActorCritic::new(meta.expert_obs_dim, meta.action_dim, &meta.config.hidden, meta.config.init_log_std, 0)?;
+        let weights = dir.join("expert.safetensors");
+        restore_vars(&weights, &model.params.vars(), &load_tensors(&weights)?)?;
+        model.obs_norm = meta.obs_norm.clone();
+        model.obs_norm.frozen = true;
+        Ok(Expert { model, meta })
+    }
+
+    /// Loads the expert shipped with the repository.
+    pub fn shipped(kind: EnvKind) -> Result<Expert> {
+        Expert::load(&shipped_dir(kind), kind)
+    }
+
+    /// Deterministic actions for a batch of observations.
+    pub fn act(&self, obs: &[Observation]) -> Result<Vec<OwnedAction>> {
+        let rows: Vec<&[f64]> = obs.iter().map(|o| o.expert.as_slice()).collect();
+        Ok(self
+            .model
+            .mean_actions(&rows)?
+            .into_iter()
+            .map(|a| OwnedAction::Continuous(a.into_iter().map(f64::from).collect()))
+            .collect())
+    }
+
+    /// Scores the expert on the fixed evaluation seeds.
+    pub fn evaluate(&self, kind: EnvKind, options: &EnvOptions, episodes: usize) -> Result<Vec<EpisodeResult>> {
+        run_lockstep(kind, options, &eval_seeds(episodes), |obs, _| self.act(obs))
+    }
+}
+
+/// What `train` writes and reads in its checkpoint.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct TrainState {
+    format: u32,
+    env: String,
+    config: PpoConfig,
+    seed: u64,
+    iteration: u64,
+    env_steps: u64,
+    wall_s: f64,
+    obs_norm: RunningNorm,
+    return_norm: RunningNorm,
+    curve: Vec<IterationStats>,
+}
+
+/// Options of one training run.
+#[derive(Debug, Clone)]
+pub struct TrainOptions {
+    pub config: PpoConfig,
+    pub seed: u64,
+    pub out: PathBuf,
+    pub env_options: EnvOptions,
+    /// Checkpoint every this many iterations (and at the end).
+    pub checkpoint_every: u64,
+    /// Evaluation episodes at the end.
+    pub eval_episodes: usize,
+    /// Stop after this many iterations of this call (for tests of resuming).
+    pub max_iterations: Option<u64>,
+    pub commit: String,
+}
+
+const CHECKPOINT: &str = "checkpoint.safetensors";
+const STATE_KEY: &str = "train_state_json";
+
+fn save_checkpoint(out: &Path, trainer: &PpoTrainer, state: &TrainState) -> Result<()> {
+    let mut tensors = trainer.state_tensors()?;
+    let json = serde_json::to_vec(state).map_err(|e| AgentError::Config(e.to_string()))?;
+    let n = json.len();
+    tensors.insert(STATE_KEY.into(), Tensor::from_vec(json, n, &Device::Cpu)?);
+    // One file, one rename: weights, optimizer and bookkeeping can never disagree.
+    save_tensors(&out.join(CHECKPOINT), &tensors)?;
+    write_curve(&out.join("curve.csv"), &state.curve)
+}
+
+fn read_checkpoint(path: &Path) -> Result<(TrainState, HashMap<String, Tensor>)> {
+    let tensors = load_tensors(path)?;
+    let bad = |detail: &str| AgentError::Checkpoint { path: path.display().to_string(), detail: detail.into() };
+    let raw = tensors.get(STATE_KEY).ok_or_else(|| bad("not a training checkpoint (no state)"))?;
+    let bytes = raw.to_dtype(DType::U8)?.to_vec1::<u8>()?;
+    let state: TrainState = serde_json::from_slice(&bytes).map_err(|_| bad("corrupt training state"))?;
+    Ok((state, tensors))
+}
+
+/// The learning curve as CSV, one row per iteration.
+pub fn write_curve(path: &Path, curve: &[IterationStats]) -> Result<()> {
+    let mut csv = String::from(
+        "iteration,env_steps,mean_return,mean_metric,policy_loss,value_loss,entropy,approx_kl,clip_fraction,lr,physics_s,inference_s,update_s\n",
+    );
+    for s in curve {
+        csv.push_str(&format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            s.iteration,
+            s.env_steps,
+            s.mean_return,
+            s.mean_metric,
+            s.policy_loss,
+            s.value_loss,
+            s.entropy,
+            s.approx_kl,
+            s.clip_fraction,
+            s.lr,
+            s.physics_s,
+            s.inference_s,
+            s.update_s
+        ));
+    }
+    write_atomic(path, csv.as_bytes())
+}
+
+/// Trains (or resumes training of) an expert and writes `expert.safetensors`,
+/// `expert.json` and `curve.csv` into `opts.out`. `on_iteration` sees every iteration.
+pub fn train(kind: EnvKind, opts: &TrainOptions, mut on_iteration: impl FnMut(&IterationStats, &PpoTrainer)) -> Result<ExpertMeta> {
+    let mut trainer = PpoTrainer::new(kind, &opts.env_options, opts.config.clone(), opts.seed)?;
+    let ckpt = opts.out.join(CHECKPOINT);
+    let mut curve = Vec::new();
+    let mut wall_before = 0.0;
+    if ckpt.exists() {
+        let (state, tensors) = read_checkpoint(&ckpt)?;
+        if state.env != kind.name() || state.seed != opts.seed || state.config != opts.config {
+            return Err(AgentError::Checkpoint {
+                path: ckpt.display().to_string(),
+                detail: "belongs to another run (env, seed or config differ); remove it or choose another --out".into(),
+            });
+        }
+        trainer.load_state_tensors(&ckpt, &tensors)?;
+        trainer.model.obs_norm = state.obs_norm;
+        trainer.return_norm = state.return_norm;
+        trainer.iteration = state.iteration;
+        trainer.env_steps = state.env_steps;
+        wall_before = state.wall_s;
+        curve = state.curve;
+    }
+    let start = Instant::now();
+    let state_of = |trainer: &PpoTrainer, curve: &Vec<IterationStats>, wall: f64| TrainState {
+        format: FORMAT,
+        env: kind.name().to_string(),
+        config: opts.config.clone(),
+        seed: opts.seed,
+        iteration: trainer.iteration,
+        env_steps: trainer.env_steps,
+        wall_s: wall,
+        obs_norm: trainer.model.obs_norm.clone(),
+        return_norm: trainer.return_norm.clone(),
+        curve: curve.clone(),
+    };
+    let mut this_call = 0u64;
+    while !trainer.done() {
+        if opts.max_iterations.is_some_and(|m| this_call >= m) {
+            let wall = wall_before + start.elapsed().as_secs_f64();
+            save_checkpoint(&opts.out, &trainer, &state_of(&trainer, &curve, wall))?;
+            return Err(AgentError::Config(format!("stopped after {this_call} iterations as asked; rerun to resume")));
+        }
+        let stats = trainer.iterate()?;
+        on_iteration(&stats, &trainer);
+        curve.push(stats);
+        this_call += 1;
+        if trainer.iteration % opts.checkpoint_every.max(1) == 0 {
+            let wall = wall_before + start.elapsed().as_secs_f64();
+            save_checkpoint(&opts.out, &trainer, &state_of(&trainer, &curve, wall))?;
+        }
+    }
+    let wall_s = wall_before + start.elapsed().as_secs_f64();
+    save_checkpoint(&opts.out, &trainer, &state_of(&trainer, &curve, wall_s))?;
+
+    let mut model_norm = trainer.model.obs_norm.clone();
+    model_norm.frozen = true;
+    let mut meta = ExpertMeta {
+        format: FORMAT,
+        env: kind.name().to_string(),
+        expert_obs_dim: trainer.model.obs_dim,
+        action_dim: trainer.model.act_dim,
+        config: opts.config.clone(),
+        seed: opts.seed,
+        env_steps: trainer.env_steps,
+        iterations: trainer.iteration,
+        wall_s,
+        commit: opts.commit.clone(),
+        obs_norm: model_norm,
+        eval: None,
+    };
+    let weights: HashMap<String, Tensor> =
+        trainer.model.params.vars().into_iter().map(|(k, v)| (k, v.as_tensor().clone())).collect();
+    save_tensors(&opts.out.join("expert.safetensors"), &weights)?;
+    save_json(&opts.out.join("expert.json"), &meta)?;
+    if opts.eval_episodes > 0 {
+        let expert = Expert::load(&opts.out, kind)?;
+        let episodes = expert.evaluate(kind, &opts.env_options, opts.eval_episodes)?;
+        meta.eval = Some(EvalSummary::from_episodes(kind, &episodes)?);
+        save_json(&opts.out.join("expert.json"), &meta)?;
+    }
+    write_curve(&opts.out.join("curve.csv"), &curve)?;
+    Ok(meta)
+}

@@ -2,6 +2,7 @@
 //! keeps human text on stderr then.
 
 mod envs_cmd;
+mod expert;
 mod perf;
 mod rollout;
 
@@ -27,6 +28,8 @@ pub struct Cli {
 enum Command {
     /// List the environments with their observation and action sizes.
     Envs(envs_cmd::EnvsArgs),
+    /// Train or evaluate the PPO experts.
+    Expert(expert::ExpertArgs),
     /// Run episodes of a policy and report returns and the task metric.
     Rollout(rollout::RolloutArgs),
     /// Measure environment throughput against bare mj_step.
@@ -34,8 +37,10 @@ enum Command {
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
+    agents::configure_threads(0);
     match cli.command {
         Command::Envs(args) => envs_cmd::run(args),
+        Command::Expert(args) => expert::run(args),
         Command::Rollout(args) => rollout::run(args),
         Command::Perf(args) => perf::run(args),
     }

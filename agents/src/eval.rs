@@ -1,0 +1,59 @@
+//! Evaluation on a fixed set of seeds: every learner is scored on the same latents and
+//! initial states (DESIGN.md §6). Episodes run in lockstep so that a policy acts on the
+//! whole batch at once.
+
+use crate::Result;
+use envs::{EnvKind, EnvOptions, EpisodeResult, Observation, OwnedAction, VecEnv};
+
+/// First evaluation seed; training never uses seeds from this range.
+pub const EVAL_SEED_BASE: u64 = 1_000_000_000;
+
+/// The evaluation seeds for `episodes` episodes.
+pub fn eval_seeds(episodes: usize) -> Vec<u64> {
+    (0..episodes as u64).map(|i| EVAL_SEED_BASE + i).collect()
+}
+
+/// Runs one episode per seed, all in lockstep. `act` gets the current observation of every
+/// environment (and the environments themselves, for oracle access to θ) and returns one
+/// action per environment.
+pub fn run_lockstep<F>(kind: EnvKind, options: &EnvOptions, seeds: &[u64], mut act: F) -> Result<Vec<EpisodeResult>>
+where
+    F: FnMut(&[Observation], &VecEnv) -> Result<Vec<OwnedAction>>,
+{
+    let envs = seeds.iter().map(|_| kind.make(options)).collect::<std::result::Result<Vec<_>, _>>()?;
+    let mut vec_env = VecEnv::new(envs);
+    let mut obs = vec_env.reset(seeds)?;
+    let mut returns = vec![0.0; seeds.len()];
+    let horizon = vec_env.spec().map_or(0, |s| s.horizon);
+    for _ in 0..horizon {
+        let actions = act(&obs, &vec_env)?;
+        let borrowed: Vec<_> = actions.iter().map(|a| a.as_action()).collect();
+        let steps = vec_env.step(&borrowed);
+        for (i, s) in steps.into_iter().enumerate() {
+            let s = s?;
+            returns[i] += s.reward;
+            obs[i] = s.obs;
+        }
+    }
+    Ok(vec_env
+        .envs()
+        .iter()
+        .zip(seeds)
+        .zip(returns)
+        .map(|((env, &seed), ret)| EpisodeResult { seed, ret, length: env.t(), metric: env.metric() })
+        .collect())
+}
+
+/// Mean and standard error of the mean.
+pub fn mean_sem(values: &[f64]) -> (f64, f64) {
+    let n = values.len() as f64;
+    if values.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let mean = values.iter().sum::<f64>() / n;
+    if values.len() < 2 {
+        return (mean, 0.0);
+    }
+    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    (mean, (var / n).sqrt())
+}

@@ -1,0 +1,157 @@
+use super::{print_json, COMMIT};
+use anyhow::{bail, Context};
+use clap::{Args, Subcommand};
+use envs::{EnvKind, EnvOptions};
+use experts::{shipped_dir, EvalSummary, Expert, TrainOptions};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use serde::Serialize;
+use std::path::PathBuf;
+
+#[derive(Args, Debug)]
+pub struct ExpertArgs {
+    #[command(subcommand)]
+    command: ExpertCommand,
+}
+
+#[derive(Subcommand, Debug)]
+enum ExpertCommand {
+    /// Train a PPO expert on the expert observation (θ included); resumes from the
+    /// checkpoint in --out when one is there.
+    Train(TrainArgs),
+    /// Evaluate an expert on the fixed evaluation seeds.
+    Eval(EvalArgs),
+}
+
+#[derive(Args, Debug)]
+struct TrainArgs {
+    #[arg(long)]
+    env: EnvKind,
+    /// Total environment steps (default: the env's expert config).
+    #[arg(long)]
+    steps: Option<u64>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output folder (default: the shipped expert's folder, experts/<env>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Checkpoint every N iterations.
+    #[arg(long, default_value_t = 5)]
+    checkpoint_every: u64,
+    /// Evaluation episodes at the end.
+    #[arg(long, default_value_t = 50)]
+    eval_episodes: usize,
+    /// Episode length (reduced horizons for tests; default: the env's).
+    #[arg(long)]
+    horizon: Option<usize>,
+    /// Stop after N iterations of this call, leaving a checkpoint to resume from.
+    #[arg(long, hide = true)]
+    max_iterations: Option<u64>,
+}
+
+#[derive(Args, Debug)]
+struct EvalArgs {
+    #[arg(long)]
+    env: EnvKind,
+    #[arg(long, default_value_t = 50)]
+    episodes: usize,
+    /// Folder of the expert (default: the shipped one).
+    #[arg(long)]
+    dir: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(args: ExpertArgs) -> anyhow::Result<()> {
+    match args.command {
+        ExpertCommand::Train(a) => train(a),
+        ExpertCommand::Eval(a) => eval(a),
+    }
+}
+
+fn train(a: TrainArgs) -> anyhow::Result<()> {
+    let mut config = experts::ppo_config(a.env)?;
+    if let Some(steps) = a.steps {
+        if steps == 0 {
+            bail!("--steps must be positive");
+        }
+        config.total_steps = steps;
+    }
+    let out = a.out.unwrap_or_else(|| shipped_dir(a.env));
+    let opts = TrainOptions {
+        config: config.clone(),
+        seed: a.seed,
+        out: out.clone(),
+        env_options: EnvOptions { horizon: a.horizon, ..Default::default() },
+        checkpoint_every: a.checkpoint_every,
+        eval_episodes: a.eval_episodes,
+        max_iterations: a.max_iterations,
+        commit: COMMIT.to_string(),
+    };
+    let bar = ProgressBar::with_draw_target(Some(config.total_steps), ProgressDrawTarget::stderr());
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps {per_sec} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let meta = experts::train(a.env, &opts, |s, _| {
+        bar.set_position(s.env_steps);
+        bar.set_message(format!("return {:.1} metric {:.3}", s.mean_return, s.mean_metric));
+        if s.iteration % 10 == 0 {
+            bar.suspend(|| {
+                eprintln!(
+                    "iter {:>4} steps {:>9} return {:>9.2} metric {:>7.3} kl {:.4} clip {:.3} ent {:.2} | physics {:.2}s inference {:.2}s update {:.2}s",
+                    s.iteration, s.env_steps, s.mean_return, s.mean_metric, s.approx_kl, s.clip_fraction, s.entropy,
+                    s.physics_s, s.inference_s, s.update_s
+                )
+            });
+        }
+    })
+    .with_context(|| format!("training the {} expert", a.env))?;
+    bar.finish_and_clear();
+    eprintln!("wrote {}/expert.safetensors, expert.json and curve.csv ({:.0} s)", out.display(), meta.wall_s);
+    if let Some(e) = &meta.eval {
+        eprintln!("eval on {} episodes: return {:.2} ± {:.2}, {} {:.3}", e.episodes, e.mean_return, e.sem_return, e.metric_name, e.mean_metric);
+    }
+    Ok(())
+}
+
+#[derive(Serialize)]
+struct EvalOut {
+    env: String,
+    episodes: usize,
+    mean_return: f64,
+    sem_return: f64,
+    metric_name: String,
+    mean_metric: f64,
+    sem_metric: f64,
+    expert_dir: String,
+    commit: &'static str,
+}
+
+fn eval(a: EvalArgs) -> anyhow::Result<()> {
+    if a.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let dir = a.dir.unwrap_or_else(|| shipped_dir(a.env));
+    let expert = Expert::load(&dir, a.env)?;
+    let episodes = expert.evaluate(a.env, &EnvOptions::default(), a.episodes)?;
+    let s = EvalSummary::from_episodes(a.env, &episodes)?;
+    let out = EvalOut {
+        env: a.env.name().to_string(),
+        episodes: s.episodes,
+        mean_return: s.mean_return,
+        sem_return: s.sem_return,
+        metric_name: s.metric_name,
+        mean_metric: s.mean_metric,
+        sem_metric: s.sem_metric,
+        expert_dir: dir.display().to_string(),
+        commit: COMMIT,
+    };
+    if a.json {
+        return print_json(&out);
+    }
+    println!(
+        "{} expert ({}): {} episodes, return {:.2} ± {:.2}, {} {:.3} ± {:.3}",
+        out.env, out.expert_dir, out.episodes, out.mean_return, out.sem_return, out.metric_name, out.mean_metric, out.sem_metric
+    );
+    Ok(())
+}
