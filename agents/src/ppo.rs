@@ -155,10 +155,15 @@ struct Rollout {
 
 impl PpoTrainer {
     pub fn new(kind: EnvKind, options: &EnvOptions, config: PpoConfig, seed: u64) -> Result<PpoTrainer> {
-        if config.num_envs == 0 || config.epochs == 0 || config.minibatch_size == 0 {
-            return Err(AgentError::Config("num_envs, epochs and minibatch_size must be positive".into()));
-        }
         let envs = (0..config.num_envs).map(|_| kind.make(options)).collect::<std::result::Result<Vec<_>, _>>()?;
+        PpoTrainer::with_envs(envs, config, seed)
+    }
+
+    /// A trainer over any environments of one kind (`config.num_envs` of them).
+    pub fn with_envs(envs: Vec<Box<dyn envs::Env>>, config: PpoConfig, seed: u64) -> Result<PpoTrainer> {
+        if config.num_envs == 0 || config.epochs == 0 || config.minibatch_size == 0 || envs.len() != config.num_envs {
+            return Err(AgentError::Config("num_envs (= number of envs), epochs and minibatch_size must be positive".into()));
+        }
         let envs = VecEnv::new(envs);
         let spec = envs.envs()[0].spec().clone();
         if !matches!(spec.action_space, envs::ActionSpace::Box { .. }) {
