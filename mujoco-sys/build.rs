@@ -7,22 +7,17 @@ use std::env;
 use std::path::PathBuf;
 use std::process::exit;
 
-const INSTALL_HINT: &str =
-    "install Debian's MuJoCo 2.2.2 headers with `apt-get install libmujoco-dev libclang-dev` \
+const INSTALL_HINT: &str = "install Debian's MuJoCo 2.2.2 headers with `apt-get install libmujoco-dev libclang-dev` \
      (or point MUJOCO_INCLUDE_DIR / MUJOCO_LIB_DIR at another install)";
 
 fn main() {
     println!("cargo:rerun-if-env-changed=MUJOCO_INCLUDE_DIR");
     println!("cargo:rerun-if-env-changed=MUJOCO_LIB_DIR");
 
-    let include_dir =
-        PathBuf::from(env::var("MUJOCO_INCLUDE_DIR").unwrap_or_else(|_| "/usr/include".into()));
+    let include_dir = PathBuf::from(env::var("MUJOCO_INCLUDE_DIR").unwrap_or_else(|_| "/usr/include".into()));
     let header = include_dir.join("mujoco").join("mujoco.h");
     if !header.is_file() {
-        fail(&format!(
-            "MuJoCo header {} not found: {INSTALL_HINT}",
-            header.display()
-        ));
+        fail(&format!("MuJoCo header {} not found: {INSTALL_HINT}", header.display()));
     }
     println!("cargo:rerun-if-changed={}", header.display());
 

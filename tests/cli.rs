@@ -17,8 +17,7 @@ fn json(args: &[&str]) -> Value {
         "{args:?}: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    serde_json::from_slice(&out.stdout)
-        .unwrap_or_else(|e| panic!("{args:?}: stdout is not one JSON object: {e}"))
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{args:?}: stdout is not one JSON object: {e}"))
 }
 
 /// A failing command exits non-zero, prints nothing on stdout and one line on stderr.
@@ -27,16 +26,9 @@ fn one_line_error(args: &[&str]) -> String {
     assert!(!out.status.success(), "{args:?} should fail");
     assert!(out.stdout.is_empty(), "{args:?} printed on stdout");
     let err = String::from_utf8_lossy(&out.stderr).to_string();
-    assert_eq!(
-        err.trim_end().lines().count(),
-        1,
-        "{args:?}: not one line: {err}"
-    );
+    assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: not one line: {err}");
     assert!(err.starts_with("error: "), "{err}");
-    assert!(
-        !err.contains("panicked") && !err.contains("RUST_BACKTRACE"),
-        "{err}"
-    );
+    assert!(!err.contains("panicked") && !err.contains("RUST_BACKTRACE"), "{err}");
     err
 }
 
@@ -56,10 +48,7 @@ fn envs_json_lists_the_three_environments_with_their_sizes() {
             e["horizon"].as_u64(),
         )
     };
-    assert_eq!(
-        row("halfcheetah-speed"),
-        (Some(19), Some(18), Some(6), Some(1000))
-    );
+    assert_eq!(row("halfcheetah-speed"), (Some(19), Some(18), Some(6), Some(1000)));
     assert_eq!(row("ant-goal"), (Some(115), Some(115), Some(8), Some(200)));
     assert_eq!(row("bandit"), (Some(6), Some(1), Some(5), Some(100)));
 }
@@ -95,15 +84,8 @@ fn rollout_with_the_same_seed_repeats_and_another_seed_differs() {
             .all(|e| e["length"] == 60 && e["return"].is_f64() && e["metric"].is_f64()));
         assert_eq!(a["episodes"], b["episodes"], "{env}: same seed must repeat");
         assert_eq!(a["mean_return"], b["mean_return"]);
-        assert_ne!(
-            a["episodes"], c["episodes"],
-            "{env}: another seed must differ"
-        );
-        let mean: f64 = episodes
-            .iter()
-            .map(|e| e["return"].as_f64().unwrap())
-            .sum::<f64>()
-            / 3.0;
+        assert_ne!(a["episodes"], c["episodes"], "{env}: another seed must differ");
+        let mean: f64 = episodes.iter().map(|e| e["return"].as_f64().unwrap()).sum::<f64>() / 3.0;
         assert!((a["mean_return"].as_f64().unwrap() - mean).abs() < 1e-9);
         assert!(a["commit"].is_string() && a["wall_s"].is_f64());
     }
@@ -111,14 +93,7 @@ fn rollout_with_the_same_seed_repeats_and_another_seed_differs() {
 
 #[test]
 fn perf_json_reports_env_and_raw_rates() {
-    let v = json(&[
-        "perf",
-        "--json",
-        "--seconds",
-        "0.5",
-        "--env",
-        "halfcheetah-speed",
-    ]);
+    let v = json(&["perf", "--json", "--seconds", "0.5", "--env", "halfcheetah-speed"]);
     let t = &v["envs"]["halfcheetah-speed"];
     for key in [
         "env_steps_per_s",

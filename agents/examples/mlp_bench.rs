@@ -11,18 +11,38 @@ fn main() {
     let x = Tensor::randn(0f32, 1.0, (b, 19), &Device::Cpu).unwrap();
     let n = 50;
     let t = Instant::now();
-    for _ in 0..n { let _ = mlp.forward(&x).unwrap().sum_all().unwrap().to_scalar::<f32>(); }
+    for _ in 0..n {
+        let _ = mlp.forward(&x).unwrap().sum_all().unwrap().to_scalar::<f32>();
+    }
     let fwd = t.elapsed().as_secs_f64() / n as f64;
     let t = Instant::now();
     let mut g = None;
-    for _ in 0..n { g = Some(mlp.forward(&x).unwrap().sqr().unwrap().mean_all().unwrap().backward().unwrap()); }
+    for _ in 0..n {
+        g = Some(
+            mlp.forward(&x)
+                .unwrap()
+                .sqr()
+                .unwrap()
+                .mean_all()
+                .unwrap()
+                .backward()
+                .unwrap(),
+        );
+    }
     let fb = t.elapsed().as_secs_f64() / n as f64;
     let g = g.unwrap();
     let t = Instant::now();
-    for _ in 0..n { opt.step(&g, Some(0.5)).unwrap(); }
+    for _ in 0..n {
+        opt.step(&g, Some(0.5)).unwrap();
+    }
     let st = t.elapsed().as_secs_f64() / n as f64;
     parts(b);
-    println!("batch {b}: fwd {:.3} ms, fwd+bwd {:.3} ms, adam {:.3} ms", fwd*1e3, fb*1e3, st*1e3);
+    println!(
+        "batch {b}: fwd {:.3} ms, fwd+bwd {:.3} ms, adam {:.3} ms",
+        fwd * 1e3,
+        fb * 1e3,
+        st * 1e3
+    );
 }
 
 #[allow(dead_code)]
@@ -33,7 +53,9 @@ fn parts(b: usize) {
     let n = 200;
     let time = |name: &str, f: &dyn Fn() -> Tensor| {
         let t = Instant::now();
-        for _ in 0..n { let _ = f(); }
+        for _ in 0..n {
+            let _ = f();
+        }
         println!("  {name}: {:.1} us", t.elapsed().as_secs_f64() / n as f64 * 1e6);
     };
     time("matmul x w^T", &|| x.matmul(&w.t().unwrap()).unwrap());
@@ -46,5 +68,7 @@ fn parts(b: usize) {
     time("sqr", &|| x.sqr().unwrap());
     time("add same", &|| (&x + &x).unwrap());
     let aff = Tensor::ones((2, 64), candle_core::DType::F32, &Device::Cpu).unwrap();
-    time("fused elu-ln", &|| agents::fused::elu_layer_norm(&x, &bias, &aff).unwrap());
+    time("fused elu-ln", &|| {
+        agents::fused::elu_layer_norm(&x, &bias, &aff).unwrap()
+    });
 }

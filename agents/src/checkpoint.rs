@@ -10,7 +10,10 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 fn err(path: &Path, detail: impl std::fmt::Display) -> AgentError {
-    AgentError::Checkpoint { path: path.display().to_string(), detail: detail.to_string() }
+    AgentError::Checkpoint {
+        path: path.display().to_string(),
+        detail: detail.to_string(),
+    }
 }
 
 fn temp_path(path: &Path) -> PathBuf {
@@ -64,11 +67,17 @@ pub fn load_tensors(path: &Path) -> Result<HashMap<String, Tensor>> {
 /// Copies saved values into existing parameters, checking names and shapes.
 pub fn restore_vars(path: &Path, vars: &[(String, candle_core::Var)], saved: &HashMap<String, Tensor>) -> Result<()> {
     for (name, var) in vars {
-        let t = saved.get(name).ok_or_else(|| err(path, format!("weights lack `{name}`")))?;
+        let t = saved
+            .get(name)
+            .ok_or_else(|| err(path, format!("weights lack `{name}`")))?;
         if t.dims() != var.dims() {
             return Err(err(
                 path,
-                format!("`{name}` has shape {:?} but the network expects {:?} (a checkpoint for another env or config?)", t.dims(), var.dims()),
+                format!(
+                    "`{name}` has shape {:?} but the network expects {:?} (a checkpoint for another env or config?)",
+                    t.dims(),
+                    var.dims()
+                ),
             ));
         }
         var.set(&t.to_dtype(var.dtype())?)?;

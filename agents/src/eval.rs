@@ -20,7 +20,10 @@ pub fn run_lockstep<F>(kind: EnvKind, options: &EnvOptions, seeds: &[u64], mut a
 where
     F: FnMut(&[Observation], &VecEnv) -> Result<Vec<OwnedAction>>,
 {
-    let envs = seeds.iter().map(|_| kind.make(options)).collect::<std::result::Result<Vec<_>, _>>()?;
+    let envs = seeds
+        .iter()
+        .map(|_| kind.make(options))
+        .collect::<std::result::Result<Vec<_>, _>>()?;
     let mut vec_env = VecEnv::new(envs);
     let mut obs = vec_env.reset(seeds)?;
     let mut returns = vec![0.0; seeds.len()];
@@ -40,7 +43,12 @@ where
         .iter()
         .zip(seeds)
         .zip(returns)
-        .map(|((env, &seed), ret)| EpisodeResult { seed, ret, length: env.t(), metric: env.metric() })
+        .map(|((env, &seed), ret)| EpisodeResult {
+            seed,
+            ret,
+            length: env.t(),
+            metric: env.metric(),
+        })
         .collect())
 }
 

@@ -18,7 +18,9 @@ fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]>
         return Err(candle_core::Error::Msg(format!("elu-layer-norm: {what} must be f32")));
     };
     let Some((start, end)) = l.contiguous_offsets() else {
-        return Err(candle_core::Error::Msg(format!("elu-layer-norm: {what} must be contiguous")));
+        return Err(candle_core::Error::Msg(format!(
+            "elu-layer-norm: {what} must be contiguous"
+        )));
     };
     Ok(&v[start..end])
 }
@@ -32,10 +34,11 @@ fn exp_nonpositive(x: f32) -> f32 {
     // Round to nearest for t ≤ 0 with a truncating conversion (no libm floor call).
     let i = (t - 0.5) as i32;
     let f = t - i as f32; // in [−0.5, 0.5]
-    // 2^f: Taylor coefficients of e^(f ln 2).
+                          // 2^f: Taylor coefficients of e^(f ln 2).
     let p = 1.0
         + f * (0.693_147_2
-            + f * (0.240_226_5 + f * (0.055_504_11 + f * (0.009_618_129 + f * (0.001_333_355_8 + f * 0.000_154_035_3)))));
+            + f * (0.240_226_5
+                + f * (0.055_504_11 + f * (0.009_618_129 + f * (0.001_333_355_8 + f * 0.000_154_035_3)))));
     f32::from_bits(((i + 127) as u32) << 23) * p
 }
 
@@ -83,7 +86,15 @@ impl CustomOp3 for EluLayerNorm {
         "elu-layer-norm"
     }
 
-    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
         let z = f32_slice(s1, l1, "input")?;
         let bias = f32_slice(s2, l2, "bias")?;
         let affine = f32_slice(s3, l3, "affine")?;
@@ -103,7 +114,14 @@ impl CustomOp3 for EluLayerNorm {
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
 
-    fn bwd(&self, z: &Tensor, bias: &Tensor, affine: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+    fn bwd(
+        &self,
+        z: &Tensor,
+        bias: &Tensor,
+        affine: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let h = bias.elem_count();
         let zv = z.flatten_all()?.to_vec1::<f32>()?;
         let bv = bias.flatten_all()?.to_vec1::<f32>()?;
@@ -147,7 +165,8 @@ impl CustomOp3 for EluLayerNorm {
 
 /// `LayerNorm(ELU(z + bias))` scaled and shifted by `affine = [γ; β]` (shape `[2, H]`).
 pub fn elu_layer_norm(z: &Tensor, bias: &Tensor, affine: &Tensor) -> Result<Tensor> {
-    z.contiguous()?.apply_op3(&bias.contiguous()?, &affine.contiguous()?, EluLayerNorm)
+    z.contiguous()?
+        .apply_op3(&bias.contiguous()?, &affine.contiguous()?, EluLayerNorm)
 }
 
 #[cfg(test)]
@@ -165,7 +184,16 @@ mod tests {
     }
 
     fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
-        (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
+        (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
     }
 
     #[test]
@@ -175,7 +203,10 @@ mod tests {
             let x = -(i as f32) * 0.005;
             let (fast, exact) = (exp_nonpositive(x), x.exp());
             assert!((fast - exact).abs() <= 1.5e-7, "x = {x}: {fast} vs {exact}");
-            assert!(x < -10.0 || (fast - exact).abs() <= 1e-6 * exact, "x = {x}: {fast} vs {exact}");
+            assert!(
+                x < -10.0 || (fast - exact).abs() <= 1e-6 * exact,
+                "x = {x}: {fast} vs {exact}"
+            );
         }
         assert_eq!(exp_nonpositive(-1000.0), exp_nonpositive(-87.0));
     }

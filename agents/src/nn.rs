@@ -17,16 +17,28 @@ pub struct Params {
 
 impl Params {
     pub fn new(seed: u64) -> Params {
-        Params { map: VarMap::new(), rng: ChaCha8Rng::seed_from_u64(seed) }
+        Params {
+            map: VarMap::new(),
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        }
     }
 
     /// Registers a parameter of `shape` filled by `init`.
-    pub fn tensor(&mut self, name: &str, shape: &[usize], mut init: impl FnMut(&mut ChaCha8Rng) -> f32) -> Result<Tensor> {
+    pub fn tensor(
+        &mut self,
+        name: &str,
+        shape: &[usize],
+        mut init: impl FnMut(&mut ChaCha8Rng) -> f32,
+    ) -> Result<Tensor> {
         let n = shape.iter().product();
         let values: Vec<f32> = (0..n).map(|_| init(&mut self.rng)).collect();
         let var = Var::from_tensor(&Tensor::from_vec(values, shape, &Device::Cpu)?)?;
         let tensor = var.as_tensor().clone();
-        self.map.data().lock().unwrap_or_else(|p| p.into_inner()).insert(name.to_string(), var);
+        self.map
+            .data()
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .insert(name.to_string(), var);
         Ok(tensor)
     }
 
@@ -54,7 +66,9 @@ impl Linear {
     /// Kaiming-uniform weights scaled by `gain`, zero bias.
     pub fn new(p: &mut Params, name: &str, inputs: usize, outputs: usize, gain: f64) -> Result<Linear> {
         let bound = (gain * (3.0 / inputs as f64).sqrt()) as f32;
-        let weight = p.tensor(&format!("{name}.weight"), &[outputs, inputs], |r| r.random_range(-bound..=bound))?;
+        let weight = p.tensor(&format!("{name}.weight"), &[outputs, inputs], |r| {
+            r.random_range(-bound..=bound)
+        })?;
         let bias = p.tensor(&format!("{name}.bias"), &[outputs], |_| 0.0)?;
         Ok(Linear { weight, bias })
     }
@@ -75,7 +89,14 @@ pub struct Mlp {
 impl Mlp {
     /// `out_gain` scales the output layer's initial weights (small for policy heads, so
     /// that the initial policy is close to its mean-zero prior).
-    pub fn new(p: &mut Params, name: &str, inputs: usize, hidden: &[usize], outputs: usize, out_gain: f64) -> Result<Mlp> {
+    pub fn new(
+        p: &mut Params,
+        name: &str,
+        inputs: usize,
+        hidden: &[usize],
+        outputs: usize,
+        out_gain: f64,
+    ) -> Result<Mlp> {
         let mut layers = Vec::with_capacity(hidden.len());
         let mut width = inputs;
         for (i, &h) in hidden.iter().enumerate() {

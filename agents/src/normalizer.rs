@@ -16,7 +16,13 @@ pub struct RunningNorm {
 
 impl RunningNorm {
     pub fn new(dim: usize) -> RunningNorm {
-        RunningNorm { mean: vec![0.0; dim], var: vec![1.0; dim], count: 1e-4, clip: 10.0, frozen: false }
+        RunningNorm {
+            mean: vec![0.0; dim],
+            var: vec![1.0; dim],
+            count: 1e-4,
+            clip: 10.0,
+            frozen: false,
+        }
     }
 
     pub fn dim(&self) -> usize {

@@ -21,7 +21,13 @@ pub struct AdamWConfig {
 
 impl Default for AdamWConfig {
     fn default() -> Self {
-        AdamWConfig { lr: 3e-4, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.0 }
+        AdamWConfig {
+            lr: 3e-4,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay: 0.0,
+        }
     }
 }
 
@@ -36,7 +42,13 @@ pub struct AdamW {
 impl AdamW {
     pub fn new(vars: Vec<(String, Var)>, config: AdamWConfig) -> AdamW {
         let m = vars.iter().map(|(_, v)| vec![0.0; v.elem_count()]).collect::<Vec<_>>();
-        AdamW { v: m.clone(), m, vars, t: 0, config }
+        AdamW {
+            v: m.clone(),
+            m,
+            vars,
+            t: 0,
+            config,
+        }
     }
 
     pub fn steps(&self) -> u64 {
@@ -96,8 +108,14 @@ impl AdamW {
     pub fn state(&self) -> Result<HashMap<String, Tensor>> {
         let mut out = HashMap::new();
         for (i, (name, var)) in self.vars.iter().enumerate() {
-            out.insert(format!("adam_m.{name}"), Tensor::from_slice(&self.m[i], var.shape(), &Device::Cpu)?);
-            out.insert(format!("adam_v.{name}"), Tensor::from_slice(&self.v[i], var.shape(), &Device::Cpu)?);
+            out.insert(
+                format!("adam_m.{name}"),
+                Tensor::from_slice(&self.m[i], var.shape(), &Device::Cpu)?,
+            );
+            out.insert(
+                format!("adam_v.{name}"),
+                Tensor::from_slice(&self.v[i], var.shape(), &Device::Cpu)?,
+            );
         }
         out.insert("adam_t".into(), Tensor::from_slice(&[self.t as f64], 1, &Device::Cpu)?);
         Ok(out)
@@ -111,7 +129,9 @@ impl AdamW {
                 let key = format!("{prefix}.{name}");
                 let t = state.get(&key).ok_or_else(|| missing(&key))?;
                 if t.elem_count() != var.elem_count() {
-                    return Err(AgentError::Config(format!("optimizer state `{key}` has the wrong size")));
+                    return Err(AgentError::Config(format!(
+                        "optimizer state `{key}` has the wrong size"
+                    )));
                 }
                 *dst = t.flatten_all()?.to_vec1::<f32>()?;
             }
@@ -131,7 +151,13 @@ mod tests {
     fn minimises_a_quadratic_and_clips_the_gradient_norm() {
         let mut p = Params::new(0);
         let x = p.tensor("x", &[3], |_| 5.0).unwrap();
-        let mut opt = AdamW::new(p.vars(), AdamWConfig { lr: 0.1, ..Default::default() });
+        let mut opt = AdamW::new(
+            p.vars(),
+            AdamWConfig {
+                lr: 0.1,
+                ..Default::default()
+            },
+        );
         let mut first_norm = 0.0;
         for i in 0..300 {
             let loss = x.sqr().unwrap().sum_all().unwrap();

@@ -49,7 +49,9 @@ pub struct PpoConfig {
 
 /// Splits a 64-bit seed into independent streams (SplitMix64 finaliser).
 pub fn mix_seed(a: u64, b: u64) -> u64 {
-    let mut z = a ^ b.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(0x632B_E59B_D9B4_E019);
+    let mut z = a ^ b
+        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        .wrapping_add(0x632B_E59B_D9B4_E019);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
@@ -72,7 +74,15 @@ impl GaussianActorCritic {
         let actor = Mlp::new(&mut params, "actor", obs_dim, hidden, act_dim, 0.01)?;
         let log_std = params.tensor("log_std", &[act_dim], |_| init_log_std as f32)?;
         let critic = Mlp::new(&mut params, "critic", obs_dim, hidden, 1, 1.0)?;
-        Ok(GaussianActorCritic { params, actor, log_std, critic, obs_norm: RunningNorm::new(obs_dim), obs_dim, act_dim })
+        Ok(GaussianActorCritic {
+            params,
+            actor,
+            log_std,
+            critic,
+            obs_norm: RunningNorm::new(obs_dim),
+            obs_dim,
+            act_dim,
+        })
     }
 
     /// Normalised observations as a `[rows, obs_dim]` tensor.
@@ -155,23 +165,53 @@ struct Rollout {
 
 impl PpoTrainer {
     pub fn new(kind: EnvKind, options: &EnvOptions, config: PpoConfig, seed: u64) -> Result<PpoTrainer> {
-        let envs = (0..config.num_envs).map(|_| kind.make(options)).collect::<std::result::Result<Vec<_>, _>>()?;
+        let envs = (0..config.num_envs)
+            .map(|_| kind.make(options))
+            .collect::<std::result::Result<Vec<_>, _>>()?;
         PpoTrainer::with_envs(envs, config, seed)
     }
 
     /// A trainer over any environments of one kind (`config.num_envs` of them).
     pub fn with_envs(envs: Vec<Box<dyn envs::Env>>, config: PpoConfig, seed: u64) -> Result<PpoTrainer> {
         if config.num_envs == 0 || config.epochs == 0 || config.minibatch_size == 0 || envs.len() != config.num_envs {
-            return Err(AgentError::Config("num_envs (= number of envs), epochs and minibatch_size must be positive".into()));
+            return Err(AgentError::Config(
+                "num_envs (= number of envs), epochs and minibatch_size must be positive".into(),
+            ));
         }
         let envs = VecEnv::new(envs);
         let spec = envs.envs()[0].spec().clone();
         if !matches!(spec.action_space, envs::ActionSpace::Box { .. }) {
-            return Err(AgentError::Config(format!("PPO experts need continuous actions; {} has discrete ones", spec.name)));
+            return Err(AgentError::Config(format!(
+                "PPO experts need continuous actions; {} has discrete ones",
+                spec.name
+            )));
         }
-        let model = GaussianActorCritic::new(spec.expert_obs_dim, spec.action_dim, &config.hidden, config.init_log_std, mix_seed(seed, 1))?;
-        let opt = AdamW::new(model.params.vars(), AdamWConfig { lr: config.lr, eps: 1e-5, ..Default::default() });
-        Ok(PpoTrainer { config, model, opt, envs, spec, return_norm: RunningNorm::new(1), seed, iteration: 0, env_steps: 0 })
+        let model = GaussianActorCritic::new(
+            spec.expert_obs_dim,
+            spec.action_dim,
+            &config.hidden,
+            config.init_log_std,
+            mix_seed(seed, 1),
+        )?;
+        let opt = AdamW::new(
+            model.params.vars(),
+            AdamWConfig {
+                lr: config.lr,
+                eps: 1e-5,
+                ..Default::default()
+            },
+        );
+        Ok(PpoTrainer {
+            config,
+            model,
+            opt,
+            envs,
+            spec,
+            return_norm: RunningNorm::new(1),
+            seed,
+            iteration: 0,
+            env_steps: 0,
+        })
     }
 
     pub fn spec(&self) -> &EnvSpec {
@@ -188,11 +228,18 @@ impl PpoTrainer {
 
     /// One rollout of whole episodes and one update.
     pub fn iterate(&mut self) -> Result<IterationStats> {
-        let mut stats = IterationStats { iteration: self.iteration, ..Default::default() };
+        let mut stats = IterationStats {
+            iteration: self.iteration,
+            ..Default::default()
+        };
         let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(self.seed, 1000 + self.iteration));
         let rollout = self.collect(&mut rng, &mut stats)?;
         let progress = self.env_steps as f64 / self.config.total_steps.max(1) as f64;
-        self.opt.config.lr = if self.config.lr_decay { self.config.lr * (1.0 - progress).max(0.0) } else { self.config.lr };
+        self.opt.config.lr = if self.config.lr_decay {
+            self.config.lr * (1.0 - progress).max(0.0)
+        } else {
+            self.config.lr
+        };
         stats.lr = self.opt.config.lr;
         let t = Instant::now();
         self.update(&rollout, &mut rng, &mut stats)?;
@@ -206,7 +253,9 @@ impl PpoTrainer {
     fn collect(&mut self, rng: &mut ChaCha8Rng, stats: &mut IterationStats) -> Result<Rollout> {
         let (n, horizon) = (self.config.num_envs, self.spec.horizon);
         let (obs_dim, act_dim) = (self.model.obs_dim, self.model.act_dim);
-        let seeds: Vec<u64> = (0..n as u64).map(|i| mix_seed(mix_seed(self.seed, self.iteration), i)).collect();
+        let seeds: Vec<u64> = (0..n as u64)
+            .map(|i| mix_seed(mix_seed(self.seed, self.iteration), i))
+            .collect();
         let mut t0 = Instant::now();
         let mut current: Vec<Observation> = self.envs.reset(&seeds)?;
         stats.physics_s += t0.elapsed().as_secs_f64();
@@ -267,13 +316,31 @@ impl PpoTrainer {
         // Every episode was truncated at the horizon: bootstrap from the final state.
         t0 = Instant::now();
         let rows: Vec<&[f64]> = current.iter().map(|o| o.expert.as_slice()).collect();
-        let last_values = self.model.critic.forward(&self.model.obs_tensor(&rows)?)?.flatten_all()?.to_vec1::<f32>()?;
+        let last_values = self
+            .model
+            .critic
+            .forward(&self.model.obs_tensor(&rows)?)?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
         stats.inference_s += t0.elapsed().as_secs_f64();
         stats.mean_return = episode_returns.iter().sum::<f64>() / n as f64;
         stats.mean_metric = self.envs.envs().iter().map(|e| e.metric()).sum::<f64>() / n as f64;
 
-        let (advantages, returns) = gae(&rewards, &values, &last_values, n, self.config.gamma, self.config.gae_lambda);
-        Ok(Rollout { obs, actions, logp, advantages, returns })
+        let (advantages, returns) = gae(
+            &rewards,
+            &values,
+            &last_values,
+            n,
+            self.config.gamma,
+            self.config.gae_lambda,
+        );
+        Ok(Rollout {
+            obs,
+            actions,
+            logp,
+            advantages,
+            returns,
+        })
     }
 
     fn update(&mut self, r: &Rollout, rng: &mut ChaCha8Rng, stats: &mut IterationStats) -> Result<()> {
@@ -315,7 +382,8 @@ impl PpoTrainer {
                 let value = self.model.critic.forward(&o)?.squeeze(1)?;
                 let value_loss = ((value - &ret)?.sqr()?.mean_all()? * 0.5)?;
                 let entropy = self.model.entropy()?;
-                let loss = ((&policy_loss + (&value_loss * self.config.vf_coef)?)? - (&entropy * self.config.ent_coef)?)?;
+                let loss =
+                    ((&policy_loss + (&value_loss * self.config.vf_coef)?)? - (&entropy * self.config.ent_coef)?)?;
                 let grads = loss.backward()?;
                 self.opt.step(&grads, Some(self.config.max_grad_norm))?;
 
@@ -323,8 +391,17 @@ impl PpoTrainer {
                 vl += f64::from(value_loss.to_scalar::<f32>()?);
                 let ratio_v = ratio.to_vec1::<f32>()?;
                 let lr_v = log_ratio.to_vec1::<f32>()?;
-                kl += ratio_v.iter().zip(&lr_v).map(|(r, l)| f64::from(r - 1.0 - l)).sum::<f64>() / mb as f64;
-                cf += ratio_v.iter().filter(|&&r| f64::from(r) < lo || f64::from(r) > hi).count() as f64 / mb as f64;
+                kl += ratio_v
+                    .iter()
+                    .zip(&lr_v)
+                    .map(|(r, l)| f64::from(r - 1.0 - l))
+                    .sum::<f64>()
+                    / mb as f64;
+                cf += ratio_v
+                    .iter()
+                    .filter(|&&r| f64::from(r) < lo || f64::from(r) > hi)
+                    .count() as f64
+                    / mb as f64;
                 n_mb += 1;
             }
         }
@@ -335,7 +412,10 @@ impl PpoTrainer {
         stats.clip_fraction = cf / n;
         stats.entropy = f64::from(self.model.entropy()?.to_scalar::<f32>()?);
         if !(stats.policy_loss.is_finite() && stats.value_loss.is_finite()) {
-            return Err(AgentError::Diverged(format!("losses {} / {}", stats.policy_loss, stats.value_loss)));
+            return Err(AgentError::Diverged(format!(
+                "losses {} / {}",
+                stats.policy_loss, stats.value_loss
+            )));
         }
         Ok(())
     }
@@ -358,7 +438,14 @@ impl PpoTrainer {
 
 /// Generalised advantage estimation over a `[T, N]` step-major rollout whose episodes all
 /// end (truncated) at T, bootstrapped from `last_values`.
-pub fn gae(rewards: &[f32], values: &[f32], last_values: &[f32], n: usize, gamma: f64, lambda: f64) -> (Vec<f32>, Vec<f32>) {
+pub fn gae(
+    rewards: &[f32],
+    values: &[f32],
+    last_values: &[f32],
+    n: usize,
+    gamma: f64,
+    lambda: f64,
+) -> (Vec<f32>, Vec<f32>) {
     let t_len = rewards.len() / n;
     let (g, l) = (gamma as f32, lambda as f32);
     let mut adv = vec![0.0f32; rewards.len()];

@@ -18,16 +18,27 @@ impl Reach {
             expert_obs_dim: 2,
             imitator_obs_dim: 1,
             action_dim: 1,
-            action_space: ActionSpace::Box { low: vec![-1.0], high: vec![1.0] },
+            action_space: ActionSpace::Box {
+                low: vec![-1.0],
+                high: vec![1.0],
+            },
             horizon: 20,
             frame_skip: 1,
             latent_dim: 1,
             metric_name: "final distance",
         };
-        Reach { spec, x: 0.0, target: 0.0, t: 0 }
+        Reach {
+            spec,
+            x: 0.0,
+            target: 0.0,
+            t: 0,
+        }
     }
     fn obs(&self) -> Observation {
-        Observation { expert: vec![self.x, self.target], imitator: vec![self.x] }
+        Observation {
+            expert: vec![self.x, self.target],
+            imitator: vec![self.x],
+        }
     }
 }
 
@@ -43,11 +54,19 @@ impl Env for Reach {
     }
     fn step(&mut self, action: Action<'_>) -> Result<Step, EnvError> {
         let Action::Continuous(a) = action else {
-            return Err(EnvError::ActionKind { env: "reach", expected: "continuous", got: "discrete" });
+            return Err(EnvError::ActionKind {
+                env: "reach",
+                expected: "continuous",
+                got: "discrete",
+            });
         };
         self.x += 0.2 * a[0].clamp(-1.0, 1.0);
         self.t += 1;
-        Ok(Step { obs: self.obs(), reward: -(self.x - self.target).abs(), done: self.t >= 20 })
+        Ok(Step {
+            obs: self.obs(),
+            reward: -(self.x - self.target).abs(),
+            done: self.t >= 20,
+        })
     }
     fn latent(&self) -> Vec<f64> {
         vec![self.target]
@@ -89,7 +108,16 @@ fn ppo_learns_to_reach_a_visible_target() {
     }
     // Standing still scores about −10 (mean |target| = 0.5 over 20 steps); moving to the
     // target and staying there about −2.
-    assert!(first.mean_return < -6.0, "initial policy is poor: {}", first.mean_return);
-    assert!(last.mean_return > -3.5, "PPO did not learn: {} → {}", first.mean_return, last.mean_return);
+    assert!(
+        first.mean_return < -6.0,
+        "initial policy is poor: {}",
+        first.mean_return
+    );
+    assert!(
+        last.mean_return > -3.5,
+        "PPO did not learn: {} → {}",
+        first.mean_return,
+        last.mean_return
+    );
     assert!(last.mean_metric < 0.15, "final distance {}", last.mean_metric);
 }

@@ -14,10 +14,7 @@ use std::process::ExitCode;
 
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().collect();
-    let (Some(kind), Some(mode)) = (
-        args.get(1).and_then(|k| k.parse::<EnvKind>().ok()),
-        args.get(2),
-    ) else {
+    let (Some(kind), Some(mode)) = (args.get(1).and_then(|k| k.parse::<EnvKind>().ok()), args.get(2)) else {
         eprintln!("usage: step_cost halfcheetah-speed|ant-goal env|raw");
         return ExitCode::FAILURE;
     };

@@ -70,20 +70,14 @@ impl AntGoal {
             return bad("horizon and frame skip must be positive".into());
         }
         let std_ok = params.indicator_std >= 0.0;
-        let Some(noise) = Normal::new(0.0, params.indicator_std)
-            .ok()
-            .filter(|_| std_ok)
-        else {
+        let Some(noise) = Normal::new(0.0, params.indicator_std).ok().filter(|_| std_ok) else {
             return bad(format!(
                 "indicator noise std {} must be finite and ≥ 0",
                 params.indicator_std
             ));
         };
         if !(params.goal_radius.is_finite() && params.goal_radius > 0.0) {
-            return bad(format!(
-                "goal radius {} must be positive",
-                params.goal_radius
-            ));
+            return bad(format!("goal radius {} must be positive", params.goal_radius));
         }
         let sim = Sim::new(NAME, &Self::model()?, params.frame_skip);
         let ranges = sim.action_ranges();

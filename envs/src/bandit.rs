@@ -41,13 +41,7 @@ impl BanditParams {
     pub fn expert_probs(&self, theta: usize) -> Vec<f64> {
         let other = (1.0 - self.expert_p_good) / (self.arms - 1) as f64;
         (0..self.arms)
-            .map(|a| {
-                if a == theta {
-                    self.expert_p_good
-                } else {
-                    other
-                }
-            })
+            .map(|a| if a == theta { self.expert_p_good } else { other })
             .collect()
     }
 

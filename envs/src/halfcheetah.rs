@@ -176,12 +176,7 @@ impl Env for HalfCheetahSpeed {
         }
         self.t += 1;
         self.speed = (self.sim.data.qpos()[0] - x_before) / self.sim.dt();
-        let reward = halfcheetah_reward(
-            self.speed,
-            self.target,
-            &self.sim.action,
-            self.params.ctrl_cost,
-        );
+        let reward = halfcheetah_reward(self.speed, self.target, &self.sim.action, self.params.ctrl_cost);
 
         // Always draw both numbers so the random stream does not depend on the outcome.
         let replace = self.rng.random::<f64>() < self.params.indicator_noise;

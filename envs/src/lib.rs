@@ -143,11 +143,7 @@ pub enum EnvError {
         got: &'static str,
     },
     #[error("arm {arm} does not exist: {env} has arms 0..{arms}")]
-    ArmOutOfRange {
-        env: &'static str,
-        arm: usize,
-        arms: usize,
-    },
+    ArmOutOfRange { env: &'static str, arm: usize, arms: usize },
     #[error("{env}: the episode is over (or was never started); call reset first")]
     NotRunning { env: &'static str },
     #[error("{env}: simulation diverged at step {step}: {detail}")]
@@ -255,16 +251,10 @@ impl fmt::Display for EnvKind {
 impl FromStr for EnvKind {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        EnvKind::ALL
-            .into_iter()
-            .find(|k| k.name() == s)
-            .ok_or_else(|| {
-                let names: Vec<_> = EnvKind::ALL.iter().map(|k| k.name()).collect();
-                format!(
-                    "unknown environment `{s}`; choose one of {}",
-                    names.join(", ")
-                )
-            })
+        EnvKind::ALL.into_iter().find(|k| k.name() == s).ok_or_else(|| {
+            let names: Vec<_> = EnvKind::ALL.iter().map(|k| k.name()).collect();
+            format!("unknown environment `{s}`; choose one of {}", names.join(", "))
+        })
     }
 }
 

@@ -38,10 +38,7 @@ fn env_rate(env: &mut dyn Env, actions: &[Vec<f64>], time: Duration) -> Result<f
     let (mut steps, mut episodes) = (0usize, 0u64);
     let start = Instant::now();
     while start.elapsed() < time {
-        if env
-            .step(Action::Continuous(&actions[steps % ACTIONS]))?
-            .done
-        {
+        if env.step(Action::Continuous(&actions[steps % ACTIONS]))?.done {
             episodes += 1;
             env.reset(episodes)?;
         }
@@ -137,10 +134,7 @@ pub fn measure_env(kind: EnvKind, budget: Duration) -> Result<EnvThroughput, Env
         // Alternate which side goes first so neither always gets the warmer cache.
         let (e, r) = if round % 2 == 0 {
             let e = env_rate(env.as_mut(), &actions, slot)?;
-            (
-                e,
-                raw_rate(&mut data, states.as_mut(), &spec, &actions, slot)?,
-            )
+            (e, raw_rate(&mut data, states.as_mut(), &spec, &actions, slot)?)
         } else {
             let r = raw_rate(&mut data, states.as_mut(), &spec, &actions, slot)?;
             (env_rate(env.as_mut(), &actions, slot)?, r)

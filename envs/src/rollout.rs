@@ -16,11 +16,7 @@ pub struct EpisodeResult {
 
 /// Runs one episode from `env.reset(seed)` to the horizon. The policy sees each
 /// observation and returns an action; its errors end the episode like env errors do.
-pub fn run_episode<P>(
-    env: &mut dyn Env,
-    seed: u64,
-    mut policy: P,
-) -> Result<EpisodeResult, EnvError>
+pub fn run_episode<P>(env: &mut dyn Env, seed: u64, mut policy: P) -> Result<EpisodeResult, EnvError>
 where
     P: FnMut(&Observation) -> Result<OwnedAction, EnvError>,
 {

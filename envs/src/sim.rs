@@ -101,12 +101,7 @@ impl Sim {
                 });
             }
         }
-        let finite = self
-            .data
-            .qpos()
-            .iter()
-            .chain(self.data.qvel())
-            .all(|x| x.is_finite());
+        let finite = self.data.qpos().iter().chain(self.data.qvel()).all(|x| x.is_finite());
         if !finite {
             return Err(EnvError::Diverged {
                 env: self.env,

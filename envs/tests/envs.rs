@@ -51,12 +51,7 @@ fn observation_and_action_sizes_match_the_design() {
     let dims = |k: EnvKind| {
         let env = make(k, None);
         let s = env.spec();
-        (
-            s.expert_obs_dim,
-            s.imitator_obs_dim,
-            s.action_dim,
-            s.horizon,
-        )
+        (s.expert_obs_dim, s.imitator_obs_dim, s.action_dim, s.horizon)
     };
     assert_eq!(dims(EnvKind::HalfCheetahSpeed), (19, 18, 6, 1000));
     assert_eq!(dims(EnvKind::AntGoal), (115, 115, 8, 200));
@@ -77,10 +72,7 @@ fn halfcheetah_model_has_the_standard_robot_parameters() {
     assert_eq!((m.nq(), m.nv(), m.nu(), m.nbody()), (9, 9, 6, 8));
     assert_eq!(m.timestep(), 0.01);
     assert!(!m.uses_rk4());
-    assert_eq!(
-        m.actuator_gear(),
-        vec![120.0, 90.0, 60.0, 120.0, 60.0, 30.0]
-    );
+    assert_eq!(m.actuator_gear(), vec![120.0, 90.0, 60.0, 120.0, 60.0, 30.0]);
     assert!(
         (m.body_mass().iter().sum::<f64>() - 14.0).abs() < 1e-9,
         "settotalmass 14"
@@ -128,17 +120,11 @@ fn halfcheetah_step_reward_uses_the_torso_displacement_and_clipped_action() {
     env.set_target_speed(2.0);
     let x_before = env.physics().unwrap().qpos()[0];
     // 3.0 is outside the box and is clipped to 1.0.
-    let step = env
-        .step(Action::Continuous(&[3.0, 0.0, 0.0, 0.0, 0.0, -0.5]))
-        .unwrap();
+    let step = env.step(Action::Continuous(&[3.0, 0.0, 0.0, 0.0, 0.0, -0.5])).unwrap();
     let x_after = env.physics().unwrap().qpos()[0];
     let v = (x_after - x_before) / 0.05;
     let expected = -(v - 2.0).abs() - 0.05 * (1.0 + 0.25);
-    assert!(
-        (step.reward - expected).abs() < 1e-12,
-        "{} vs {expected}",
-        step.reward
-    );
+    assert!((step.reward - expected).abs() < 1e-12, "{} vs {expected}", step.reward);
     assert!((env.speed() - v).abs() < 1e-12);
     assert!(
         v > 0.5 && v < 2.5,
@@ -180,11 +166,7 @@ fn indicator_disagreement(noise: f64) -> f64 {
         loop {
             let a: Vec<f64> = (0..6).map(|_| rng.random_range(-1.0..1.0)).collect();
             let step = env.step(Action::Continuous(&a)).unwrap();
-            let truth = if env.speed() > env.latent()[0] {
-                1.0
-            } else {
-                -1.0
-            };
+            let truth = if env.speed() > env.latent()[0] { 1.0 } else { -1.0 };
             wrong += usize::from(step.obs.imitator[17] != truth);
             total += 1;
             if step.done {
@@ -200,16 +182,8 @@ fn indicator_is_replaced_by_a_random_sign_twenty_percent_of_the_time() {
     // A replaced indicator is a fair coin, so it is wrong half the time: 0.2 · 0.5 = 0.1.
     // 5000 steps give a standard error of 0.004 on the disagreement rate.
     let rate = indicator_disagreement(0.2);
-    assert!(
-        (2.0 * rate - 0.2).abs() < 0.02,
-        "replacement rate {}",
-        2.0 * rate
-    );
-    assert_eq!(
-        indicator_disagreement(0.0),
-        0.0,
-        "no noise: the indicator is exact"
-    );
+    assert!((2.0 * rate - 0.2).abs() < 0.02, "replacement rate {}", 2.0 * rate);
+    assert_eq!(indicator_disagreement(0.0), 0.0, "no noise: the indicator is exact");
     let coin = indicator_disagreement(1.0);
     assert!((coin - 0.5).abs() < 0.03, "all noise: a coin, got {coin}");
 }
@@ -273,18 +247,12 @@ fn ant_in_the_air_earns_exactly_the_distance_term() {
 fn ant_observations_hold_state_contact_forces_and_the_right_extra() {
     let mut env = AntGoal::new(AntParams::default()).unwrap();
     let obs = env.reset(2).unwrap();
-    assert_eq!(
-        &obs.imitator[113..],
-        &[1.0, 1.0],
-        "indicator is [1, 1] at reset"
-    );
+    assert_eq!(&obs.imitator[113..], &[1.0, 1.0], "indicator is [1, 1] at reset");
     assert_eq!(&obs.expert[113..], &env.latent()[..]);
     assert_eq!(&obs.expert[..113], &obs.imitator[..113]);
     for _ in 0..40 {
-        env.step(Action::Continuous(&[
-            0.5, -0.5, 0.5, -0.5, 0.5, -0.5, 0.5, -0.5,
-        ]))
-        .unwrap();
+        env.step(Action::Continuous(&[0.5, -0.5, 0.5, -0.5, 0.5, -0.5, 0.5, -0.5]))
+            .unwrap();
     }
     let step = env.step(Action::Continuous(&[0.0; 8])).unwrap();
     let d = env.physics().unwrap();
@@ -298,8 +266,8 @@ fn ant_observations_hold_state_contact_forces_and_the_right_extra() {
     );
     let goal = env.latent();
     let xy = env.torso_xy();
-    let expected = -((xy[0] - goal[0]).abs() + (xy[1] - goal[1]).abs())
-        - 0.5e-3 * contact.iter().map(|f| f * f).sum::<f64>();
+    let expected =
+        -((xy[0] - goal[0]).abs() + (xy[1] - goal[1]).abs()) - 0.5e-3 * contact.iter().map(|f| f * f).sum::<f64>();
     assert!((step.reward - expected).abs() < 1e-12);
 }
 
@@ -321,10 +289,7 @@ fn goals_are_uniform_on_the_disk_of_radius_ten() {
     }
     let chi2 = |counts: &[usize]| {
         let e = n as f64 / counts.len() as f64;
-        counts
-            .iter()
-            .map(|&c| (c as f64 - e).powi(2) / e)
-            .sum::<f64>()
+        counts.iter().map(|&c| (c as f64 - e).powi(2) / e).sum::<f64>()
     };
     // 99.9% quantiles of χ² with 9 and 7 degrees of freedom: 27.9 and 24.3.
     assert!(chi2(&rings) < 27.9, "radius not uniform in area: {rings:?}");
@@ -365,10 +330,7 @@ fn bandit_dynamics_follow_the_design_frequencies() {
             }
         }
     }
-    let (p_good, p_bad) = (
-        good_ones as f64 / good_n as f64,
-        bad_ones as f64 / bad_n as f64,
-    );
+    let (p_good, p_bad) = (good_ones as f64 / good_n as f64, bad_ones as f64 / bad_n as f64);
     assert!((p_good - 0.75).abs() < 0.02, "P(s'=1 | a=θ) = {p_good}");
     assert!((p_bad - 0.25).abs() < 0.01, "P(s'=1 | a≠θ) = {p_bad}");
 }
@@ -381,14 +343,8 @@ fn bandit_theta_is_uniform_and_expert_probs_are_the_design_ones() {
         env.reset(seed).unwrap();
         counts[env.theta()] += 1;
     }
-    assert!(
-        counts.iter().all(|&c| (c as f64 - 1000.0).abs() < 110.0),
-        "{counts:?}"
-    );
-    assert_eq!(
-        BanditParams::default().expert_probs(2),
-        vec![0.1, 0.1, 0.6, 0.1, 0.1]
-    );
+    assert!(counts.iter().all(|&c| (c as f64 - 1000.0).abs() < 110.0), "{counts:?}");
+    assert_eq!(BanditParams::default().expert_probs(2), vec![0.1, 0.1, 0.6, 0.1, 0.1]);
     env.reset(0).unwrap();
     let theta = env.theta();
     for _ in 0..4 {
@@ -427,10 +383,7 @@ fn vectorised_stepping_equals_sequential_stepping() {
         let mut vec_env = VecEnv::new((0..n).map(|_| make(kind, Some(horizon))).collect());
         let first = vec_env.reset(&seeds).unwrap();
         for (env, (seed, obs)) in sequential.iter_mut().zip(seeds.iter().zip(&first)) {
-            assert_eq!(
-                bits(&env.reset(*seed).unwrap().imitator),
-                bits(&obs.imitator)
-            );
+            assert_eq!(bits(&env.reset(*seed).unwrap().imitator), bits(&obs.imitator));
         }
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let space = sequential[0].spec().action_space.clone();
@@ -474,9 +427,7 @@ fn bad_actions_are_errors_never_silent_steps() {
             env.step(Action::Continuous(&a)),
             Err(EnvError::NonFiniteAction { index: 1, .. })
         ));
-        let err = env
-            .step(Action::Continuous(&vec![0.0; dim + 1]))
-            .unwrap_err();
+        let err = env.step(Action::Continuous(&vec![0.0; dim + 1])).unwrap_err();
         assert_eq!(
             err.to_string(),
             format!("action has {} entries but {kind} takes {dim}", dim + 1)
@@ -515,9 +466,7 @@ fn out_of_box_actions_are_clipped() {
         b.reset(4).unwrap();
         let dim = a.spec().action_dim;
         for i in 0..10 {
-            let big: Vec<f64> = (0..dim)
-                .map(|j| if (i + j) % 2 == 0 { 7.0 } else { -3.0 })
-                .collect();
+            let big: Vec<f64> = (0..dim).map(|j| if (i + j) % 2 == 0 { 7.0 } else { -3.0 }).collect();
             let clipped: Vec<f64> = big.iter().map(|x| x.clamp(-1.0, 1.0)).collect();
             let x = a.step(Action::Continuous(&big)).unwrap();
             let y = b.step(Action::Continuous(&clipped)).unwrap();
@@ -542,15 +491,13 @@ fn a_diverging_simulation_ends_the_episode_with_an_error_that_says_so() {
         Err(EnvError::NotRunning { .. })
     ));
     env.reset(0).unwrap();
-    env.step(Action::Continuous(&[0.0; 6]))
-        .expect("a reset recovers");
+    env.step(Action::Continuous(&[0.0; 6])).expect("a reset recovers");
 
     let mut ant = AntGoal::new(AntParams::default()).unwrap();
     ant.reset(0).unwrap();
     let mut qvel = vec![0.0; 14];
     qvel[6] = f64::NAN;
-    ant.set_state(AntGoal::model().unwrap().qpos0(), &qvel)
-        .unwrap();
+    ant.set_state(AntGoal::model().unwrap().qpos0(), &qvel).unwrap();
     assert!(matches!(
         ant.step(Action::Continuous(&[0.0; 8])),
         Err(EnvError::Diverged { .. })

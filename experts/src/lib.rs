@@ -38,7 +38,12 @@ pub fn ppo_config(kind: EnvKind) -> Result<PpoConfig> {
     };
     match kind {
         EnvKind::HalfCheetahSpeed => Ok(base),
-        EnvKind::AntGoal => Ok(PpoConfig { num_envs: 32, hidden: vec![128, 128], total_steps: 20_000_000, ..base }),
+        EnvKind::AntGoal => Ok(PpoConfig {
+            num_envs: 32,
+            hidden: vec![128, 128],
+            total_steps: 20_000_000,
+            ..base
+        }),
         EnvKind::Bandit => Err(AgentError::Config(
             "the bandit's expert is known exactly (DESIGN.md §3.3); it is not trained".into(),
         )),
@@ -113,7 +118,10 @@ impl Expert {
         }
         let meta: ExpertMeta = load_json(&json)?;
         let spec = kind.make(&EnvOptions::default())?.spec().clone();
-        let bad = |detail: String| AgentError::Checkpoint { path: json.display().to_string(), detail };
+        let bad = |detail: String| AgentError::Checkpoint {
+            path: json.display().to_string(),
+            detail,
+        };
         if meta.env != kind.name() {
             return Err(bad(format!("this expert is for `{}`, not `{kind}`", meta.env)));
         }
@@ -126,7 +134,13 @@ impl Expert {
         if meta.obs_norm.dim() != spec.expert_obs_dim {
             return Err(bad("observation normaliser has the wrong size".into()));
         }
-        let mut model = GaussianActorCritic::new(meta.expert_obs_dim, meta.action_dim, &meta.config.hidden, meta.config.init_log_std, 0)?;
+        let mut model = GaussianActorCritic::new(
+            meta.expert_obs_dim,
+            meta.action_dim,
+            &meta.config.hidden,
+            meta.config.init_log_std,
+            0,
+        )?;
         let weights = dir.join("expert.safetensors");
         restore_vars(&weights, &model.params.vars(), &load_tensors(&weights)?)?;
         model.obs_norm = meta.obs_norm.clone();
@@ -202,8 +216,13 @@ fn save_checkpoint(out: &Path, trainer: &PpoTrainer, state: &TrainState) -> Resu
 
 fn read_checkpoint(path: &Path) -> Result<(TrainState, HashMap<String, Tensor>)> {
     let tensors = load_tensors(path)?;
-    let bad = |detail: &str| AgentError::Checkpoint { path: path.display().to_string(), detail: detail.into() };
-    let raw = tensors.get(STATE_KEY).ok_or_else(|| bad("not a training checkpoint (no state)"))?;
+    let bad = |detail: &str| AgentError::Checkpoint {
+        path: path.display().to_string(),
+        detail: detail.into(),
+    };
+    let raw = tensors
+        .get(STATE_KEY)
+        .ok_or_else(|| bad("not a training checkpoint (no state)"))?;
     let bytes = raw.to_dtype(DType::U8)?.to_vec1::<u8>()?;
     let state: TrainState = serde_json::from_slice(&bytes).map_err(|_| bad("corrupt training state"))?;
     Ok((state, tensors))
@@ -237,7 +256,11 @@ pub fn write_curve(path: &Path, curve: &[IterationStats]) -> Result<()> {
 
 /// Trains (or resumes training of) an expert and writes `expert.safetensors`,
 /// `expert.json` and `curve.csv` into `opts.out`. `on_iteration` sees every iteration.
-pub fn train(kind: EnvKind, opts: &TrainOptions, mut on_iteration: impl FnMut(&IterationStats, &PpoTrainer)) -> Result<ExpertMeta> {
+pub fn train(
+    kind: EnvKind,
+    opts: &TrainOptions,
+    mut on_iteration: impl FnMut(&IterationStats, &PpoTrainer),
+) -> Result<ExpertMeta> {
     let mut trainer = PpoTrainer::new(kind, &opts.env_options, opts.config.clone(), opts.seed)?;
     let ckpt = opts.out.join(CHECKPOINT);
     let mut curve = Vec::new();
@@ -276,7 +299,9 @@ pub fn train(kind: EnvKind, opts: &TrainOptions, mut on_iteration: impl FnMut(&I
         if opts.max_iterations.is_some_and(|m| this_call >= m) {
             let wall = wall_before + start.elapsed().as_secs_f64();
             save_checkpoint(&opts.out, &trainer, &state_of(&trainer, &curve, wall))?;
-            return Err(AgentError::Config(format!("stopped after {this_call} iterations as asked; rerun to resume")));
+            return Err(AgentError::Config(format!(
+                "stopped after {this_call} iterations as asked; rerun to resume"
+            )));
         }
         let stats = trainer.iterate()?;
         on_iteration(&stats, &trainer);
@@ -306,8 +331,13 @@ pub fn train(kind: EnvKind, opts: &TrainOptions, mut on_iteration: impl FnMut(&I
         obs_norm: model_norm,
         eval: None,
     };
-    let weights: HashMap<String, Tensor> =
-        trainer.model.params.vars().into_iter().map(|(k, v)| (k, v.as_tensor().clone())).collect();
+    let weights: HashMap<String, Tensor> = trainer
+        .model
+        .params
+        .vars()
+        .into_iter()
+        .map(|(k, v)| (k, v.as_tensor().clone()))
+        .collect();
     save_tensors(&opts.out.join("expert.safetensors"), &weights)?;
     save_json(&opts.out.join("expert.json"), &meta)?;
     if opts.eval_episodes > 0 {

@@ -21,7 +21,10 @@ fn options(out: &Path) -> TrainOptions {
         config: smoke_config(),
         seed: 7,
         out: out.to_path_buf(),
-        env_options: EnvOptions { horizon: Some(20), ..Default::default() },
+        env_options: EnvOptions {
+            horizon: Some(20),
+            ..Default::default()
+        },
         checkpoint_every: 1,
         eval_episodes: 3,
         max_iterations: None,
@@ -67,7 +70,12 @@ fn training_writes_an_expert_that_round_trips_to_identical_actions() {
     assert_eq!(meta.iterations, 4);
     assert_eq!(meta.env_steps, 160);
     assert_eq!(meta.eval.as_ref().unwrap().episodes, 3);
-    for f in ["expert.safetensors", "expert.json", "curve.csv", "checkpoint.safetensors"] {
+    for f in [
+        "expert.safetensors",
+        "expert.json",
+        "curve.csv",
+        "checkpoint.safetensors",
+    ] {
         assert!(dir.join(f).is_file(), "{f} missing");
     }
     let curve = std::fs::read_to_string(dir.join("curve.csv")).unwrap();
@@ -81,7 +89,11 @@ fn training_writes_an_expert_that_round_trips_to_identical_actions() {
         .into_iter()
         .map(|a| a.into_iter().map(|x| f64::from(x).to_bits()).collect())
         .collect();
-    assert_eq!(actions(&loaded), expected, "the saved expert acts exactly as the trained one");
+    assert_eq!(
+        actions(&loaded),
+        expected,
+        "the saved expert acts exactly as the trained one"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -101,13 +113,25 @@ fn an_interrupted_run_resumes_from_its_checkpoint_and_matches_the_uninterrupted_
         resumed_from.get_or_insert(s.iteration);
     })
     .unwrap();
-    assert_eq!(resumed_from, Some(2), "the second call continues at the saved iteration");
+    assert_eq!(
+        resumed_from,
+        Some(2),
+        "the second call continues at the saved iteration"
+    );
     experts::train(EnvKind::HalfCheetahSpeed, &options(&b), |_, _| {}).unwrap();
 
     let weights = |d: &Path| std::fs::read(d.join("expert.safetensors")).unwrap();
-    assert_eq!(weights(&a), weights(&b), "resumed training is bit-identical to uninterrupted training");
+    assert_eq!(
+        weights(&a),
+        weights(&b),
+        "resumed training is bit-identical to uninterrupted training"
+    );
     let returns = |d: &Path| -> Vec<String> {
-        std::fs::read_to_string(d.join("curve.csv")).unwrap().lines().map(|l| l.split(',').take(4).collect::<Vec<_>>().join(",")).collect()
+        std::fs::read_to_string(d.join("curve.csv"))
+            .unwrap()
+            .lines()
+            .map(|l| l.split(',').take(4).collect::<Vec<_>>().join(","))
+            .collect()
     };
     assert_eq!(returns(&a), returns(&b));
 
@@ -136,7 +160,11 @@ fn missing_corrupt_or_foreign_experts_are_clear_errors() {
 
     // An expert whose metadata claims another observation size.
     let json = std::fs::read_to_string(dir.join("expert.json")).unwrap();
-    std::fs::write(dir.join("expert.json"), json.replace("\"expert_obs_dim\": 19", "\"expert_obs_dim\": 18")).unwrap();
+    std::fs::write(
+        dir.join("expert.json"),
+        json.replace("\"expert_obs_dim\": 19", "\"expert_obs_dim\": 18"),
+    )
+    .unwrap();
     let err = Expert::load(&dir, EnvKind::HalfCheetahSpeed).err().unwrap().to_string();
     assert!(err.contains("takes 18 observations"), "{err}");
     std::fs::write(dir.join("expert.json"), &json).unwrap();
@@ -149,7 +177,9 @@ fn missing_corrupt_or_foreign_experts_are_clear_errors() {
     assert!(err.contains("corrupt or incompatible metadata"), "{err}");
 
     std::fs::write(dir.join("checkpoint.safetensors"), b"garbage").unwrap();
-    let err = experts::train(EnvKind::HalfCheetahSpeed, &opts, |_, _| {}).unwrap_err().to_string();
+    let err = experts::train(EnvKind::HalfCheetahSpeed, &opts, |_, _| {})
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("corrupt weights"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }

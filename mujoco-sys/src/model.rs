@@ -20,9 +20,7 @@ unsafe extern "C" fn on_warning(msg: *const c_char) {
         return;
     }
     // SAFETY: MuJoCo passes a NUL-terminated message that lives for the call.
-    let text = unsafe { CStr::from_ptr(msg) }
-        .to_string_lossy()
-        .into_owned();
+    let text = unsafe { CStr::from_ptr(msg) }.to_string_lossy().into_owned();
     LAST_WARNING.with(|w| *w.borrow_mut() = Some(text));
 }
 
@@ -31,9 +29,7 @@ unsafe extern "C" fn on_error(msg: *const c_char) {
         "unknown error".to_string()
     } else {
         // SAFETY: as above.
-        unsafe { CStr::from_ptr(msg) }
-            .to_string_lossy()
-            .into_owned()
+        unsafe { CStr::from_ptr(msg) }.to_string_lossy().into_owned()
     };
     // MuJoCo's own default would print, wait for Enter and exit; returning would let the
     // engine continue in a broken state. One line and a non-zero exit is the honest option.
@@ -118,8 +114,7 @@ impl Model {
         if xml.trim().is_empty() {
             return Err(MjError::Load("the XML text is empty".into()));
         }
-        let size = c_int::try_from(xml.len())
-            .map_err(|_| MjError::Load("the XML text is larger than 2 GiB".into()))?;
+        let size = c_int::try_from(xml.len()).map_err(|_| MjError::Load("the XML text is larger than 2 GiB".into()))?;
         let name = c"model.xml";
         let mut error = vec![0 as c_char; 1024];
 
@@ -130,31 +125,19 @@ impl Model {
         let model = unsafe {
             let vfs = alloc_zeroed(layout) as *mut ffi::mjVFS;
             if vfs.is_null() {
-                return Err(MjError::Load(
-                    "out of memory allocating the virtual file system".into(),
-                ));
+                return Err(MjError::Load("out of memory allocating the virtual file system".into()));
             }
             ffi::mj_defaultVFS(vfs);
             let model = if ffi::mj_makeEmptyFileVFS(vfs, name.as_ptr(), size) != 0 {
-                Err(MjError::Load(
-                    "MuJoCo's virtual file system refused the file".into(),
-                ))
+                Err(MjError::Load("MuJoCo's virtual file system refused the file".into()))
             } else {
                 let idx = ffi::mj_findFileVFS(vfs, name.as_ptr());
                 let dst = (*vfs).filedata[idx as usize] as *mut u8;
                 std::ptr::copy_nonoverlapping(xml.as_ptr(), dst, xml.len());
-                let m =
-                    ffi::mj_loadXML(name.as_ptr(), vfs, error.as_mut_ptr(), error.len() as c_int);
+                let m = ffi::mj_loadXML(name.as_ptr(), vfs, error.as_mut_ptr(), error.len() as c_int);
                 NonNull::new(m).ok_or_else(|| {
-                    let text = CStr::from_ptr(error.as_ptr())
-                        .to_string_lossy()
-                        .trim()
-                        .to_string();
-                    MjError::Load(if text.is_empty() {
-                        "unknown error".into()
-                    } else {
-                        text
-                    })
+                    let text = CStr::from_ptr(error.as_ptr()).to_string_lossy().trim().to_string();
+                    MjError::Load(if text.is_empty() { "unknown error".into() } else { text })
                 })
             };
             ffi::mj_deleteVFS(vfs);
@@ -210,8 +193,7 @@ impl Model {
     /// Gear ratio of each actuator (first of its six gear entries).
     pub fn actuator_gear(&self) -> Vec<f64> {
         // SAFETY: nu × 6 entries.
-        let gear: &[[f64; 6]] =
-            unsafe { slice(self.raw().actuator_gear as *const [f64; 6], self.nu()) };
+        let gear: &[[f64; 6]] = unsafe { slice(self.raw().actuator_gear as *const [f64; 6], self.nu()) };
         gear.iter().map(|g| g[0]).collect()
     }
     /// Mass of each body.
@@ -222,12 +204,7 @@ impl Model {
     /// Range of each joint (`[lo, hi]`, radians for hinges).
     pub fn jnt_range(&self) -> &[[f64; 2]] {
         // SAFETY: njnt × 2 entries.
-        unsafe {
-            slice(
-                self.raw().jnt_range as *const [f64; 2],
-                self.raw().njnt as usize,
-            )
-        }
+        unsafe { slice(self.raw().jnt_range as *const [f64; 2], self.raw().njnt as usize) }
     }
     /// Shape of each geom.
     pub fn geom_type(&self, geom: usize) -> GeomType {
@@ -469,9 +446,7 @@ impl Data {
         }
         self.seen_warnings = counts;
         let kind = found?;
-        let text = LAST_WARNING
-            .with(|w| w.borrow_mut().take())
-            .unwrap_or_default();
+        let text = LAST_WARNING.with(|w| w.borrow_mut().take()).unwrap_or_default();
         Some((kind, text))
     }
 }
@@ -495,10 +470,7 @@ mod tests {
     #[test]
     fn loads_a_model_and_reports_its_sizes() {
         let m = Model::from_xml_str(PENDULUM).unwrap();
-        assert_eq!(
-            (m.nq(), m.nv(), m.nu(), m.nbody(), m.ngeom()),
-            (1, 1, 1, 2, 1)
-        );
+        assert_eq!((m.nq(), m.nv(), m.nu(), m.nbody(), m.ngeom()), (1, 1, 1, 2, 1));
         assert_eq!(m.timestep(), 0.01);
         assert_eq!(m.actuator_ctrlrange(), &[[-1.0, 1.0]]);
         assert_eq!(m.actuator_gear(), vec![2.0]);
@@ -511,18 +483,15 @@ mod tests {
 
     #[test]
     fn broken_xml_is_an_error_with_mujocos_message() {
-        let err = Model::from_xml_str("<mujoco><worldbody><body></mujoco>")
-            .err()
-            .unwrap();
+        let err = Model::from_xml_str("<mujoco><worldbody><body></mujoco>").err().unwrap();
         let MjError::Load(text) = &err else {
             panic!("wrong error {err:?}")
         };
         assert!(!text.is_empty());
         assert!(Model::from_xml_str("").is_err());
-        let err =
-            Model::from_xml_str("<mujoco><worldbody><geom type=\"sphere\"/></worldbody></mujoco>")
-                .err()
-                .unwrap();
+        let err = Model::from_xml_str("<mujoco><worldbody><geom type=\"sphere\"/></worldbody></mujoco>")
+            .err()
+            .unwrap();
         assert!(err.to_string().contains("size"), "{err}");
     }
 
@@ -552,10 +521,7 @@ mod tests {
         d.qvel_mut()[0] = f64::NAN;
         d.step();
         let (kind, _) = d.take_warning().expect("NaN velocity must warn");
-        assert!(
-            matches!(kind, Warning::BadQvel | Warning::BadQacc),
-            "{kind:?}"
-        );
+        assert!(matches!(kind, Warning::BadQvel | Warning::BadQacc), "{kind:?}");
         d.step();
         assert!(d.take_warning().is_none(), "the warning is reported once");
     }

@@ -81,7 +81,10 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         config: config.clone(),
         seed: a.seed,
         out: out.clone(),
-        env_options: EnvOptions { horizon: a.horizon, ..Default::default() },
+        env_options: EnvOptions {
+            horizon: a.horizon,
+            ..Default::default()
+        },
         checkpoint_every: a.checkpoint_every,
         eval_episodes: a.eval_episodes,
         max_iterations: a.max_iterations,
@@ -107,9 +110,16 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     })
     .with_context(|| format!("training the {} expert", a.env))?;
     bar.finish_and_clear();
-    eprintln!("wrote {}/expert.safetensors, expert.json and curve.csv ({:.0} s)", out.display(), meta.wall_s);
+    eprintln!(
+        "wrote {}/expert.safetensors, expert.json and curve.csv ({:.0} s)",
+        out.display(),
+        meta.wall_s
+    );
     if let Some(e) = &meta.eval {
-        eprintln!("eval on {} episodes: return {:.2} ± {:.2}, {} {:.3}", e.episodes, e.mean_return, e.sem_return, e.metric_name, e.mean_metric);
+        eprintln!(
+            "eval on {} episodes: return {:.2} ± {:.2}, {} {:.3}",
+            e.episodes, e.mean_return, e.sem_return, e.metric_name, e.mean_metric
+        );
     }
     Ok(())
 }
@@ -151,7 +161,14 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
     }
     println!(
         "{} expert ({}): {} episodes, return {:.2} ± {:.2}, {} {:.3} ± {:.3}",
-        out.env, out.expert_dir, out.episodes, out.mean_return, out.sem_return, out.metric_name, out.mean_metric, out.sem_metric
+        out.env,
+        out.expert_dir,
+        out.episodes,
+        out.mean_return,
+        out.sem_return,
+        out.metric_name,
+        out.mean_metric,
+        out.sem_metric
     );
     Ok(())
 }

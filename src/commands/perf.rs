@@ -15,14 +15,52 @@ pub struct PerfArgs {
     /// Measure only this environment.
     #[arg(long)]
     env: Option<EnvKind>,
+    /// Skip the PPO training measurement.
+    #[arg(long)]
+    skip_ppo: bool,
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
 }
 
+/// The whole PPO training loop (rollout and update) at the expert's real config.
+#[derive(Serialize)]
+struct PpoThroughput {
+    train_env_steps_per_s: f64,
+    iterations: u64,
+    env_steps: u64,
+    /// Share of the wall time in physics, policy inference and the update.
+    physics_share: f64,
+    inference_share: f64,
+    update_share: f64,
+}
+
+fn measure_ppo(kind: EnvKind, budget: Duration) -> anyhow::Result<PpoThroughput> {
+    let config = experts::ppo_config(kind)?;
+    let mut trainer = agents::ppo::PpoTrainer::new(kind, &envs::EnvOptions::default(), config, 0)?;
+    let start = std::time::Instant::now();
+    let (mut physics, mut inference, mut update) = (0.0, 0.0, 0.0);
+    while trainer.iteration == 0 || start.elapsed() < budget {
+        let s = trainer.iterate()?;
+        physics += s.physics_s;
+        inference += s.inference_s;
+        update += s.update_s;
+    }
+    let wall = start.elapsed().as_secs_f64();
+    Ok(PpoThroughput {
+        train_env_steps_per_s: trainer.env_steps as f64 / wall,
+        iterations: trainer.iteration,
+        env_steps: trainer.env_steps,
+        physics_share: physics / wall,
+        inference_share: inference / wall,
+        update_share: update / wall,
+    })
+}
+
 #[derive(Serialize)]
 struct PerfOut {
     envs: BTreeMap<&'static str, EnvThroughput>,
+    ppo: BTreeMap<&'static str, PpoThroughput>,
     commit: &'static str,
     threads: usize,
 }
@@ -38,12 +76,21 @@ pub fn run(args: PerfArgs) -> anyhow::Result<()> {
         None => EnvKind::ALL.into_iter().filter(|k| k.is_mujoco()).collect(),
     };
     let mut envs = BTreeMap::new();
+    let mut ppo = BTreeMap::new();
     for kind in kinds {
         eprintln!("measuring {kind} for {:.1} s ...", args.seconds);
         envs.insert(kind.name(), measure_env(kind, budget)?);
+        if !args.skip_ppo {
+            eprintln!(
+                "measuring PPO training on {kind} for {:.1} s (at least one iteration) ...",
+                args.seconds
+            );
+            ppo.insert(kind.name(), measure_ppo(kind, budget)?);
+        }
     }
     let out = PerfOut {
         envs,
+        ppo,
         commit: COMMIT,
         threads: rayon::current_num_threads(),
     };
@@ -57,11 +104,7 @@ pub fn run(args: PerfArgs) -> anyhow::Result<()> {
     for (name, t) in &out.envs {
         println!(
             "{:<18} {:>14.0} {:>16.0} {:>10.3} {:>18.0}",
-            name,
-            t.env_steps_per_s,
-            t.raw_env_steps_per_s,
-            t.env_over_raw,
-            t.env_steps_per_s_all_cores
+            name, t.env_steps_per_s, t.raw_env_steps_per_s, t.env_over_raw, t.env_steps_per_s_all_cores
         );
     }
     println!(

@@ -1,11 +1,15 @@
 use super::{print_json, COMMIT};
+use agents::eval::run_lockstep;
 use anyhow::{bail, Context};
 use clap::Args;
-use envs::{run_episode, EnvKind, EnvOptions, EpisodeResult};
+use envs::{run_episode, Bandit, BanditParams, EnvError, EnvKind, EnvOptions, EpisodeResult, OwnedAction};
+use experts::Expert;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use rand_distr::{weighted::WeightedIndex, Distribution};
 use rayon::prelude::*;
 use serde::Serialize;
+use std::path::Path;
 use std::time::Instant;
 
 #[derive(Args, Debug)]
@@ -13,7 +17,8 @@ pub struct RolloutArgs {
     /// Environment (see `deconfound envs`).
     #[arg(long)]
     env: EnvKind,
-    /// `random` (uniform in the action box).
+    /// `random` (uniform in the action box), `expert` (the shipped expert; for the bandit
+    /// its known stochastic expert), or the folder of a trained expert.
     #[arg(long, default_value = "random")]
     policy: String,
     /// Number of episodes; episode i uses seed S + i.
@@ -49,16 +54,45 @@ fn policy_seed(episode_seed: u64) -> u64 {
     episode_seed ^ 0x9E37_79B9_7F4A_7C15
 }
 
+/// Each episode in parallel with its own seeded random policy.
+fn random_episodes(kind: EnvKind, options: &EnvOptions, seeds: &[u64]) -> anyhow::Result<Vec<EpisodeResult>> {
+    seeds
+        .par_iter()
+        .map(|&seed| {
+            let mut env = kind.make(options)?;
+            let space = env.spec().action_space.clone();
+            let mut rng = ChaCha8Rng::seed_from_u64(policy_seed(seed));
+            Ok(run_episode(env.as_mut(), seed, |_| Ok(space.sample_owned(&mut rng)))?)
+        })
+        .collect()
+}
+
+/// The bandit's expert is known: it pulls θ with probability 0.6, the others with 0.1.
+fn bandit_expert_episodes(options: &EnvOptions, seeds: &[u64]) -> anyhow::Result<Vec<EpisodeResult>> {
+    let params = BanditParams {
+        horizon: options.horizon.unwrap_or(BanditParams::default().horizon),
+        ..Default::default()
+    };
+    seeds
+        .par_iter()
+        .map(|&seed| {
+            let mut env = Bandit::new(params.clone())?;
+            let mut rng = ChaCha8Rng::seed_from_u64(policy_seed(seed));
+            Ok(run_episode(&mut env, seed, |obs| {
+                let theta = obs.expert[1..].iter().position(|&x| x == 1.0).unwrap_or(0);
+                let probs = params.expert_probs(theta);
+                let arm = WeightedIndex::new(&probs)
+                    .map_err(|e| EnvError::Policy(e.to_string()))?
+                    .sample(&mut rng);
+                Ok(OwnedAction::Discrete(arm))
+            })?)
+        })
+        .collect()
+}
+
 pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
-    }
-    if args.policy != "random" {
-        bail!(
-            "--policy {}: only `random` is available in this version (trained experts and imitators come with the \
-             learner commands)",
-            args.policy
-        );
     }
     let options = EnvOptions {
         horizon: args.horizon,
@@ -70,19 +104,24 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
         .context("cannot build the environment")?
         .spec()
         .clone();
+    let seeds: Vec<u64> = (0..args.episodes).map(|i| args.seed.wrapping_add(i)).collect();
     let start = Instant::now();
-    let episodes = (0..args.episodes)
-        .into_par_iter()
-        .map(|i| {
-            let seed = args.seed.wrapping_add(i);
-            let mut env = args.env.make(&options)?;
-            let space = env.spec().action_space.clone();
-            let mut rng = ChaCha8Rng::seed_from_u64(policy_seed(seed));
-            Ok(run_episode(env.as_mut(), seed, |_| {
-                Ok(space.sample_owned(&mut rng))
-            })?)
-        })
-        .collect::<anyhow::Result<Vec<_>>>()?;
+    let episodes = match (args.policy.as_str(), args.env) {
+        ("random", _) => random_episodes(args.env, &options, &seeds)?,
+        ("expert", EnvKind::Bandit) => bandit_expert_episodes(&options, &seeds)?,
+        (policy, kind) => {
+            let expert = if policy == "expert" {
+                Expert::shipped(kind)?
+            } else {
+                let dir = Path::new(policy);
+                if !dir.is_dir() {
+                    bail!("--policy {policy}: not `random`, `expert` or a folder holding a trained policy");
+                }
+                Expert::load(dir, kind)?
+            };
+            run_lockstep(kind, &options, &seeds, |obs, _| expert.act(obs))?
+        }
+    };
     let n = episodes.len() as f64;
     let out = RolloutOut {
         env: spec.name.to_string(),
@@ -106,15 +145,9 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
         out.episodes.len(),
         out.horizon
     );
-    println!(
-        "{:>8} {:>12} {:>7} {:>10}",
-        "seed", "return", "length", "metric"
-    );
+    println!("{:>8} {:>12} {:>7} {:>10}", "seed", "return", "length", "metric");
     for e in &out.episodes {
-        println!(
-            "{:>8} {:>12.3} {:>7} {:>10.4}",
-            e.seed, e.ret, e.length, e.metric
-        );
+        println!("{:>8} {:>12.3} {:>7} {:>10.4}", e.seed, e.ret, e.length, e.metric);
     }
     println!(
         "mean return {:.3}; {} (mean over episodes) {:.4}",
