@@ -34,7 +34,7 @@ pub fn ppo_config(kind: EnvKind) -> Result<PpoConfig> {
         lr_decay: true,
         init_log_std: -0.5,
         normalize_reward: true,
-        total_steps: 5_000_000,
+        total_steps: 3_000_000,
     };
     match kind {
         EnvKind::HalfCheetahSpeed => Ok(base),
