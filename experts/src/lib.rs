@@ -41,7 +41,7 @@ pub fn ppo_config(kind: EnvKind) -> Result<PpoConfig> {
         EnvKind::AntGoal => Ok(PpoConfig {
             num_envs: 32,
             hidden: vec![128, 128],
-            total_steps: 20_000_000,
+            total_steps: 10_000_000,
             ..base
         }),
         EnvKind::Bandit => Err(AgentError::Config(
