@@ -124,6 +124,80 @@ fn bad_input_gives_one_line_errors() {
 }
 
 #[test]
+fn shipped_halfcheetah_expert_evaluates_and_rolls_out() {
+    let v = json(&[
+        "expert",
+        "eval",
+        "--env",
+        "halfcheetah-speed",
+        "--episodes",
+        "2",
+        "--json",
+    ]);
+    assert_eq!(v["env"], "halfcheetah-speed");
+    assert_eq!(v["episodes"], 2);
+    for key in ["mean_return", "sem_return", "mean_metric"] {
+        assert!(v[key].is_f64(), "{key}: {v}");
+    }
+    assert!(v["metric_name"].is_string());
+    let r = json(&[
+        "rollout",
+        "--env",
+        "halfcheetah-speed",
+        "--policy",
+        "expert",
+        "--episodes",
+        "2",
+        "--horizon",
+        "80",
+        "--json",
+    ]);
+    assert_eq!(r["policy"], "expert");
+    assert_eq!(r["episodes"].as_array().map(Vec::len), Some(2));
+    let b = json(&[
+        "rollout",
+        "--env",
+        "bandit",
+        "--policy",
+        "expert",
+        "--episodes",
+        "50",
+        "--json",
+    ]);
+    let rate = b["mean_metric"].as_f64().unwrap();
+    assert!(
+        (rate - 0.6).abs() < 0.05,
+        "the bandit expert pulls the good arm 60% of the time: {rate}"
+    );
+}
+
+#[test]
+fn missing_or_corrupt_experts_are_one_line_errors() {
+    let e = one_line_error(&[
+        "expert",
+        "eval",
+        "--env",
+        "halfcheetah-speed",
+        "--dir",
+        "/no/such/expert",
+    ]);
+    assert!(e.contains("no expert here"), "{e}");
+    let dir = std::env::temp_dir().join(format!("deconfound-cli-corrupt-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("expert.json"), "{ not json").unwrap();
+    let e = one_line_error(&[
+        "rollout",
+        "--env",
+        "halfcheetah-speed",
+        "--policy",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(e.contains("corrupt"), "{e}");
+    one_line_error(&["expert", "train", "--env", "bandit"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn help_and_version_succeed() {
     for args in [&["--help"][..], &["--version"], &["rollout", "--help"]] {
         let out = deconfound(args);

@@ -449,11 +449,11 @@ pub fn gae(
     let t_len = rewards.len() / n;
     let (g, l) = (gamma as f32, lambda as f32);
     let mut adv = vec![0.0f32; rewards.len()];
-    for i in 0..n {
+    for (i, &last) in last_values.iter().enumerate().take(n) {
         let mut running = 0.0f32;
         for t in (0..t_len).rev() {
             let k = t * n + i;
-            let next_value = if t + 1 == t_len { last_values[i] } else { values[k + n] };
+            let next_value = if t + 1 == t_len { last } else { values[k + n] };
             let delta = rewards[k] + g * next_value - values[k];
             running = delta + g * l * running;
             adv[k] = running;
