@@ -104,8 +104,9 @@ impl AdamW {
         Ok(norm)
     }
 
-    /// The moments and step count as named tensors, for checkpoints.
-    pub fn state(&self) -> Result<HashMap<String, Tensor>> {
+    /// The moments and step count as named tensors, for checkpoints; `tag` tells apart
+    /// several optimizers saved into one file.
+    pub fn state(&self, tag: &str) -> Result<HashMap<String, Tensor>> {
         let mut out = HashMap::new();
         for (i, (name, var)) in self.vars.iter().enumerate() {
             out.insert(
@@ -117,12 +118,15 @@ impl AdamW {
                 Tensor::from_slice(&self.v[i], var.shape(), &Device::Cpu)?,
             );
         }
-        out.insert("adam_t".into(), Tensor::from_slice(&[self.t as f64], 1, &Device::Cpu)?);
+        out.insert(
+            format!("adam_t.{tag}"),
+            Tensor::from_slice(&[self.t as f64], 1, &Device::Cpu)?,
+        );
         Ok(out)
     }
 
     /// Restores what [`AdamW::state`] saved.
-    pub fn load_state(&mut self, state: &HashMap<String, Tensor>) -> Result<()> {
+    pub fn load_state(&mut self, state: &HashMap<String, Tensor>, tag: &str) -> Result<()> {
         let missing = |k: &str| AgentError::Config(format!("optimizer state lacks `{k}`"));
         for (i, (name, var)) in self.vars.iter().enumerate() {
             for (prefix, dst) in [("adam_m", &mut self.m[i]), ("adam_v", &mut self.v[i])] {
@@ -136,7 +140,8 @@ impl AdamW {
                 *dst = t.flatten_all()?.to_vec1::<f32>()?;
             }
         }
-        let t = state.get("adam_t").ok_or_else(|| missing("adam_t"))?;
+        let key = format!("adam_t.{tag}");
+        let t = state.get(&key).ok_or_else(|| missing(&key))?;
         self.t = t.flatten_all()?.to_vec1::<f64>()?.first().copied().unwrap_or(0.0) as u64;
         Ok(())
     }

@@ -146,7 +146,10 @@ pub struct IterationStats {
 pub struct PpoTrainer {
     pub config: PpoConfig,
     pub model: GaussianActorCritic,
-    opt: AdamW,
+    /// Actor and critic share no parameters, so each has its own optimizer and their
+    /// updates run on two threads at once (see [`PpoTrainer::update`]).
+    actor_opt: AdamW,
+    critic_opt: AdamW,
     envs: VecEnv,
     spec: EnvSpec,
     pub return_norm: RunningNorm,
@@ -193,18 +196,21 @@ impl PpoTrainer {
             config.init_log_std,
             mix_seed(seed, 1),
         )?;
-        let opt = AdamW::new(
-            model.params.vars(),
-            AdamWConfig {
-                lr: config.lr,
-                eps: 1e-5,
-                ..Default::default()
-            },
-        );
+        let adam = AdamWConfig {
+            lr: config.lr,
+            eps: 1e-5,
+            ..Default::default()
+        };
+        let (critic_vars, actor_vars): (Vec<_>, Vec<_>) = model
+            .params
+            .vars()
+            .into_iter()
+            .partition(|(name, _)| name.starts_with("critic."));
         Ok(PpoTrainer {
             config,
             model,
-            opt,
+            actor_opt: AdamW::new(actor_vars, adam),
+            critic_opt: AdamW::new(critic_vars, adam),
             envs,
             spec,
             return_norm: RunningNorm::new(1),
@@ -235,12 +241,14 @@ impl PpoTrainer {
         let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(self.seed, 1000 + self.iteration));
         let rollout = self.collect(&mut rng, &mut stats)?;
         let progress = self.env_steps as f64 / self.config.total_steps.max(1) as f64;
-        self.opt.config.lr = if self.config.lr_decay {
+        let lr = if self.config.lr_decay {
             self.config.lr * (1.0 - progress).max(0.0)
         } else {
             self.config.lr
         };
-        stats.lr = self.opt.config.lr;
+        self.actor_opt.config.lr = lr;
+        self.critic_opt.config.lr = lr;
+        stats.lr = lr;
         let t = Instant::now();
         self.update(&rollout, &mut rng, &mut stats)?;
         stats.update_s = t.elapsed().as_secs_f64();
@@ -372,25 +380,37 @@ impl PpoTrainer {
                 let ad = adv.index_select(&idx, 0)?;
                 let ret = returns.index_select(&idx, 0)?;
 
-                let mean = self.model.actor.forward(&o)?;
-                let new_logp = self.model.log_prob(&mean, &a)?;
-                let log_ratio = (&new_logp - &old)?;
-                let ratio = log_ratio.exp()?;
-                let surr1 = (&ratio * &ad)?;
-                let surr2 = (ratio.clamp(lo, hi)? * &ad)?;
-                let policy_loss = surr1.minimum(&surr2)?.mean_all()?.neg()?;
-                let value = self.model.critic.forward(&o)?.squeeze(1)?;
-                let value_loss = ((value - &ret)?.sqr()?.mean_all()? * 0.5)?;
-                let entropy = self.model.entropy()?;
-                let loss =
-                    ((&policy_loss + (&value_loss * self.config.vf_coef)?)? - (&entropy * self.config.ent_coef)?)?;
-                let grads = loss.backward()?;
-                self.opt.step(&grads, Some(self.config.max_grad_norm))?;
-
-                pl += f64::from(policy_loss.to_scalar::<f32>()?);
-                vl += f64::from(value_loss.to_scalar::<f32>()?);
-                let ratio_v = ratio.to_vec1::<f32>()?;
-                let lr_v = log_ratio.to_vec1::<f32>()?;
+                // The policy and value losses touch disjoint networks: differentiate and step
+                // them on two threads (candle's matmuls are single-threaded by design, so the
+                // second core would otherwise idle during the update).
+                let (model, config) = (&self.model, &self.config);
+                let (actor_opt, critic_opt) = (&mut self.actor_opt, &mut self.critic_opt);
+                let (policy, value) = rayon::join(
+                    || -> Result<(f64, Vec<f32>, Vec<f32>)> {
+                        let mean = model.actor.forward(&o)?;
+                        let log_ratio = (model.log_prob(&mean, &a)? - &old)?;
+                        let ratio = log_ratio.exp()?;
+                        let surr1 = (&ratio * &ad)?;
+                        let surr2 = (ratio.clamp(lo, hi)? * &ad)?;
+                        let policy_loss = surr1.minimum(&surr2)?.mean_all()?.neg()?;
+                        let loss = (&policy_loss - (model.entropy()? * config.ent_coef)?)?;
+                        actor_opt.step(&loss.backward()?, Some(config.max_grad_norm))?;
+                        Ok((
+                            f64::from(policy_loss.to_scalar::<f32>()?),
+                            ratio.to_vec1()?,
+                            log_ratio.to_vec1()?,
+                        ))
+                    },
+                    || -> Result<f64> {
+                        let value = model.critic.forward(&o)?.squeeze(1)?;
+                        let value_loss = ((value - &ret)?.sqr()?.mean_all()? * 0.5)?;
+                        critic_opt.step(&(&value_loss * config.vf_coef)?.backward()?, Some(config.max_grad_norm))?;
+                        Ok(f64::from(value_loss.to_scalar::<f32>()?))
+                    },
+                );
+                let (policy_loss, ratio_v, lr_v) = policy?;
+                pl += policy_loss;
+                vl += value?;
                 kl += ratio_v
                     .iter()
                     .zip(&lr_v)
@@ -422,7 +442,8 @@ impl PpoTrainer {
 
     /// Weights and optimizer state as named tensors (for checkpoints).
     pub fn state_tensors(&self) -> Result<HashMap<String, Tensor>> {
-        let mut out = self.opt.state()?;
+        let mut out = self.actor_opt.state("actor")?;
+        out.extend(self.critic_opt.state("critic")?);
         for (name, var) in self.model.params.vars() {
             out.insert(name, var.as_tensor().clone());
         }
@@ -432,7 +453,8 @@ impl PpoTrainer {
     /// Restores weights and optimizer state saved by [`PpoTrainer::state_tensors`].
     pub fn load_state_tensors(&mut self, path: &std::path::Path, saved: &HashMap<String, Tensor>) -> Result<()> {
         crate::checkpoint::restore_vars(path, &self.model.params.vars(), saved)?;
-        self.opt.load_state(saved)
+        self.actor_opt.load_state(saved, "actor")?;
+        self.critic_opt.load_state(saved, "critic")
     }
 }
 

@@ -38,9 +38,9 @@ pub fn ppo_config(kind: EnvKind) -> Result<PpoConfig> {
     };
     match kind {
         EnvKind::HalfCheetahSpeed => Ok(base),
+        // 32 envs × horizon 200: rollouts of 6400 steps, 60 gradient steps each.
         EnvKind::AntGoal => Ok(PpoConfig {
             num_envs: 32,
-            hidden: vec![128, 128],
             total_steps: 10_000_000,
             ..base
         }),

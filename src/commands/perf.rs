@@ -111,5 +111,23 @@ pub fn run(args: PerfArgs) -> anyhow::Result<()> {
         "raw = frame_skip bare mj_step calls per env step on the same model, same run; {} threads",
         out.threads
     );
+    if out.ppo.is_empty() {
+        return Ok(());
+    }
+    println!();
+    println!(
+        "{:<18} {:>20} {:>9} {:>10} {:>8}",
+        "PPO training", "env steps/s", "physics", "inference", "update"
+    );
+    for (name, p) in &out.ppo {
+        println!(
+            "{:<18} {:>20.0} {:>8.0}% {:>9.0}% {:>7.0}%",
+            name,
+            p.train_env_steps_per_s,
+            100.0 * p.physics_share,
+            100.0 * p.inference_share,
+            100.0 * p.update_share
+        );
+    }
     Ok(())
 }
