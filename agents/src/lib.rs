@@ -4,6 +4,7 @@
 //! its matmul thread pool dominate: call [`configure_threads`] once at start-up so that
 //! matmuls run single-threaded and rayon's pool is kept for stepping environments.
 
+pub mod bandit_truth;
 pub mod checkpoint;
 pub mod eval;
 pub mod fused;
