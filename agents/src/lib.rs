@@ -8,6 +8,7 @@ pub mod bandit_truth;
 pub mod checkpoint;
 pub mod eval;
 pub mod fused;
+pub mod gru;
 pub mod nn;
 pub mod normalizer;
 pub mod optim;
