@@ -92,21 +92,68 @@ pub struct BestArmCurves {
 /// A bandit policy that can be scored step by step: it gives π(· | history) and is told
 /// what happened.
 pub trait BanditPolicy {
-    fn reset(&mut self);
-    fn action_probs(&mut self) -> Vec<f64>;
+    fn reset(&mut self) -> Result<(), EnvError>;
+    /// π(· | history, current state).
+    fn action_probs(&mut self, state: bool) -> Result<Vec<f64>, EnvError>;
     fn observe(&mut self, action: usize, next_state: bool);
 }
 
 impl BanditPolicy for ExactBanditImitator {
-    fn reset(&mut self) {
-        ExactBanditImitator::reset(self)
+    fn reset(&mut self) -> Result<(), EnvError> {
+        ExactBanditImitator::reset(self);
+        Ok(())
     }
-    fn action_probs(&mut self) -> Vec<f64> {
-        ExactBanditImitator::action_probs(self)
+    fn action_probs(&mut self, _state: bool) -> Result<Vec<f64>, EnvError> {
+        Ok(ExactBanditImitator::action_probs(self))
     }
     fn observe(&mut self, action: usize, next_state: bool) {
         ExactBanditImitator::observe(self, action, next_state)
     }
+}
+
+impl BanditPolicy for crate::recurrent::RecurrentActor<'_> {
+    fn reset(&mut self) -> Result<(), EnvError> {
+        crate::recurrent::RecurrentActor::reset(self).map_err(|e| EnvError::Policy(e.to_string()))
+    }
+    fn action_probs(&mut self, state: bool) -> Result<Vec<f64>, EnvError> {
+        let probs = self
+            .distribution(&[f64::from(u8::from(state))])
+            .map_err(|e| EnvError::Policy(e.to_string()))?;
+        Ok(probs.into_iter().map(f64::from).collect())
+    }
+    fn observe(&mut self, action: usize, _next_state: bool) {
+        self.taken(envs::OwnedAction::Discrete(action));
+    }
+}
+
+/// Episodes of the bandit expert, as the imitator sees them.
+pub fn expert_episodes(
+    params: &BanditParams,
+    episodes: u64,
+    seed: u64,
+) -> Result<Vec<crate::recurrent::Episode>, EnvError> {
+    let mut env = Bandit::new(params.clone())?;
+    let mut out = Vec::with_capacity(episodes as usize);
+    for e in 0..episodes {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(e) ^ 0xDE_0505);
+        let mut obs = env.reset(seed.wrapping_add(e))?.imitator;
+        let probs = params.expert_probs(env.theta());
+        let mut episode = crate::recurrent::Episode {
+            obs: Vec::new(),
+            actions: Vec::new(),
+        };
+        loop {
+            let a = sample(&probs, &mut rng)?;
+            let step = env.step(Action::Discrete(a))?;
+            episode.obs.push(std::mem::replace(&mut obs, step.obs.imitator));
+            episode.actions.push(envs::OwnedAction::Discrete(a));
+            if step.done {
+                break;
+            }
+        }
+        out.push(episode);
+    }
+    Ok(out)
 }
 
 fn sample(probs: &[f64], rng: &mut ChaCha8Rng) -> Result<usize, EnvError> {
@@ -129,11 +176,11 @@ pub fn best_arm_curves<P: BanditPolicy>(
     for e in 0..episodes {
         let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(e) ^ 0x00B4_DB17);
         for (acting_expert, curve) in [(false, &mut online), (true, &mut expert)] {
-            env.reset(seed.wrapping_add(e))?;
+            let mut state = env.reset(seed.wrapping_add(e))?.imitator[0] == 1.0;
             let theta = env.theta();
-            policy.reset();
+            policy.reset()?;
             for slot in curve.iter_mut() {
-                let probs = policy.action_probs();
+                let probs = policy.action_probs(state)?;
                 *slot += probs[theta];
                 let a = if acting_expert {
                     sample(&params.expert_probs(theta), &mut rng)?
@@ -141,7 +188,8 @@ pub fn best_arm_curves<P: BanditPolicy>(
                     sample(&probs, &mut rng)?
                 };
                 let step = env.step(Action::Discrete(a))?;
-                policy.observe(a, step.obs.imitator[0] == 1.0);
+                state = step.obs.imitator[0] == 1.0;
+                policy.observe(a, state);
             }
         }
     }

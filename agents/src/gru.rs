@@ -16,7 +16,9 @@ struct GruCell;
 fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> candle_core::Result<&'a [f32]> {
     match (s, l.contiguous_offsets()) {
         (CpuStorage::F32(v), Some((a, b))) => Ok(&v[a..b]),
-        _ => Err(candle_core::Error::Msg("gru-cell: inputs must be contiguous f32".into())),
+        _ => Err(candle_core::Error::Msg(
+            "gru-cell: inputs must be contiguous f32".into(),
+        )),
     }
 }
 
@@ -66,7 +68,11 @@ impl CustomOp3 for GruCell {
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let hidden = *h.dims().last().unwrap_or(&0);
-        let (xv, gv, hv) = (xg.flatten_all()?.to_vec1::<f32>()?, hg.flatten_all()?.to_vec1::<f32>()?, h.flatten_all()?.to_vec1::<f32>()?);
+        let (xv, gv, hv) = (
+            xg.flatten_all()?.to_vec1::<f32>()?,
+            hg.flatten_all()?.to_vec1::<f32>()?,
+            h.flatten_all()?.to_vec1::<f32>()?,
+        );
         let dy = grad.flatten_all()?.to_vec1::<f32>()?;
         let mut dx = vec![0.0f32; xv.len()];
         let mut dg = vec![0.0f32; xv.len()];
@@ -103,7 +109,135 @@ impl CustomOp3 for GruCell {
 /// One GRU update from precomputed input gates `xg = W_i x + b_i` and hidden gates
 /// `hg = W_h h + b_h` (both `[B, 3H]`, gate order r, z, n) and the previous state `h`.
 pub fn gru_cell(xg: &Tensor, hg: &Tensor, h: &Tensor) -> Result<Tensor> {
-    Ok(xg.contiguous()?.apply_op3(&hg.contiguous()?, &h.contiguous()?, GruCell)?)
+    Ok(xg
+        .contiguous()?
+        .apply_op3(&hg.contiguous()?, &h.contiguous()?, GruCell)?)
+}
+
+/// The whole recurrence over a time-major sequence as one op: inputs are the input gates
+/// `[T, B, 3H]`, `W_hh` `[3H, H]` and `b_hh` `[3H]`; the output is every state `[T, B, H]`
+/// from the zero state.
+///
+/// Built from per-step tensor ops, backpropagation through time pays for every slice of
+/// the sequence with a zero-padded gradient of the whole sequence (quadratic in T). Here
+/// the forward pass is one small matmul per step plus the gate arithmetic, and the backward
+/// pass one small matmul per step plus two large ones for `W_hh`'s gradient and the
+/// recomputed hidden gates.
+struct GruSequence;
+
+/// `a [m, k] @ b [k, n]` through candle's matmul (no unsafe here, gemm speed there).
+fn matmul(a: &[f32], m: usize, k: usize, b: &Tensor) -> candle_core::Result<Vec<f32>> {
+    let a = Tensor::from_slice(a, (m, k), b.device())?;
+    a.matmul(b)?.flatten_all()?.to_vec1::<f32>()
+}
+
+impl CustomOp3 for GruSequence {
+    fn name(&self) -> &'static str {
+        "gru-sequence"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (xg, w, bias) = (slice(s1, l1)?, slice(s2, l2)?, slice(s3, l3)?);
+        let (t_len, batch, g3) = match l1.dims() {
+            [t, b, g] => (*t, *b, *g),
+            _ => return Err(candle_core::Error::Msg("gru-sequence: gates must be [T, B, 3H]".into())),
+        };
+        let hidden = g3 / 3;
+        if l2.dims() != [g3, hidden] || bias.len() != g3 {
+            return Err(candle_core::Error::Msg(
+                "gru-sequence: weight shapes do not match".into(),
+            ));
+        }
+        // W_hhᵀ once, as a [H, 3H] tensor for the per-step matmuls.
+        let w_t = Tensor::from_slice(w, (g3, hidden), &candle_core::Device::Cpu)?
+            .t()?
+            .contiguous()?;
+        let mut out = vec![0.0f32; t_len * batch * hidden];
+        let mut h = vec![0.0f32; batch * hidden];
+        for t in 0..t_len {
+            let hg = matmul(&h, batch, hidden, &w_t)?;
+            let x = &xg[t * batch * g3..(t + 1) * batch * g3];
+            for b in 0..batch {
+                let (xr, gr, hr) = (&x[b * g3..], &hg[b * g3..], &mut h[b * hidden..(b + 1) * hidden]);
+                for j in 0..hidden {
+                    let r = sigmoid(xr[j] + gr[j] + bias[j]);
+                    let z = sigmoid(xr[hidden + j] + gr[hidden + j] + bias[hidden + j]);
+                    let n = (xr[2 * hidden + j] + r * (gr[2 * hidden + j] + bias[2 * hidden + j])).tanh();
+                    hr[j] = (1.0 - z) * n + z * hr[j];
+                }
+            }
+            out[t * batch * hidden..(t + 1) * batch * hidden].copy_from_slice(&h);
+        }
+        Ok((CpuStorage::F32(out), Shape::from((t_len, batch, hidden))))
+    }
+
+    fn bwd(
+        &self,
+        xg: &Tensor,
+        w: &Tensor,
+        bias: &Tensor,
+        hs: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (t_len, batch, g3) = xg.dims3()?;
+        let hidden = g3 / 3;
+        let dev = xg.device().clone();
+        let xv = xg.flatten_all()?.to_vec1::<f32>()?;
+        let bv = bias.to_vec1::<f32>()?;
+        let hv = hs.flatten_all()?.to_vec1::<f32>()?;
+        let dy = grad.flatten_all()?.to_vec1::<f32>()?;
+        let (step, step3) = (batch * hidden, batch * g3);
+        // Previous states h_{t−1} for every t (zeros first), and all hidden gates at once.
+        let mut h_prev = vec![0.0f32; t_len * step];
+        h_prev[step..].copy_from_slice(&hv[..(t_len - 1) * step]);
+        let w_c = w.contiguous()?;
+        let hg = matmul(&h_prev, t_len * batch, hidden, &w_c.t()?.contiguous()?)?;
+        let mut dx = vec![0.0f32; xv.len()];
+        let mut dg = vec![0.0f32; xv.len()];
+        let mut dh_next = vec![0.0f32; step];
+        for t in (0..t_len).rev() {
+            for b in 0..batch {
+                let (o3, o1) = (t * step3 + b * g3, t * step + b * hidden);
+                for j in 0..hidden {
+                    let (ir, iz, inn) = (o3 + j, o3 + hidden + j, o3 + 2 * hidden + j);
+                    let r = sigmoid(xv[ir] + hg[ir] + bv[j]);
+                    let z = sigmoid(xv[iz] + hg[iz] + bv[hidden + j]);
+                    let hn = hg[inn] + bv[2 * hidden + j];
+                    let n = (xv[inn] + r * hn).tanh();
+                    let d = dy[o1 + j] + dh_next[b * hidden + j];
+                    let d_pre_n = d * (1.0 - z) * (1.0 - n * n);
+                    let d_pre_z = d * (h_prev[o1 + j] - n) * z * (1.0 - z);
+                    let d_pre_r = d_pre_n * hn * r * (1.0 - r);
+                    dx[ir] = d_pre_r;
+                    dx[iz] = d_pre_z;
+                    dx[inn] = d_pre_n;
+                    dg[ir] = d_pre_r;
+                    dg[iz] = d_pre_z;
+                    dg[inn] = d_pre_n * r;
+                    dh_next[b * hidden + j] = d * z;
+                }
+            }
+            // Through W_hh into h_{t−1}.
+            let through = matmul(&dg[t * step3..(t + 1) * step3], batch, g3, &w_c)?;
+            for (a, b) in dh_next.iter_mut().zip(through) {
+                *a += b;
+            }
+        }
+        let dg_t = Tensor::from_slice(&dg, (t_len * batch, g3), &dev)?;
+        let dw = dg_t
+            .t()?
+            .matmul(&Tensor::from_slice(&h_prev, (t_len * batch, hidden), &dev)?)?;
+        let db = dg_t.sum(0)?;
+        Ok((Some(Tensor::from_vec(dx, xg.shape(), &dev)?), Some(dw), Some(db)))
+    }
 }
 
 /// A single-layer GRU.
@@ -132,13 +266,6 @@ impl Gru {
         })
     }
 
-    /// Input gates for a whole `[B, T, inputs]` sequence in one matmul: `[B, T, 3H]`.
-    pub fn input_gates(&self, x: &Tensor) -> Result<Tensor> {
-        let (b, t, i) = x.dims3()?;
-        let g = x.reshape((b * t, i))?.matmul(&self.w_ih.t()?)?.broadcast_add(&self.b_ih)?;
-        Ok(g.reshape((b, t, 3 * self.hidden))?)
-    }
-
     /// One step from input gates `[B, 3H]` and state `[B, H]`.
     pub fn step_gates(&self, xg: &Tensor, h: &Tensor) -> Result<Tensor> {
         let hg = h.matmul(&self.w_hh.t()?)?.broadcast_add(&self.b_hh)?;
@@ -153,15 +280,14 @@ impl Gru {
 
     /// Runs a `[B, T, inputs]` sequence from the zero state; returns `[B, T, H]`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let (b, t, _) = x.dims3()?;
-        let gates = self.input_gates(x)?;
-        let mut h = Tensor::zeros((b, self.hidden), candle_core::DType::F32, x.device())?;
-        let mut outs = Vec::with_capacity(t);
-        for k in 0..t {
-            h = self.step_gates(&gates.narrow(1, k, 1)?.squeeze(1)?, &h)?;
-            outs.push(h.clone());
-        }
-        Ok(Tensor::stack(&outs, 1)?)
+        let (b, t, i) = x.dims3()?;
+        let time_major = x.transpose(0, 1)?.contiguous()?.reshape((t * b, i))?;
+        let gates = time_major
+            .matmul(&self.w_ih.t()?)?
+            .broadcast_add(&self.b_ih)?
+            .reshape((t, b, 3 * self.hidden))?;
+        let hs = gates.apply_op3(&self.w_hh.contiguous()?, &self.b_hh, GruSequence)?;
+        Ok(hs.transpose(0, 1)?.contiguous()?)
     }
 }
 
@@ -180,7 +306,16 @@ mod tests {
     }
 
     fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
-        (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
+        (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
     }
 
     #[test]
@@ -198,6 +333,40 @@ mod tests {
             let d = max_diff(gf.get(v.as_tensor()).unwrap(), gp.get(v.as_tensor()).unwrap());
             assert!(d < 1e-5, "gradient differs by {d}");
         }
+    }
+
+    #[test]
+    fn sequence_gradients_match_stepping_with_the_cell() {
+        let mut p = Params::new(2);
+        let gru = Gru::new(&mut p, "g", 3, 4).unwrap();
+        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (2, 6, 3), &Device::Cpu).unwrap()).unwrap();
+        let w = Tensor::randn(0f32, 1.0, (2, 6, 4), &Device::Cpu).unwrap();
+        let fused = (gru.forward(&x).unwrap() * &w)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        // Reference: the per-step cell, stacked.
+        let mut h = Tensor::zeros((2, 4), candle_core::DType::F32, &Device::Cpu).unwrap();
+        let mut outs = Vec::new();
+        for t in 0..6 {
+            h = gru.step(&x.narrow(1, t, 1).unwrap().squeeze(1).unwrap(), &h).unwrap();
+            outs.push(h.clone());
+        }
+        let stepped = (Tensor::stack(&outs, 1).unwrap() * &w)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        let mut checked = 0;
+        for (_, v) in p.vars().iter().chain([(String::new(), x.clone())].iter()) {
+            let (a, b) = (fused.get(v.as_tensor()).unwrap(), stepped.get(v.as_tensor()).unwrap());
+            assert!(max_diff(a, b) < 1e-4, "gradient differs by {}", max_diff(a, b));
+            checked += 1;
+        }
+        assert_eq!(checked, 5, "four GRU parameters and the input");
     }
 
     #[test]

@@ -9,10 +9,12 @@ pub mod checkpoint;
 pub mod eval;
 pub mod fused;
 pub mod gru;
+pub mod naive_bc;
 pub mod nn;
 pub mod normalizer;
 pub mod optim;
 pub mod ppo;
+pub mod recurrent;
 
 pub use candle_core::{Device, Tensor};
 

@@ -83,7 +83,8 @@ impl Linear {
 pub struct Mlp {
     /// Per hidden layer: the linear map and the LayerNorm's `[γ; β]` (shape `[2, H]`).
     hidden: Vec<(Linear, Tensor)>,
-    out: Linear,
+    /// `None` for a feature extractor that ends with its last hidden layer.
+    out: Option<Linear>,
 }
 
 impl Mlp {
@@ -97,26 +98,47 @@ impl Mlp {
         outputs: usize,
         out_gain: f64,
     ) -> Result<Mlp> {
+        let (layers, width) = Self::hidden_layers(p, name, inputs, hidden)?;
+        let out = Linear::new(p, &format!("{name}.out"), width, outputs, out_gain)?;
+        Ok(Mlp {
+            hidden: layers,
+            out: Some(out),
+        })
+    }
+
+    /// Hidden layers only: the output is the last hidden layer's normalised activations.
+    pub fn features(p: &mut Params, name: &str, inputs: usize, hidden: &[usize]) -> Result<Mlp> {
+        let (layers, _) = Self::hidden_layers(p, name, inputs, hidden)?;
+        Ok(Mlp {
+            hidden: layers,
+            out: None,
+        })
+    }
+
+    fn hidden_layers(
+        p: &mut Params,
+        name: &str,
+        inputs: usize,
+        hidden: &[usize],
+    ) -> Result<(Vec<(Linear, Tensor)>, usize)> {
         let mut layers = Vec::with_capacity(hidden.len());
         let mut width = inputs;
         for (i, &h) in hidden.iter().enumerate() {
             let lin = Linear::new(p, &format!("{name}.l{i}"), width, h, 1.0)?;
-            let affine = p.tensor(&format!("{name}.ln{i}.affine"), &[2, h], {
-                let mut k = 0;
-                move |_| {
-                    k += 1;
-                    if k <= h {
-                        1.0
-                    } else {
-                        0.0
-                    }
+            // γ = 1 (first row), β = 0 (second row).
+            let mut k = 0;
+            let affine = p.tensor(&format!("{name}.ln{i}.affine"), &[2, h], |_| {
+                k += 1;
+                if k <= h {
+                    1.0
+                } else {
+                    0.0
                 }
             })?;
             layers.push((lin, affine));
             width = h;
         }
-        let out = Linear::new(p, &format!("{name}.out"), width, outputs, out_gain)?;
-        Ok(Mlp { hidden: layers, out })
+        Ok((layers, width))
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
@@ -125,7 +147,10 @@ impl Mlp {
             let z = h.matmul(&lin.weight.t()?)?;
             h = elu_layer_norm(&z, &lin.bias, affine)?;
         }
-        self.out.forward(&h)
+        match &self.out {
+            Some(out) => out.forward(&h),
+            None => Ok(h),
+        }
     }
 }
 

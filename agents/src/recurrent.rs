@@ -1,0 +1,260 @@
+//! The recurrent imitator shared by every learner that must infer θ: an MLP embedding
+//! (ELU → LayerNorm) of (imitator observation ⊕ previous action), a GRU over the history,
+//! and an MLP head giving a categorical (bandit) or Gaussian (robots) action distribution.
+
+use crate::gru::Gru;
+use crate::nn::{Mlp, Params};
+use crate::normalizer::RunningNorm;
+use crate::{AgentError, Result};
+use candle_core::{DType, Device, Tensor, D};
+use envs::OwnedAction;
+use serde::{Deserialize, Serialize};
+
+const LN_2PI: f64 = 1.837_877_066_409_345_3;
+
+/// The action distribution a head parameterises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ActionHead {
+    /// Logits over `n` choices.
+    Categorical(usize),
+    /// Means of a `dim`-dimensional Gaussian with a learned state-independent log-std.
+    Gaussian(usize),
+}
+
+impl ActionHead {
+    pub fn outputs(self) -> usize {
+        match self {
+            ActionHead::Categorical(n) | ActionHead::Gaussian(n) => n,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RecurrentConfig {
+    pub embed: usize,
+    pub gru: usize,
+    pub head: Vec<usize>,
+}
+
+/// One episode as an imitator sees it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Episode {
+    /// Imitator observations o₀ … o_{T−1} (the observation each action was taken in).
+    pub obs: Vec<Vec<f64>>,
+    pub actions: Vec<OwnedAction>,
+}
+
+pub struct RecurrentPolicy {
+    pub params: Params,
+    pub obs_dim: usize,
+    pub head_kind: ActionHead,
+    pub config: RecurrentConfig,
+    embed: Mlp,
+    gru: Gru,
+    head: Mlp,
+    log_std: Option<Tensor>,
+    pub obs_norm: RunningNorm,
+}
+
+impl RecurrentPolicy {
+    pub fn new(obs_dim: usize, head_kind: ActionHead, config: RecurrentConfig, seed: u64) -> Result<Self> {
+        let mut params = Params::new(seed);
+        let inputs = obs_dim + head_kind.outputs();
+        let embed = Mlp::features(&mut params, "embed", inputs, &[config.embed])?;
+        let gru = Gru::new(&mut params, "gru", config.embed, config.gru)?;
+        let head = Mlp::new(&mut params, "head", config.gru, &config.head, head_kind.outputs(), 0.1)?;
+        let log_std = match head_kind {
+            ActionHead::Gaussian(d) => Some(params.tensor("log_std", &[d], |_| -0.5)?),
+            ActionHead::Categorical(_) => None,
+        };
+        let mut obs_norm = RunningNorm::new(obs_dim);
+        obs_norm.frozen = true; // identity until fitted on data
+        Ok(RecurrentPolicy {
+            params,
+            obs_dim,
+            head_kind,
+            config,
+            embed,
+            gru,
+            head,
+            log_std,
+            obs_norm,
+        })
+    }
+
+    pub fn input_dim(&self) -> usize {
+        self.obs_dim + self.head_kind.outputs()
+    }
+
+    /// Appends the network input for one step: normalised observation ⊕ previous action
+    /// (one-hot for categorical heads, zeros before the first action).
+    pub fn push_input(&self, obs: &[f64], prev: Option<&OwnedAction>, out: &mut Vec<f32>) -> Result<()> {
+        if obs.len() != self.obs_dim {
+            return Err(AgentError::Config(format!(
+                "observation has {} entries, the policy takes {}",
+                obs.len(),
+                self.obs_dim
+            )));
+        }
+        self.obs_norm.normalize_into(obs, out);
+        let n = self.head_kind.outputs();
+        match (prev, self.head_kind) {
+            (None, _) => out.extend(std::iter::repeat_n(0.0, n)),
+            (Some(OwnedAction::Discrete(a)), ActionHead::Categorical(_)) if *a < n => {
+                out.extend((0..n).map(|i| if i == *a { 1.0 } else { 0.0 }))
+            }
+            (Some(OwnedAction::Continuous(a)), ActionHead::Gaussian(_)) if a.len() == n => {
+                out.extend(a.iter().map(|&x| x.clamp(-1.0, 1.0) as f32))
+            }
+            _ => {
+                return Err(AgentError::Config(
+                    "previous action does not fit the policy's action head".into(),
+                ))
+            }
+        }
+        Ok(())
+    }
+
+    /// `[B, T, input_dim]` inputs and the actions taken, for `B` episodes of equal length.
+    pub fn sequence_inputs(&self, episodes: &[&Episode]) -> Result<Tensor> {
+        let t = episodes.first().map_or(0, |e| e.obs.len());
+        let mut data = Vec::with_capacity(episodes.len() * t * self.input_dim());
+        for e in episodes {
+            if e.obs.len() != t || e.actions.len() != t {
+                return Err(AgentError::Config("episodes in a batch must have equal lengths".into()));
+            }
+            for k in 0..t {
+                self.push_input(
+                    &e.obs[k],
+                    if k == 0 { None } else { Some(&e.actions[k - 1]) },
+                    &mut data,
+                )?;
+            }
+        }
+        Ok(Tensor::from_vec(
+            data,
+            (episodes.len(), t, self.input_dim()),
+            &Device::Cpu,
+        )?)
+    }
+
+    /// Head outputs for every step of a `[B, T, input_dim]` batch: `[B·T, outputs]`.
+    pub fn sequence_outputs(&self, inputs: &Tensor) -> Result<Tensor> {
+        let (b, t, i) = inputs.dims3()?;
+        let e = self
+            .embed
+            .forward(&inputs.reshape((b * t, i))?)?
+            .reshape((b, t, self.config.embed))?;
+        let h = self.gru.forward(&e)?.reshape((b * t, self.config.gru))?;
+        self.head.forward(&h)
+    }
+
+    /// The zero state for `batch` parallel histories.
+    pub fn initial_state(&self, batch: usize) -> Result<Tensor> {
+        Ok(Tensor::zeros((batch, self.config.gru), DType::F32, &Device::Cpu)?)
+    }
+
+    /// One step for `[B, input_dim]` inputs: head outputs `[B, outputs]` and the new state.
+    pub fn step(&self, inputs: &Tensor, state: &Tensor) -> Result<(Tensor, Tensor)> {
+        let h = self.gru.step(&self.embed.forward(inputs)?, state)?;
+        Ok((self.head.forward(&h)?, h))
+    }
+
+    /// Log-likelihood of the taken actions under the head outputs `[N, outputs]`, per row.
+    pub fn log_prob(&self, outputs: &Tensor, actions: &[&OwnedAction]) -> Result<Tensor> {
+        let dev = Device::Cpu;
+        match self.head_kind {
+            ActionHead::Categorical(n) => {
+                let idx: Vec<u32> = actions
+                    .iter()
+                    .map(|a| match a {
+                        OwnedAction::Discrete(i) if *i < n => Ok(*i as u32),
+                        _ => Err(AgentError::Config("expected a discrete action".into())),
+                    })
+                    .collect::<Result<_>>()?;
+                let idx = Tensor::from_vec(idx, (actions.len(), 1), &dev)?;
+                let logp = candle_nn::ops::log_softmax(outputs, D::Minus1)?;
+                Ok(logp.gather(&idx, 1)?.squeeze(1)?)
+            }
+            ActionHead::Gaussian(d) => {
+                let mut flat = Vec::with_capacity(actions.len() * d);
+                for a in actions {
+                    match a {
+                        OwnedAction::Continuous(v) if v.len() == d => flat.extend(v.iter().map(|&x| x as f32)),
+                        _ => return Err(AgentError::Config("expected a continuous action".into())),
+                    }
+                }
+                let a = Tensor::from_vec(flat, (actions.len(), d), &dev)?;
+                let log_std = self
+                    .log_std
+                    .as_ref()
+                    .ok_or_else(|| AgentError::Config("Gaussian head without log-std".into()))?;
+                let z = a.broadcast_sub(outputs)?.broadcast_div(&log_std.exp()?)?;
+                let quad = (z.sqr()?.sum(D::Minus1)? * -0.5)?;
+                Ok(quad.broadcast_sub(&(log_std.sum_all()? + 0.5 * d as f64 * LN_2PI)?)?)
+            }
+        }
+    }
+
+    /// Probabilities (categorical) or means (Gaussian) from head outputs of one row.
+    pub fn distribution(&self, outputs_row: &Tensor) -> Result<Vec<f32>> {
+        match self.head_kind {
+            ActionHead::Categorical(_) => Ok(candle_nn::ops::softmax(outputs_row, D::Minus1)?
+                .flatten_all()?
+                .to_vec1()?),
+            ActionHead::Gaussian(_) => Ok(outputs_row.flatten_all()?.to_vec1()?),
+        }
+    }
+
+    /// Behavioural-cloning loss: mean negative log-likelihood of the episodes' actions.
+    pub fn bc_loss(&self, episodes: &[&Episode]) -> Result<Tensor> {
+        let out = self.sequence_outputs(&self.sequence_inputs(episodes)?)?;
+        let actions: Vec<&OwnedAction> = episodes.iter().flat_map(|e| e.actions.iter()).collect();
+        Ok(self.log_prob(&out, &actions)?.mean_all()?.neg()?)
+    }
+}
+
+/// A recurrent policy acting step by step in one episode.
+pub struct RecurrentActor<'a> {
+    pub policy: &'a RecurrentPolicy,
+    state: Tensor,
+    prev: Option<OwnedAction>,
+    /// The state after the current observation, committed when the action is observed.
+    pending: Option<Tensor>,
+}
+
+impl<'a> RecurrentActor<'a> {
+    pub fn new(policy: &'a RecurrentPolicy) -> Result<Self> {
+        Ok(RecurrentActor {
+            policy,
+            state: policy.initial_state(1)?,
+            prev: None,
+            pending: None,
+        })
+    }
+
+    pub fn reset(&mut self) -> Result<()> {
+        self.state = self.policy.initial_state(1)?;
+        self.prev = None;
+        self.pending = None;
+        Ok(())
+    }
+
+    /// The action distribution (probabilities or means) given the history and `obs`.
+    pub fn distribution(&mut self, obs: &[f64]) -> Result<Vec<f32>> {
+        let mut x = Vec::with_capacity(self.policy.input_dim());
+        self.policy.push_input(obs, self.prev.as_ref(), &mut x)?;
+        let x = Tensor::from_vec(x, (1, self.policy.input_dim()), &Device::Cpu)?;
+        let (out, h) = self.policy.step(&x, &self.state)?;
+        self.pending = Some(h);
+        self.policy.distribution(&out)
+    }
+
+    /// Records the action taken after the last [`RecurrentActor::distribution`] call.
+    pub fn taken(&mut self, action: OwnedAction) {
+        if let Some(h) = self.pending.take() {
+            self.state = h;
+        }
+        self.prev = Some(action);
+    }
+}
