@@ -141,6 +141,7 @@ pub fn expert_episodes(
         let mut episode = crate::recurrent::Episode {
             obs: Vec::new(),
             actions: Vec::new(),
+            last_obs: Vec::new(),
         };
         loop {
             let a = sample(&probs, &mut rng)?;
@@ -151,6 +152,7 @@ pub fn expert_episodes(
                 break;
             }
         }
+        episode.last_obs = obs;
         out.push(episode);
     }
     Ok(out)

@@ -6,6 +6,7 @@
 
 pub mod bandit_truth;
 pub mod checkpoint;
+pub mod deconfounded;
 pub mod eval;
 pub mod fused;
 pub mod gru;

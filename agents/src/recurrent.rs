@@ -42,6 +42,15 @@ pub struct Episode {
     /// Imitator observations o₀ … o_{T−1} (the observation each action was taken in).
     pub obs: Vec<Vec<f64>>,
     pub actions: Vec<OwnedAction>,
+    /// The observation after the last action (o_T).
+    pub last_obs: Vec<f64>,
+}
+
+impl Episode {
+    /// o_{t+1}.
+    pub fn next_obs(&self, t: usize) -> &[f64] {
+        self.obs.get(t + 1).unwrap_or(&self.last_obs)
+    }
 }
 
 pub struct RecurrentPolicy {
@@ -58,14 +67,36 @@ pub struct RecurrentPolicy {
 
 impl RecurrentPolicy {
     pub fn new(obs_dim: usize, head_kind: ActionHead, config: RecurrentConfig, seed: u64) -> Result<Self> {
+        Self::build(obs_dim, head_kind, head_kind.outputs(), config, seed)
+    }
+
+    /// A recurrent encoder: the same trunk over (observation ⊕ previous action, encoded as
+    /// `actions` describes), with a head of `outputs` raw numbers.
+    pub fn encoder(
+        obs_dim: usize,
+        actions: ActionHead,
+        outputs: usize,
+        config: RecurrentConfig,
+        seed: u64,
+    ) -> Result<Self> {
+        Self::build(obs_dim, actions, outputs, config, seed)
+    }
+
+    fn build(
+        obs_dim: usize,
+        head_kind: ActionHead,
+        outputs: usize,
+        config: RecurrentConfig,
+        seed: u64,
+    ) -> Result<Self> {
         let mut params = Params::new(seed);
         let inputs = obs_dim + head_kind.outputs();
         let embed = Mlp::features(&mut params, "embed", inputs, &[config.embed])?;
         let gru = Gru::new(&mut params, "gru", config.embed, config.gru)?;
-        let head = Mlp::new(&mut params, "head", config.gru, &config.head, head_kind.outputs(), 0.1)?;
+        let head = Mlp::new(&mut params, "head", config.gru, &config.head, outputs, 0.1)?;
         let log_std = match head_kind {
-            ActionHead::Gaussian(d) => Some(params.tensor("log_std", &[d], |_| -0.5)?),
-            ActionHead::Categorical(_) => None,
+            ActionHead::Gaussian(d) if outputs == d => Some(params.tensor("log_std", &[d], |_| -0.5)?),
+            _ => None,
         };
         let mut obs_norm = RunningNorm::new(obs_dim);
         obs_norm.frozen = true; // identity until fitted on data
@@ -97,22 +128,7 @@ impl RecurrentPolicy {
             )));
         }
         self.obs_norm.normalize_into(obs, out);
-        let n = self.head_kind.outputs();
-        match (prev, self.head_kind) {
-            (None, _) => out.extend(std::iter::repeat_n(0.0, n)),
-            (Some(OwnedAction::Discrete(a)), ActionHead::Categorical(_)) if *a < n => {
-                out.extend((0..n).map(|i| if i == *a { 1.0 } else { 0.0 }))
-            }
-            (Some(OwnedAction::Continuous(a)), ActionHead::Gaussian(_)) if a.len() == n => {
-                out.extend(a.iter().map(|&x| x.clamp(-1.0, 1.0) as f32))
-            }
-            _ => {
-                return Err(AgentError::Config(
-                    "previous action does not fit the policy's action head".into(),
-                ))
-            }
-        }
-        Ok(())
+        push_action(self.head_kind, prev, out)
     }
 
     /// `[B, T, input_dim]` inputs and the actions taken, for `B` episodes of equal length.
@@ -162,38 +178,7 @@ impl RecurrentPolicy {
 
     /// Log-likelihood of the taken actions under the head outputs `[N, outputs]`, per row.
     pub fn log_prob(&self, outputs: &Tensor, actions: &[&OwnedAction]) -> Result<Tensor> {
-        let dev = Device::Cpu;
-        match self.head_kind {
-            ActionHead::Categorical(n) => {
-                let idx: Vec<u32> = actions
-                    .iter()
-                    .map(|a| match a {
-                        OwnedAction::Discrete(i) if *i < n => Ok(*i as u32),
-                        _ => Err(AgentError::Config("expected a discrete action".into())),
-                    })
-                    .collect::<Result<_>>()?;
-                let idx = Tensor::from_vec(idx, (actions.len(), 1), &dev)?;
-                let logp = candle_nn::ops::log_softmax(outputs, D::Minus1)?;
-                Ok(logp.gather(&idx, 1)?.squeeze(1)?)
-            }
-            ActionHead::Gaussian(d) => {
-                let mut flat = Vec::with_capacity(actions.len() * d);
-                for a in actions {
-                    match a {
-                        OwnedAction::Continuous(v) if v.len() == d => flat.extend(v.iter().map(|&x| x as f32)),
-                        _ => return Err(AgentError::Config("expected a continuous action".into())),
-                    }
-                }
-                let a = Tensor::from_vec(flat, (actions.len(), d), &dev)?;
-                let log_std = self
-                    .log_std
-                    .as_ref()
-                    .ok_or_else(|| AgentError::Config("Gaussian head without log-std".into()))?;
-                let z = a.broadcast_sub(outputs)?.broadcast_div(&log_std.exp()?)?;
-                let quad = (z.sqr()?.sum(D::Minus1)? * -0.5)?;
-                Ok(quad.broadcast_sub(&(log_std.sum_all()? + 0.5 * d as f64 * LN_2PI)?)?)
-            }
-        }
+        action_log_prob(self.head_kind, outputs, actions, self.log_std.as_ref())
     }
 
     /// Probabilities (categorical) or means (Gaussian) from head outputs of one row.
@@ -257,4 +242,64 @@ impl<'a> RecurrentActor<'a> {
         }
         self.prev = Some(action);
     }
+}
+
+/// Log-likelihood of `actions` under a categorical (logits) or Gaussian (means, with
+/// `log_std`) head's outputs `[N, outputs]`, per row.
+pub fn action_log_prob(
+    head: ActionHead,
+    outputs: &Tensor,
+    actions: &[&OwnedAction],
+    log_std: Option<&Tensor>,
+) -> Result<Tensor> {
+    let dev = Device::Cpu;
+    match head {
+        ActionHead::Categorical(n) => {
+            let idx: Vec<u32> = actions
+                .iter()
+                .map(|a| match a {
+                    OwnedAction::Discrete(i) if *i < n => Ok(*i as u32),
+                    _ => Err(AgentError::Config("expected a discrete action".into())),
+                })
+                .collect::<Result<_>>()?;
+            let idx = Tensor::from_vec(idx, (actions.len(), 1), &dev)?;
+            let logp = candle_nn::ops::log_softmax(outputs, D::Minus1)?;
+            Ok(logp.gather(&idx, 1)?.squeeze(1)?)
+        }
+        ActionHead::Gaussian(d) => {
+            let mut flat = Vec::with_capacity(actions.len() * d);
+            for a in actions {
+                match a {
+                    OwnedAction::Continuous(v) if v.len() == d => flat.extend(v.iter().map(|&x| x as f32)),
+                    _ => return Err(AgentError::Config("expected a continuous action".into())),
+                }
+            }
+            let a = Tensor::from_vec(flat, (actions.len(), d), &dev)?;
+            let log_std = log_std.ok_or_else(|| AgentError::Config("Gaussian head without log-std".into()))?;
+            let z = a.broadcast_sub(outputs)?.broadcast_div(&log_std.exp()?)?;
+            let quad = (z.sqr()?.sum(D::Minus1)? * -0.5)?;
+            Ok(quad.broadcast_sub(&(log_std.sum_all()? + 0.5 * d as f64 * LN_2PI)?)?)
+        }
+    }
+}
+
+/// Appends the encoding of an action: one-hot for categorical heads, the clipped vector
+/// for Gaussian ones, zeros for "no action yet".
+pub fn push_action(head: ActionHead, action: Option<&OwnedAction>, out: &mut Vec<f32>) -> Result<()> {
+    let n = head.outputs();
+    match (action, head) {
+        (None, _) => out.extend(std::iter::repeat_n(0.0, n)),
+        (Some(OwnedAction::Discrete(a)), ActionHead::Categorical(_)) if *a < n => {
+            out.extend((0..n).map(|i| if i == *a { 1.0 } else { 0.0 }))
+        }
+        (Some(OwnedAction::Continuous(a)), ActionHead::Gaussian(_)) if a.len() == n => {
+            out.extend(a.iter().map(|&x| x.clamp(-1.0, 1.0) as f32))
+        }
+        _ => {
+            return Err(AgentError::Config(
+                "action does not fit the policy's action head".into(),
+            ))
+        }
+    }
+    Ok(())
 }
