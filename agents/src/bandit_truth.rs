@@ -87,6 +87,10 @@ impl ExactBanditImitator {
 pub struct BestArmCurves {
     pub online: Vec<f64>,
     pub expert: Vec<f64>,
+    /// Mean episode return of the policy on its own rollouts.
+    pub online_return: f64,
+    /// Mean episode return of the expert on the same seeds.
+    pub expert_return: f64,
 }
 
 /// A bandit policy that can be scored step by step: it gives π(· | history) and is told
@@ -174,10 +178,14 @@ pub fn best_arm_curves<P: BanditPolicy>(
     let h = params.horizon;
     let mut online = vec![0.0; h];
     let mut expert = vec![0.0; h];
+    let (mut online_return, mut expert_return) = (0.0f64, 0.0f64);
     let mut env = Bandit::new(params.clone())?;
     for e in 0..episodes {
         let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(e) ^ 0x00B4_DB17);
-        for (acting_expert, curve) in [(false, &mut online), (true, &mut expert)] {
+        for (acting_expert, curve, ret) in [
+            (false, &mut online, &mut online_return),
+            (true, &mut expert, &mut expert_return),
+        ] {
             let mut state = env.reset(seed.wrapping_add(e))?.imitator[0] == 1.0;
             let theta = env.theta();
             policy.reset()?;
@@ -190,6 +198,7 @@ pub fn best_arm_curves<P: BanditPolicy>(
                     sample(&probs, &mut rng)?
                 };
                 let step = env.step(Action::Discrete(a))?;
+                *ret += step.reward;
                 state = step.obs.imitator[0] == 1.0;
                 policy.observe(a, state);
             }
@@ -197,7 +206,12 @@ pub fn best_arm_curves<P: BanditPolicy>(
     }
     let n = episodes.max(1) as f64;
     online.iter_mut().chain(expert.iter_mut()).for_each(|x| *x /= n);
-    Ok(BestArmCurves { online, expert })
+    Ok(BestArmCurves {
+        online,
+        expert,
+        online_return: online_return / n,
+        expert_return: expert_return / n,
+    })
 }
 
 #[cfg(test)]

@@ -4,6 +4,7 @@
 //! its matmul thread pool dominate: call [`configure_threads`] once at start-up so that
 //! matmuls run single-threaded and rayon's pool is kept for stepping environments.
 
+pub mod bandit_bench;
 pub mod bandit_truth;
 pub mod checkpoint;
 pub mod deconfounded;
@@ -15,6 +16,7 @@ pub mod nn;
 pub mod normalizer;
 pub mod optim;
 pub mod ppo;
+pub mod presets;
 pub mod recurrent;
 
 pub use candle_core::{Device, Tensor};

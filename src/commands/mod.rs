@@ -1,6 +1,7 @@
 //! The subcommands. Every one prints a single JSON object on stdout with `--json` and
 //! keeps human text on stderr then.
 
+mod bench;
 mod envs_cmd;
 mod expert;
 mod perf;
@@ -28,6 +29,8 @@ pub struct Cli {
 enum Command {
     /// List the environments with their observation and action sizes.
     Envs(envs_cmd::EnvsArgs),
+    /// Train and evaluate learners over several seeds and write summary.json / summary.md.
+    Bench(bench::BenchArgs),
     /// Train or evaluate the PPO experts.
     Expert(expert::ExpertArgs),
     /// Run episodes of a policy and report returns and the task metric.
@@ -39,6 +42,7 @@ enum Command {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     agents::configure_threads(0);
     match cli.command {
+        Command::Bench(args) => bench::run(args),
         Command::Envs(args) => envs_cmd::run(args),
         Command::Expert(args) => expert::run(args),
         Command::Rollout(args) => rollout::run(args),
