@@ -203,7 +203,10 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         preset: args.preset.name().to_string(),
         seeds: args.seeds,
         commit: COMMIT,
-        command: std::env::args().collect::<Vec<_>>().join(" "),
+        command: std::iter::once("deconfound".to_string())
+            .chain(std::env::args().skip(1))
+            .collect::<Vec<_>>()
+            .join(" "),
         eval_episodes: agents::bandit_bench::eval_episodes(args.preset),
         random_return,
         expert_return,
