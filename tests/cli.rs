@@ -205,3 +205,88 @@ fn help_and_version_succeed() {
         assert!(!out.stdout.is_empty());
     }
 }
+
+#[test]
+fn bandit_smoke_bench_writes_a_summary_and_resumes_without_redoing_cells() {
+    let dir = std::env::temp_dir().join(format!("deconfound-cli-bench-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = dir.to_str().unwrap();
+    let args = [
+        "bench", "--env", "bandit", "--preset", "smoke", "--seeds", "2", "--out", out, "--json",
+    ];
+    let first = json(&args);
+    assert_eq!(first["env"], "bandit");
+    assert_eq!(first["preset"], "smoke");
+    assert_eq!(first["seeds"], 2);
+    assert!(first["commit"].is_string());
+    for algo in ["true-conditional", "true-interventional", "naive-bc", "deconfounded"] {
+        let a = &first["algos"][algo];
+        for key in ["mean_return", "sem_return", "normalized", "wall_s"] {
+            assert!(a[key].is_f64(), "{algo}.{key}: {a}");
+        }
+        for key in ["best_arm_online", "best_arm_expert"] {
+            let curve = a[key].as_array().unwrap_or_else(|| panic!("{algo}.{key} missing"));
+            assert_eq!(curve.len(), 100, "one probability per step of the horizon");
+            assert!(curve.iter().all(|p| (0.0..=1.0).contains(&p.as_f64().unwrap())));
+        }
+    }
+    let late = |algo: &str| first["algos"][algo]["best_arm_online"][99].as_f64().unwrap();
+    assert!(late("true-interventional") > 0.55 && late("true-conditional") < 0.45);
+    for f in ["summary.json", "summary.md", "cells/naive-bc-seed1.json"] {
+        assert!(dir.join(f).is_file(), "{f} missing");
+    }
+
+    // A bench killed after some cells finished: the rerun redoes only the missing cell and
+    // gives the same results.
+    std::fs::remove_file(dir.join("cells/naive-bc-seed1.json")).unwrap();
+    std::fs::remove_file(dir.join("summary.json")).unwrap();
+    let out2 = deconfound(&args);
+    assert!(out2.status.success());
+    let log = String::from_utf8_lossy(&out2.stderr);
+    assert!(
+        log.contains("reusing 7 finished cells") && log.contains("training naive-bc seed 1"),
+        "{log}"
+    );
+    assert!(!log.contains("training naive-bc seed 0"), "{log}");
+    let second: Value = serde_json::from_slice(&out2.stdout).unwrap();
+    for algo in ["naive-bc", "deconfounded"] {
+        for key in ["best_arm_online", "best_arm_expert", "mean_return"] {
+            assert_eq!(
+                first["algos"][algo][key], second["algos"][algo][key],
+                "{algo}.{key} changed on resume"
+            );
+        }
+    }
+
+    std::fs::write(dir.join("cells/naive-bc-seed0.json"), "{ broken").unwrap();
+    let e = one_line_error(&args);
+    assert!(e.contains("naive-bc-seed0.json"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_bench_input_gives_one_line_errors() {
+    let e = one_line_error(&[
+        "bench",
+        "--env",
+        "bandit",
+        "--algos",
+        "naive-bc,telepathy",
+        "--out",
+        "/tmp/deconfound-never",
+    ]);
+    assert!(e.contains("telepathy"), "{e}");
+    one_line_error(&["bench", "--env", "bandit", "--seeds", "0"]);
+    one_line_error(&["bench", "--env", "bandit", "--preset", "huge"]);
+    let e = one_line_error(&[
+        "bench",
+        "--env",
+        "bandit",
+        "--preset",
+        "smoke",
+        "--out",
+        "/proc/deconfound/out",
+    ]);
+    assert!(e.contains("output folder"), "{e}");
+    one_line_error(&["bench", "--env", "ant-goal"]);
+}

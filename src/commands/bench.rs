@@ -123,24 +123,42 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         .iter()
         .flat_map(|&a| (0..args.seeds).map(move |s| (a, s)))
         .collect();
-    let cells = jobs
+    // Finished cells are read (and checked) before any work starts, so a corrupt or
+    // foreign output folder fails at once with one line.
+    let cell_path = |algo: BanditAlgo, seed: u64| cells_dir.join(format!("{algo}-seed{seed}.json"));
+    let mut done = Vec::new();
+    for &(algo, seed) in &jobs {
+        let path = cell_path(algo, seed);
+        if path.exists() {
+            let cell: Cell = load_json(&path)
+                .with_context(|| format!("cannot reuse the finished cell {}; delete it to rerun", path.display()))?;
+            if cell.preset != args.preset.name() || cell.algo != algo.name() || cell.seed != seed {
+                bail!(
+                    "{} belongs to another bench (preset {}); use another --out",
+                    path.display(),
+                    cell.preset
+                );
+            }
+            done.push(cell);
+        }
+    }
+    if !done.is_empty() {
+        let names: Vec<String> = done.iter().map(|c| format!("{}/{}", c.algo, c.seed)).collect();
+        eprintln!(
+            "reusing {} finished cells from {}: {}",
+            done.len(),
+            cells_dir.display(),
+            names.join(", ")
+        );
+    }
+    let todo: Vec<(BanditAlgo, u64)> = jobs
+        .iter()
+        .copied()
+        .filter(|&(a, s)| !cell_path(a, s).exists())
+        .collect();
+    let fresh = todo
         .par_iter()
         .map(|&(algo, seed)| -> anyhow::Result<Cell> {
-            let path = cells_dir.join(format!("{algo}-seed{seed}.json"));
-            if path.exists() {
-                let cell: Cell = load_json(&path).with_context(|| {
-                    format!("cannot reuse the finished cell {}; delete it to rerun", path.display())
-                })?;
-                if cell.preset != args.preset.name() || cell.algo != algo.name() || cell.seed != seed {
-                    bail!(
-                        "{} belongs to another bench (preset {}); use another --out",
-                        path.display(),
-                        cell.preset
-                    );
-                }
-                eprintln!("reusing {algo} seed {seed} from {}", path.display());
-                return Ok(cell);
-            }
             eprintln!("training {algo} seed {seed} ({} preset) ...", args.preset);
             let (curves, wall_s): (BestArmCurves, f64) = run_cell(algo, args.preset, seed)?;
             let cell = Cell {
@@ -153,11 +171,14 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
                 wall_s,
                 commit: COMMIT.to_string(),
             };
-            save_json(&path, &cell)?;
+            save_json(&cell_path(algo, seed), &cell)?;
             eprintln!("finished {algo} seed {seed} in {wall_s:.1} s");
             Ok(cell)
         })
         .collect::<anyhow::Result<Vec<_>>>()?;
+    let mut cells = done;
+    cells.extend(fresh);
+    cells.sort_by_key(|c| c.seed);
 
     let params = BanditParams::default();
     let (random_return, expert_return) = (
