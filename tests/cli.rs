@@ -219,7 +219,13 @@ fn bandit_smoke_bench_writes_a_summary_and_resumes_without_redoing_cells() {
     assert_eq!(first["preset"], "smoke");
     assert_eq!(first["seeds"], 2);
     assert!(first["commit"].is_string());
-    for algo in ["true-conditional", "true-interventional", "naive-bc", "deconfounded"] {
+    for algo in [
+        "true-conditional",
+        "true-interventional",
+        "oracle-bc",
+        "naive-bc",
+        "deconfounded",
+    ] {
         let a = &first["algos"][algo];
         for key in ["mean_return", "sem_return", "normalized", "wall_s"] {
             assert!(a[key].is_f64(), "{algo}.{key}: {a}");
@@ -244,7 +250,7 @@ fn bandit_smoke_bench_writes_a_summary_and_resumes_without_redoing_cells() {
     assert!(out2.status.success());
     let log = String::from_utf8_lossy(&out2.stderr);
     assert!(
-        log.contains("reusing 7 finished cells") && log.contains("training naive-bc seed 1"),
+        log.contains("reusing 9 finished cells") && log.contains("training naive-bc seed 1"),
         "{log}"
     );
     assert!(!log.contains("training naive-bc seed 0"), "{log}");

@@ -6,6 +6,7 @@ use crate::bandit_truth::{best_arm_curves, expert_episodes, BestArmCurves, Evide
 use crate::deconfounded::{DeconfoundedActor, DeconfoundedConfig, DeconfoundedImitator};
 use crate::eval::EVAL_SEED_BASE;
 use crate::naive_bc::{self, BcConfig};
+use crate::oracle_bc::{OracleActor, OracleBc};
 use crate::ppo::mix_seed;
 use crate::presets::Preset;
 use crate::recurrent::{ActionHead, RecurrentActor, RecurrentConfig, RecurrentPolicy};
@@ -19,14 +20,16 @@ use std::time::Instant;
 pub enum BanditAlgo {
     TrueConditional,
     TrueInterventional,
+    OracleBc,
     NaiveBc,
     Deconfounded,
 }
 
 impl BanditAlgo {
-    pub const ALL: [BanditAlgo; 4] = [
+    pub const ALL: [BanditAlgo; 5] = [
         BanditAlgo::TrueConditional,
         BanditAlgo::TrueInterventional,
+        BanditAlgo::OracleBc,
         BanditAlgo::NaiveBc,
         BanditAlgo::Deconfounded,
     ];
@@ -35,6 +38,7 @@ impl BanditAlgo {
         match self {
             BanditAlgo::TrueConditional => "true-conditional",
             BanditAlgo::TrueInterventional => "true-interventional",
+            BanditAlgo::OracleBc => "oracle-bc",
             BanditAlgo::NaiveBc => "naive-bc",
             BanditAlgo::Deconfounded => "deconfounded",
         }
@@ -211,6 +215,19 @@ pub fn run_cell(algo: BanditAlgo, preset: Preset, seed: u64) -> Result<(BestArmC
                 eval,
                 EVAL_SEED_BASE,
             )?
+        }
+        BanditAlgo::OracleBc => {
+            let (n, rc, bc) = naive_bc_config(preset);
+            let demos = expert_episodes(&params, n, mix_seed(seed, 11))?;
+            let oracle = OracleBc::new(
+                1,
+                params.arms,
+                ActionHead::Categorical(params.arms),
+                &rc.head,
+                mix_seed(seed, 12),
+            )?;
+            oracle.train(&demos, &bc, mix_seed(seed, 13))?;
+            best_arm_curves(&mut OracleActor::new(&oracle), &params, eval, EVAL_SEED_BASE)?
         }
         BanditAlgo::NaiveBc => {
             let (n, rc, bc) = naive_bc_config(preset);

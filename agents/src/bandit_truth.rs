@@ -96,14 +96,15 @@ pub struct BestArmCurves {
 /// A bandit policy that can be scored step by step: it gives π(· | history) and is told
 /// what happened.
 pub trait BanditPolicy {
-    fn reset(&mut self) -> Result<(), EnvError>;
+    /// Starts an episode. `latent` is θ (one-hot); only oracle policies may read it.
+    fn reset(&mut self, latent: &[f64]) -> Result<(), EnvError>;
     /// π(· | history, current state).
     fn action_probs(&mut self, state: bool) -> Result<Vec<f64>, EnvError>;
     fn observe(&mut self, action: usize, next_state: bool);
 }
 
 impl BanditPolicy for ExactBanditImitator {
-    fn reset(&mut self) -> Result<(), EnvError> {
+    fn reset(&mut self, _latent: &[f64]) -> Result<(), EnvError> {
         ExactBanditImitator::reset(self);
         Ok(())
     }
@@ -116,7 +117,7 @@ impl BanditPolicy for ExactBanditImitator {
 }
 
 impl BanditPolicy for crate::recurrent::RecurrentActor<'_> {
-    fn reset(&mut self) -> Result<(), EnvError> {
+    fn reset(&mut self, _latent: &[f64]) -> Result<(), EnvError> {
         crate::recurrent::RecurrentActor::reset(self).map_err(|e| EnvError::Policy(e.to_string()))
     }
     fn action_probs(&mut self, state: bool) -> Result<Vec<f64>, EnvError> {
@@ -146,6 +147,7 @@ pub fn expert_episodes(
             obs: Vec::new(),
             actions: Vec::new(),
             last_obs: Vec::new(),
+            latent: env.latent(),
         };
         loop {
             let a = sample(&probs, &mut rng)?;
@@ -188,7 +190,7 @@ pub fn best_arm_curves<P: BanditPolicy>(
         ] {
             let mut state = env.reset(seed.wrapping_add(e))?.imitator[0] == 1.0;
             let theta = env.theta();
-            policy.reset()?;
+            policy.reset(&env.latent())?;
             for slot in curve.iter_mut() {
                 let probs = policy.action_probs(state)?;
                 *slot += probs[theta];

@@ -241,6 +241,7 @@ impl DeconfoundedImitator {
             obs: Vec::new(),
             actions: Vec::new(),
             last_obs: Vec::new(),
+            latent: env.latent(),
         };
         let mut ret = 0.0;
         loop {
@@ -336,7 +337,7 @@ impl<'a> DeconfoundedActor<'a> {
 }
 
 impl crate::bandit_truth::BanditPolicy for DeconfoundedActor<'_> {
-    fn reset(&mut self) -> std::result::Result<(), envs::EnvError> {
+    fn reset(&mut self, _latent: &[f64]) -> std::result::Result<(), envs::EnvError> {
         DeconfoundedActor::reset(self).map_err(|e| envs::EnvError::Policy(e.to_string()))
     }
     fn action_probs(&mut self, state: bool) -> std::result::Result<Vec<f64>, envs::EnvError> {

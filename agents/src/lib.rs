@@ -15,6 +15,7 @@ pub mod naive_bc;
 pub mod nn;
 pub mod normalizer;
 pub mod optim;
+pub mod oracle_bc;
 pub mod ppo;
 pub mod presets;
 pub mod recurrent;

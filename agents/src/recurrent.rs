@@ -44,6 +44,8 @@ pub struct Episode {
     pub actions: Vec<OwnedAction>,
     /// The observation after the last action (o_T).
     pub last_obs: Vec<f64>,
+    /// The episode's θ as the env reports it (for oracle baselines; never an imitator input).
+    pub latent: Vec<f64>,
 }
 
 impl Episode {
