@@ -250,7 +250,7 @@ fn bandit_smoke_bench_writes_a_summary_and_resumes_without_redoing_cells() {
     assert!(out2.status.success());
     let log = String::from_utf8_lossy(&out2.stderr);
     assert!(
-        log.contains("reusing 9 finished cells") && log.contains("training naive-bc seed 1"),
+        log.contains("reusing 11 finished cells") && log.contains("training naive-bc seed 1"),
         "{log}"
     );
     assert!(!log.contains("training naive-bc seed 0"), "{log}");

@@ -3,6 +3,7 @@
 //! answers (the paper's Figure 7.4).
 
 use crate::bandit_truth::{best_arm_curves, expert_episodes, BestArmCurves, Evidence, ExactBanditImitator};
+use crate::dagger::{self, DaggerConfig};
 use crate::deconfounded::{DeconfoundedActor, DeconfoundedConfig, DeconfoundedImitator};
 use crate::eval::EVAL_SEED_BASE;
 use crate::naive_bc::{self, BcConfig};
@@ -12,6 +13,7 @@ use crate::presets::Preset;
 use crate::recurrent::{ActionHead, RecurrentActor, RecurrentConfig, RecurrentPolicy};
 use crate::Result;
 use envs::{Bandit, BanditParams, Env};
+use rand_distr::{weighted::WeightedIndex, Distribution};
 use std::fmt;
 use std::str::FromStr;
 use std::time::Instant;
@@ -22,15 +24,17 @@ pub enum BanditAlgo {
     TrueInterventional,
     OracleBc,
     NaiveBc,
+    Dagger,
     Deconfounded,
 }
 
 impl BanditAlgo {
-    pub const ALL: [BanditAlgo; 5] = [
+    pub const ALL: [BanditAlgo; 6] = [
         BanditAlgo::TrueConditional,
         BanditAlgo::TrueInterventional,
         BanditAlgo::OracleBc,
         BanditAlgo::NaiveBc,
+        BanditAlgo::Dagger,
         BanditAlgo::Deconfounded,
     ];
 
@@ -40,6 +44,7 @@ impl BanditAlgo {
             BanditAlgo::TrueInterventional => "true-interventional",
             BanditAlgo::OracleBc => "oracle-bc",
             BanditAlgo::NaiveBc => "naive-bc",
+            BanditAlgo::Dagger => "dagger",
             BanditAlgo::Deconfounded => "deconfounded",
         }
     }
@@ -122,6 +127,29 @@ pub fn naive_bc_config(preset: Preset) -> (u64, RecurrentConfig, BcConfig) {
                 max_grad_norm: 1.0,
             },
         ),
+    }
+}
+
+/// DAgger rounds per preset; each round fits with a slice of the naive-BC budget.
+pub fn dagger_config(preset: Preset, bc: BcConfig) -> DaggerConfig {
+    let iterations = match preset {
+        Preset::Smoke => 3,
+        Preset::Cpu => 10,
+        Preset::Paper => 300,
+    };
+    let episodes_per_iteration = match preset {
+        Preset::Smoke => 16,
+        Preset::Cpu => 100,
+        Preset::Paper => 16,
+    };
+    let fit = BcConfig {
+        grad_steps: (bc.grad_steps / iterations).max(1),
+        ..bc
+    };
+    DaggerConfig {
+        iterations,
+        episodes_per_iteration,
+        fit,
     }
 }
 
@@ -234,6 +262,27 @@ pub fn run_cell(algo: BanditAlgo, preset: Preset, seed: u64) -> Result<(BestArmC
             let demos = expert_episodes(&params, n, mix_seed(seed, 11))?;
             let policy = RecurrentPolicy::new(1, ActionHead::Categorical(params.arms), rc, mix_seed(seed, 12))?;
             naive_bc::train(&policy, &demos, &bc, mix_seed(seed, 13))?;
+            best_arm_curves(&mut RecurrentActor::new(&policy)?, &params, eval, EVAL_SEED_BASE)?
+        }
+        BanditAlgo::Dagger => {
+            let (_, rc, bc) = naive_bc_config(preset);
+            let config = dagger_config(preset, bc);
+            let policy = RecurrentPolicy::new(1, ActionHead::Categorical(params.arms), rc, mix_seed(seed, 12))?;
+            let p = params.clone();
+            let expert = |obs: &envs::Observation, rng: &mut rand_chacha::ChaCha8Rng| -> Result<envs::OwnedAction> {
+                let theta = obs.expert[1..].iter().position(|&x| x == 1.0).unwrap_or(0);
+                let w =
+                    WeightedIndex::new(p.expert_probs(theta)).map_err(|e| crate::AgentError::Config(e.to_string()))?;
+                Ok(envs::OwnedAction::Discrete(w.sample(rng)))
+            };
+            let q = params.clone();
+            dagger::train(
+                &policy,
+                &config,
+                || Ok(Box::new(Bandit::new(q.clone())?) as Box<dyn Env>),
+                expert,
+                mix_seed(seed, 13),
+            )?;
             best_arm_curves(&mut RecurrentActor::new(&policy)?, &params, eval, EVAL_SEED_BASE)?
         }
         BanditAlgo::Deconfounded => {

@@ -7,6 +7,7 @@
 pub mod bandit_bench;
 pub mod bandit_truth;
 pub mod checkpoint;
+pub mod dagger;
 pub mod deconfounded;
 pub mod eval;
 pub mod fused;

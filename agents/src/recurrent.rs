@@ -195,8 +195,18 @@ impl RecurrentPolicy {
 
     /// Behavioural-cloning loss: mean negative log-likelihood of the episodes' actions.
     pub fn bc_loss(&self, episodes: &[&Episode]) -> Result<Tensor> {
+        let targets: Vec<&[OwnedAction]> = episodes.iter().map(|e| e.actions.as_slice()).collect();
+        self.labelled_loss(episodes, &targets)
+    }
+
+    /// Mean negative log-likelihood of `targets` (one per step of each episode) given the
+    /// episodes' histories: the histories' own actions for BC, an expert's labels for DAgger.
+    pub fn labelled_loss(&self, episodes: &[&Episode], targets: &[&[OwnedAction]]) -> Result<Tensor> {
         let out = self.sequence_outputs(&self.sequence_inputs(episodes)?)?;
-        let actions: Vec<&OwnedAction> = episodes.iter().flat_map(|e| e.actions.iter()).collect();
+        let actions: Vec<&OwnedAction> = targets.iter().flat_map(|t| t.iter()).collect();
+        if actions.len() != out.dims()[0] {
+            return Err(AgentError::Config("one target per step is needed".into()));
+        }
         Ok(self.log_prob(&out, &actions)?.mean_all()?.neg()?)
     }
 }
