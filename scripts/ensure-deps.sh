@@ -4,7 +4,7 @@
 # and test.sh.
 set -euo pipefail
 
-packages=(libmujoco-dev libclang-dev pkg-config)
+packages=(libmujoco-dev libclang-dev)
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
