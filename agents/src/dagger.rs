@@ -6,12 +6,10 @@
 //! rounds so far. On its own histories the imitator's actions carry no extra information
 //! about θ, so it cannot learn to read θ off them.
 
-use crate::naive_bc::BcConfig;
-use crate::optim::{AdamW, AdamWConfig};
+use crate::naive_bc::{adamw, fit, BcConfig};
 use crate::recurrent::{ActionHead, Episode, RecurrentActor, RecurrentPolicy};
 use crate::{AgentError, Result};
 use envs::{Env, Observation, OwnedAction};
-use rand::seq::index::sample;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{weighted::WeightedIndex, Distribution, StandardNormal};
@@ -50,12 +48,7 @@ where
         ));
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let adam = AdamWConfig {
-        lr: config.fit.lr,
-        weight_decay: config.fit.weight_decay,
-        ..Default::default()
-    };
-    let mut opt = AdamW::new(policy.params.vars(), adam);
+    let mut opt = adamw(&policy.params, &config.fit);
     let mut env = make_env()?;
     let mut data: Vec<Labelled> = Vec::new();
     let mut losses = Vec::new();
@@ -79,17 +72,11 @@ where
                 &mut rng,
             )?);
         }
-        for _ in 0..config.fit.grad_steps {
-            let picked: Vec<&Labelled> = sample(&mut rng, data.len(), config.fit.batch_episodes.min(data.len()))
-                .into_iter()
-                .map(|j| &data[j])
-                .collect();
-            let episodes: Vec<&Episode> = picked.iter().map(|l| &l.episode).collect();
-            let labels: Vec<&[OwnedAction]> = picked.iter().map(|l| l.labels.as_slice()).collect();
-            let loss = policy.labelled_loss(&episodes, &labels)?;
-            opt.step(&loss.backward()?, Some(config.fit.max_grad_norm))?;
-            losses.push(f64::from(loss.to_scalar::<f32>()?));
-        }
+        losses.extend(fit(&mut opt, &config.fit, data.len(), &mut rng, |idx| {
+            let episodes: Vec<&Episode> = idx.iter().map(|&j| &data[j].episode).collect();
+            let labels: Vec<&[OwnedAction]> = idx.iter().map(|&j| data[j].labels.as_slice()).collect();
+            policy.labelled_loss(&episodes, &labels)
+        })?);
     }
     Ok(losses)
 }

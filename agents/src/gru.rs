@@ -27,6 +27,44 @@ fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
 }
 
+/// One unit of the update from its input gates `x`, hidden gates `g` and hidden-gate
+/// biases `b` (zeros when `g` already includes them), and the previous state: (r, z, n, h').
+#[inline]
+fn unit(x: [f32; 3], g: [f32; 3], b: [f32; 3], h: f32) -> (f32, f32, f32, f32) {
+    let r = sigmoid(x[0] + g[0] + b[0]);
+    let z = sigmoid(x[1] + g[1] + b[1]);
+    let n = (x[2] + r * (g[2] + b[2])).tanh();
+    (r, z, n, (1.0 - z) * n + z * h)
+}
+
+/// Backward of one unit for upstream gradient `d`: writes the pre-activation gradients of
+/// the input gates (`dx`) and hidden gates (`dg`) at `idx` (r, z, n positions) and
+/// returns the direct gradient into the previous state.
+#[inline]
+#[allow(clippy::too_many_arguments)]
+fn unit_backward(
+    x: [f32; 3],
+    g: [f32; 3],
+    b: [f32; 3],
+    h: f32,
+    d: f32,
+    idx: [usize; 3],
+    dx: &mut [f32],
+    dg: &mut [f32],
+) -> f32 {
+    let (r, z, n, _) = unit(x, g, b, h);
+    let d_pre_n = d * (1.0 - z) * (1.0 - n * n);
+    let d_pre_z = d * (h - n) * z * (1.0 - z);
+    let d_pre_r = d_pre_n * (g[2] + b[2]) * r * (1.0 - r);
+    dx[idx[0]] = d_pre_r;
+    dx[idx[1]] = d_pre_z;
+    dx[idx[2]] = d_pre_n;
+    dg[idx[0]] = d_pre_r;
+    dg[idx[1]] = d_pre_z;
+    dg[idx[2]] = d_pre_n * r;
+    d * z
+}
+
 impl CustomOp3 for GruCell {
     fn name(&self) -> &'static str {
         "gru-cell"
@@ -50,10 +88,8 @@ impl CustomOp3 for GruCell {
         for (b, o) in out.chunks_exact_mut(hidden).enumerate() {
             let (x, g, hp) = (&xg[3 * hidden * b..], &hg[3 * hidden * b..], &h[hidden * b..]);
             for j in 0..hidden {
-                let r = sigmoid(x[j] + g[j]);
-                let z = sigmoid(x[hidden + j] + g[hidden + j]);
-                let n = (x[2 * hidden + j] + r * g[2 * hidden + j]).tanh();
-                o[j] = (1.0 - z) * n + z * hp[j];
+                let (k1, k2) = (hidden + j, 2 * hidden + j);
+                o[j] = unit([x[j], x[k1], x[k2]], [g[j], g[k1], g[k2]], [0.0; 3], hp[j]).3;
             }
         }
         Ok((CpuStorage::F32(out), l3.shape().clone()))
@@ -81,20 +117,17 @@ impl CustomOp3 for GruCell {
             let (o3, o1) = (3 * hidden * b, hidden * b);
             for j in 0..hidden {
                 let (ir, iz, inn) = (o3 + j, o3 + hidden + j, o3 + 2 * hidden + j);
-                let r = sigmoid(xv[ir] + gv[ir]);
-                let z = sigmoid(xv[iz] + gv[iz]);
-                let n = (xv[inn] + r * gv[inn]).tanh();
-                let d = dy[o1 + j];
-                let d_pre_n = d * (1.0 - z) * (1.0 - n * n);
-                let d_pre_z = d * (hv[o1 + j] - n) * z * (1.0 - z);
-                let d_pre_r = d_pre_n * gv[inn] * r * (1.0 - r);
-                dx[ir] = d_pre_r;
-                dx[iz] = d_pre_z;
-                dx[inn] = d_pre_n;
-                dg[ir] = d_pre_r;
-                dg[iz] = d_pre_z;
-                dg[inn] = d_pre_n * r;
-                dh[o1 + j] = d * z;
+                let (xs, gs) = ([xv[ir], xv[iz], xv[inn]], [gv[ir], gv[iz], gv[inn]]);
+                dh[o1 + j] = unit_backward(
+                    xs,
+                    gs,
+                    [0.0; 3],
+                    hv[o1 + j],
+                    dy[o1 + j],
+                    [ir, iz, inn],
+                    &mut dx,
+                    &mut dg,
+                );
             }
         }
         let dev = h.device();
@@ -168,10 +201,9 @@ impl CustomOp3 for GruSequence {
             for b in 0..batch {
                 let (xr, gr, hr) = (&x[b * g3..], &hg[b * g3..], &mut h[b * hidden..(b + 1) * hidden]);
                 for j in 0..hidden {
-                    let r = sigmoid(xr[j] + gr[j] + bias[j]);
-                    let z = sigmoid(xr[hidden + j] + gr[hidden + j] + bias[hidden + j]);
-                    let n = (xr[2 * hidden + j] + r * (gr[2 * hidden + j] + bias[2 * hidden + j])).tanh();
-                    hr[j] = (1.0 - z) * n + z * hr[j];
+                    let (k1, k2) = (hidden + j, 2 * hidden + j);
+                    let (gs, bs) = ([gr[j], gr[k1], gr[k2]], [bias[j], bias[k1], bias[k2]]);
+                    hr[j] = unit([xr[j], xr[k1], xr[k2]], gs, bs, hr[j]).3;
                 }
             }
             out[t * batch * hidden..(t + 1) * batch * hidden].copy_from_slice(&h);
@@ -208,21 +240,12 @@ impl CustomOp3 for GruSequence {
                 let (o3, o1) = (t * step3 + b * g3, t * step + b * hidden);
                 for j in 0..hidden {
                     let (ir, iz, inn) = (o3 + j, o3 + hidden + j, o3 + 2 * hidden + j);
-                    let r = sigmoid(xv[ir] + hg[ir] + bv[j]);
-                    let z = sigmoid(xv[iz] + hg[iz] + bv[hidden + j]);
-                    let hn = hg[inn] + bv[2 * hidden + j];
-                    let n = (xv[inn] + r * hn).tanh();
+                    let xs = [xv[ir], xv[iz], xv[inn]];
+                    let gs = [hg[ir], hg[iz], hg[inn]];
+                    let bs = [bv[j], bv[hidden + j], bv[2 * hidden + j]];
                     let d = dy[o1 + j] + dh_next[b * hidden + j];
-                    let d_pre_n = d * (1.0 - z) * (1.0 - n * n);
-                    let d_pre_z = d * (h_prev[o1 + j] - n) * z * (1.0 - z);
-                    let d_pre_r = d_pre_n * hn * r * (1.0 - r);
-                    dx[ir] = d_pre_r;
-                    dx[iz] = d_pre_z;
-                    dx[inn] = d_pre_n;
-                    dg[ir] = d_pre_r;
-                    dg[iz] = d_pre_z;
-                    dg[inn] = d_pre_n * r;
-                    dh_next[b * hidden + j] = d * z;
+                    dh_next[b * hidden + j] =
+                        unit_backward(xs, gs, bs, h_prev[o1 + j], d, [ir, iz, inn], &mut dx, &mut dg);
                 }
             }
             // Through W_hh into h_{t−1}.

@@ -3,9 +3,11 @@
 //! actions. On the expert's data its optimum is the *conditional* policy, which treats
 //! past actions as evidence about θ — the confounding this benchmark measures.
 
+use crate::nn::Params;
 use crate::optim::{AdamW, AdamWConfig};
 use crate::recurrent::{Episode, RecurrentPolicy};
 use crate::{AgentError, Result};
+use candle_core::Tensor;
 use rand::seq::index::sample;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -29,22 +31,39 @@ pub fn train(policy: &RecurrentPolicy, demos: &[Episode], config: &BcConfig, see
         ));
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let adam = AdamWConfig {
-        lr: config.lr,
-        weight_decay: config.weight_decay,
-        ..Default::default()
-    };
-    let mut opt = AdamW::new(policy.params.vars(), adam);
-    let batch = config.batch_episodes.min(demos.len());
+    let mut opt = adamw(&policy.params, config);
+    fit(&mut opt, config, demos.len(), &mut rng, |idx| {
+        let picked: Vec<&Episode> = idx.iter().map(|&i| &demos[i]).collect();
+        policy.bc_loss(&picked)
+    })
+}
+
+/// AdamW over `params` with the config's learning rate and weight decay.
+pub fn adamw(params: &Params, config: &BcConfig) -> AdamW {
+    AdamW::new(
+        params.vars(),
+        AdamWConfig {
+            lr: config.lr,
+            weight_decay: config.weight_decay,
+            ..Default::default()
+        },
+    )
+}
+
+/// The supervised loop shared by the cloning learners: `config.grad_steps` steps, each on
+/// `batch_episodes` of the `n` items drawn without replacement; `loss` builds a batch's
+/// loss from the drawn indices. Returns the loss of every step.
+pub fn fit<F>(opt: &mut AdamW, config: &BcConfig, n: usize, rng: &mut ChaCha8Rng, mut loss: F) -> Result<Vec<f64>>
+where
+    F: FnMut(&[usize]) -> Result<Tensor>,
+{
+    let batch = config.batch_episodes.min(n);
     let mut losses = Vec::with_capacity(config.grad_steps);
     for _ in 0..config.grad_steps {
-        let picked: Vec<&Episode> = sample(&mut rng, demos.len(), batch)
-            .into_iter()
-            .map(|i| &demos[i])
-            .collect();
-        let loss = policy.bc_loss(&picked)?;
-        opt.step(&loss.backward()?, Some(config.max_grad_norm))?;
-        losses.push(f64::from(loss.to_scalar::<f32>()?));
+        let idx = sample(rng, n, batch).into_vec();
+        let l = loss(&idx)?;
+        opt.step(&l.backward()?, Some(config.max_grad_norm))?;
+        losses.push(f64::from(l.to_scalar::<f32>()?));
     }
     Ok(losses)
 }

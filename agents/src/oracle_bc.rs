@@ -2,14 +2,12 @@
 //! the expert's demonstrations. It cannot be confounded — it is told θ — and is the upper
 //! reference the other imitators are measured against.
 
-use crate::naive_bc::BcConfig;
+use crate::naive_bc::{adamw, fit, BcConfig};
 use crate::nn::{Mlp, Params};
-use crate::optim::{AdamW, AdamWConfig};
 use crate::recurrent::{action_log_prob, ActionHead, Episode};
 use crate::{AgentError, Result};
 use candle_core::{Device, Tensor, D};
 use envs::OwnedAction;
-use rand::seq::index::sample;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -60,32 +58,19 @@ impl OracleBc {
             ));
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let adam = AdamWConfig {
-            lr: config.lr,
-            weight_decay: config.weight_decay,
-            ..Default::default()
-        };
-        let mut opt = AdamW::new(self.params.vars(), adam);
-        let batch = config.batch_episodes.min(demos.len());
-        let mut losses = Vec::with_capacity(config.grad_steps);
-        for _ in 0..config.grad_steps {
-            let picked: Vec<&Episode> = sample(&mut rng, demos.len(), batch)
-                .into_iter()
-                .map(|i| &demos[i])
-                .collect();
+        let mut opt = adamw(&self.params, config);
+        fit(&mut opt, config, demos.len(), &mut rng, |idx| {
+            let picked: Vec<&Episode> = idx.iter().map(|&i| &demos[i]).collect();
             let steps: Vec<(&[f64], &[f64])> = picked
                 .iter()
                 .flat_map(|e| e.obs.iter().map(move |o| (o.as_slice(), e.latent.as_slice())))
                 .collect();
             let actions: Vec<&OwnedAction> = picked.iter().flat_map(|e| e.actions.iter()).collect();
             let out = self.net.forward(&self.rows(&steps)?)?;
-            let loss = action_log_prob(self.head, &out, &actions, self.log_std.as_ref())?
+            Ok(action_log_prob(self.head, &out, &actions, self.log_std.as_ref())?
                 .mean_all()?
-                .neg()?;
-            opt.step(&loss.backward()?, Some(config.max_grad_norm))?;
-            losses.push(f64::from(loss.to_scalar::<f32>()?));
-        }
-        Ok(losses)
+                .neg()?)
+        })
     }
 
     /// Probabilities (categorical) or means (Gaussian) given the observation and θ.

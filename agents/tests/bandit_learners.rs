@@ -1,8 +1,10 @@
 //! Learners on the confounded bandit against its exact answers (DESIGN.md §3.3).
 
+use agents::bandit_bench::naive_bc_config;
 use agents::bandit_truth::{best_arm_curves, expert_episodes, Evidence, ExactBanditImitator};
 use agents::naive_bc::{self, BcConfig};
-use agents::recurrent::{ActionHead, RecurrentActor, RecurrentConfig, RecurrentPolicy};
+use agents::presets::Preset;
+use agents::recurrent::{ActionHead, RecurrentActor, RecurrentPolicy};
 use envs::BanditParams;
 use std::time::Instant;
 
@@ -15,18 +17,13 @@ fn naive_bc_converges_to_the_conditional_policy() {
     agents::configure_threads(0);
     let params = BanditParams::default();
     let demos = expert_episodes(&params, 2000, 0).unwrap();
-    let config = RecurrentConfig {
-        embed: 32,
-        gru: 32,
-        head: vec![32],
-    };
+    // The cpu preset's network with a shorter, faster schedule.
+    let (_, config, cpu) = naive_bc_config(Preset::Cpu);
     let policy = RecurrentPolicy::new(1, ActionHead::Categorical(5), config, 1).unwrap();
     let bc = BcConfig {
         grad_steps: 250,
-        batch_episodes: 32,
         lr: 5e-3,
-        weight_decay: 0.0,
-        max_grad_norm: 1.0,
+        ..cpu
     };
     let t = Instant::now();
     let losses = naive_bc::train(&policy, &demos, &bc, 2).unwrap();
@@ -55,28 +52,15 @@ fn naive_bc_converges_to_the_conditional_policy() {
 
 #[test]
 fn deconfounded_imitator_escapes_the_conditional_plateau() {
+    use agents::bandit_bench::deconfounded_config;
     use agents::deconfounded::{DeconfoundedActor, DeconfoundedConfig, DeconfoundedImitator};
     agents::configure_threads(0);
     let params = BanditParams::default();
     let demos = expert_episodes(&params, 2000, 0).unwrap();
+    // The cpu preset with half its rounds (the replay never fills at this length).
     let config = DeconfoundedConfig {
-        latent: 4,
-        encoder: RecurrentConfig {
-            embed: 32,
-            gru: 32,
-            head: vec![32],
-        },
-        decoder_hidden: vec![32],
-        policy_hidden: vec![32],
         iterations: 10,
-        episodes_per_iteration: 32,
-        replay_episodes: 512,
-        encoder_steps: 100,
-        policy_steps: 100,
-        batch_episodes: 32,
-        lr: 3e-3,
-        beta: 0.02,
-        recon_std: 0.5,
+        ..deconfounded_config(Preset::Cpu).1
     };
     let imitator = DeconfoundedImitator::new(1, ActionHead::Categorical(5), config, 1).unwrap();
     let t = Instant::now();

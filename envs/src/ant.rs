@@ -3,7 +3,7 @@
 //! The imitator sees a noisy distance and heading to the goal, the expert the goal itself.
 
 use crate::sim::{cached_model, Sim};
-use crate::{Action, ActionSpace, Data, Env, EnvError, EnvSpec, MjError, Model, Observation, Step};
+use crate::{Action, Data, Env, EnvError, EnvSpec, MjError, Model, Observation, Step};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -80,16 +80,12 @@ impl AntGoal {
             return bad(format!("goal radius {} must be positive", params.goal_radius));
         }
         let sim = Sim::new(NAME, &Self::model()?, params.frame_skip);
-        let ranges = sim.action_ranges();
         let spec = EnvSpec {
             name: NAME,
             expert_obs_dim: BASE_DIM + 2,
             imitator_obs_dim: BASE_DIM + 2,
-            action_dim: ranges.len(),
-            action_space: ActionSpace::Box {
-                low: ranges.iter().map(|r| r[0]).collect(),
-                high: ranges.iter().map(|r| r[1]).collect(),
-            },
+            action_dim: sim.action_ranges().len(),
+            action_space: sim.action_space(),
             horizon: params.horizon,
             frame_skip: params.frame_skip,
             latent_dim: 2,

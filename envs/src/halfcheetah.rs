@@ -3,7 +3,7 @@
 //! The imitator sees a noisy sign of (v − θ), the expert sees θ itself.
 
 use crate::sim::{cached_model, Sim};
-use crate::{Action, ActionSpace, Data, Env, EnvError, EnvSpec, MjError, Model, Observation, Step};
+use crate::{Action, Data, Env, EnvError, EnvSpec, MjError, Model, Observation, Step};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::sync::{Arc, OnceLock};
@@ -82,16 +82,12 @@ impl HalfCheetahSpeed {
             return bad(format!("target speed range [{lo}, {hi}) is empty"));
         }
         let sim = Sim::new(NAME, &Self::model()?, params.frame_skip);
-        let ranges = sim.action_ranges();
         let spec = EnvSpec {
             name: NAME,
             expert_obs_dim: BASE_DIM + 2,
             imitator_obs_dim: BASE_DIM + 1,
-            action_dim: ranges.len(),
-            action_space: ActionSpace::Box {
-                low: ranges.iter().map(|r| r[0]).collect(),
-                high: ranges.iter().map(|r| r[1]).collect(),
-            },
+            action_dim: sim.action_ranges().len(),
+            action_space: sim.action_space(),
             horizon: params.horizon,
             frame_skip: params.frame_skip,
             latent_dim: 1,

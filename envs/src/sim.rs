@@ -2,7 +2,7 @@
 //! noisy resets, action checking and clipping, frame-skipped stepping with divergence
 //! detection.
 
-use crate::{clip_action, Action, EnvError};
+use crate::{clip_action, Action, ActionSpace, EnvError};
 use mujoco_sys::{Data, MjError, Model};
 use rand::Rng;
 use rand_distr::StandardNormal;
@@ -44,6 +44,14 @@ impl Sim {
 
     pub fn action_ranges(&self) -> &[[f64; 2]] {
         &self.ranges
+    }
+
+    /// The actuators' control ranges as an action box.
+    pub fn action_space(&self) -> ActionSpace {
+        ActionSpace::Box {
+            low: self.ranges.iter().map(|r| r[0]).collect(),
+            high: self.ranges.iter().map(|r| r[1]).collect(),
+        }
     }
 
     /// The reference pose perturbed by U(−w, w) on every qpos and `std`·N(0, 1) on every qvel.
