@@ -172,6 +172,7 @@ pub fn elu_layer_norm(z: &Tensor, bias: &Tensor, affine: &Tensor) -> Result<Tens
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_util::max_diff;
     use candle_core::{Device, Var, D};
 
     /// The same computation from candle primitives.
@@ -181,19 +182,6 @@ mod tests {
         let var = c.sqr()?.mean_keepdim(D::Minus1)?;
         let n = c.broadcast_div(&(var + EPS as f64)?.sqrt()?)?;
         n.broadcast_mul(&affine.get(0)?)?.broadcast_add(&affine.get(1)?)
-    }
-
-    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
-        (a - b)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap()
     }
 
     #[test]

@@ -317,6 +317,7 @@ impl Gru {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_util::max_diff;
     use candle_core::{Device, Var};
 
     /// The same cell from candle primitives.
@@ -326,19 +327,6 @@ mod tests {
         let z = candle_nn::ops::sigmoid(&(part(xg, 1)? + part(hg, 1)?)?)?;
         let n = (part(xg, 2)? + (&r * part(hg, 2)?)?)?.tanh()?;
         ((z.ones_like()? - &z)? * n)? + (z * h)?
-    }
-
-    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
-        (a - b)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap()
     }
 
     #[test]

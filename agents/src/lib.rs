@@ -20,6 +20,8 @@ pub mod oracle_bc;
 pub mod ppo;
 pub mod presets;
 pub mod recurrent;
+#[cfg(test)]
+mod test_util;
 
 pub use candle_core::{Device, Tensor};
 
