@@ -13,16 +13,13 @@ const EPS: f32 = 1e-5;
 
 pub struct EluLayerNorm;
 
-fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
-    let CpuStorage::F32(v) = s else {
-        return Err(candle_core::Error::Msg(format!("elu-layer-norm: {what} must be f32")));
-    };
-    let Some((start, end)) = l.contiguous_offsets() else {
-        return Err(candle_core::Error::Msg(format!(
-            "elu-layer-norm: {what} must be contiguous"
-        )));
-    };
-    Ok(&v[start..end])
+/// The data of a custom op's input, which must be contiguous f32 (`op` names the op in
+/// the error). Shared by every fused op of this crate.
+pub(crate) fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> Result<&'a [f32]> {
+    match (s, l.contiguous_offsets()) {
+        (CpuStorage::F32(v), Some((a, b))) => Ok(&v[a..b]),
+        _ => Err(candle_core::Error::Msg(format!("{op}: inputs must be contiguous f32"))),
+    }
 }
 
 /// eˣ for x ≤ 0 without a libm call: 2^(x·log₂e) split into an integer power (built in
@@ -95,9 +92,9 @@ impl CustomOp3 for EluLayerNorm {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let z = f32_slice(s1, l1, "input")?;
-        let bias = f32_slice(s2, l2, "bias")?;
-        let affine = f32_slice(s3, l3, "affine")?;
+        let z = contiguous_f32(s1, l1, self.name())?;
+        let bias = contiguous_f32(s2, l2, self.name())?;
+        let affine = contiguous_f32(s3, l3, self.name())?;
         let h = bias.len();
         if affine.len() != 2 * h || z.len() % h != 0 || l1.dims().last() != Some(&h) {
             return Err(candle_core::Error::Msg("elu-layer-norm: shape mismatch".into()));

@@ -6,21 +6,13 @@
 //! fused it is a matmul, a bias add and one pass over the gates, and the backward pass
 //! is hand-written in the same way.
 
+use crate::fused::contiguous_f32;
 use crate::nn::Params;
 use crate::Result;
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 use rand::Rng;
 
 struct GruCell;
-
-fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> candle_core::Result<&'a [f32]> {
-    match (s, l.contiguous_offsets()) {
-        (CpuStorage::F32(v), Some((a, b))) => Ok(&v[a..b]),
-        _ => Err(candle_core::Error::Msg(
-            "gru-cell: inputs must be contiguous f32".into(),
-        )),
-    }
-}
 
 #[inline]
 fn sigmoid(x: f32) -> f32 {
@@ -79,7 +71,11 @@ impl CustomOp3 for GruCell {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let (xg, hg, h) = (slice(s1, l1)?, slice(s2, l2)?, slice(s3, l3)?);
+        let (xg, hg, h) = (
+            contiguous_f32(s1, l1, self.name())?,
+            contiguous_f32(s2, l2, self.name())?,
+            contiguous_f32(s3, l3, self.name())?,
+        );
         let hidden = *l3.dims().last().unwrap_or(&0);
         if hidden == 0 || xg.len() != 3 * h.len() || hg.len() != xg.len() {
             return Err(candle_core::Error::Msg("gru-cell: shape mismatch".into()));
@@ -178,7 +174,11 @@ impl CustomOp3 for GruSequence {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let (xg, w, bias) = (slice(s1, l1)?, slice(s2, l2)?, slice(s3, l3)?);
+        let (xg, w, bias) = (
+            contiguous_f32(s1, l1, self.name())?,
+            contiguous_f32(s2, l2, self.name())?,
+            contiguous_f32(s3, l3, self.name())?,
+        );
         let (t_len, batch, g3) = match l1.dims() {
             [t, b, g] => (*t, *b, *g),
             _ => return Err(candle_core::Error::Msg("gru-sequence: gates must be [T, B, 3H]".into())),
