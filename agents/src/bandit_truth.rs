@@ -10,7 +10,11 @@
 //! - **interventional** (what a deconfounded imitator should converge to): actions are
 //!   interventions, P(θ | do(a), s) ∝ P(θ) Π p(s_{k+1} | a_k, θ).
 
-use envs::{Action, Bandit, BanditParams, Env, EnvError};
+use crate::eval::rollout_lockstep;
+use crate::policy::{BatchPolicy, ExpertPolicy};
+use crate::recurrent::ActionHead;
+use crate::AgentError;
+use envs::{BanditParams, EnvError, EnvKind, EnvOptions, Observation, OwnedAction};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{weighted::WeightedIndex, Distribution};
@@ -93,75 +97,67 @@ pub struct BestArmCurves {
     pub expert_return: f64,
 }
 
-/// A bandit policy that can be scored step by step: it gives π(· | history) and is told
-/// what happened.
-pub trait BanditPolicy {
-    /// Starts an episode. `latent` is θ (one-hot); only oracle policies may read it.
-    fn reset(&mut self, latent: &[f64]) -> Result<(), EnvError>;
-    /// π(· | history, current state).
-    fn action_probs(&mut self, state: bool) -> Result<Vec<f64>, EnvError>;
-    fn observe(&mut self, action: usize, next_state: bool);
+/// The exact imitator acting in lockstep episodes (one belief per episode).
+pub struct ExactActor {
+    imitators: Vec<ExactBanditImitator>,
+    /// Actions of the last step, folded in when the next states arrive.
+    pending: Option<Vec<usize>>,
 }
 
-impl BanditPolicy for ExactBanditImitator {
-    fn reset(&mut self, _latent: &[f64]) -> Result<(), EnvError> {
-        ExactBanditImitator::reset(self);
-        Ok(())
-    }
-    fn action_probs(&mut self, _state: bool) -> Result<Vec<f64>, EnvError> {
-        Ok(ExactBanditImitator::action_probs(self))
-    }
-    fn observe(&mut self, action: usize, next_state: bool) {
-        ExactBanditImitator::observe(self, action, next_state)
+impl ExactActor {
+    pub fn new(evidence: Evidence, params: &BanditParams, batch: usize) -> ExactActor {
+        ExactActor {
+            imitators: vec![ExactBanditImitator::new(evidence, params.clone()); batch],
+            pending: None,
+        }
     }
 }
 
-impl BanditPolicy for crate::recurrent::RecurrentActor<'_> {
-    fn reset(&mut self, _latent: &[f64]) -> Result<(), EnvError> {
-        crate::recurrent::RecurrentActor::reset(self).map_err(|e| EnvError::Policy(e.to_string()))
-    }
-    fn action_probs(&mut self, state: bool) -> Result<Vec<f64>, EnvError> {
-        let probs = self
-            .distribution(&[f64::from(u8::from(state))])
-            .map_err(|e| EnvError::Policy(e.to_string()))?;
-        Ok(probs.into_iter().map(f64::from).collect())
-    }
-    fn observe(&mut self, action: usize, _next_state: bool) {
-        self.taken(envs::OwnedAction::Discrete(action));
-    }
-}
-
-/// Episodes of the bandit expert, as the imitator sees them.
-pub fn expert_episodes(
-    params: &BanditParams,
-    episodes: u64,
-    seed: u64,
-) -> Result<Vec<crate::recurrent::Episode>, EnvError> {
-    let mut env = Bandit::new(params.clone())?;
-    let mut out = Vec::with_capacity(episodes as usize);
-    for e in 0..episodes {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(e) ^ 0xDE_0505);
-        let mut obs = env.reset(seed.wrapping_add(e))?.imitator;
-        let probs = params.expert_probs(env.theta());
-        let mut episode = crate::recurrent::Episode {
-            obs: Vec::new(),
-            actions: Vec::new(),
-            last_obs: Vec::new(),
-            latent: env.latent(),
-        };
-        loop {
-            let a = sample(&probs, &mut rng)?;
-            let step = env.step(Action::Discrete(a))?;
-            episode.obs.push(std::mem::replace(&mut obs, step.obs.imitator));
-            episode.actions.push(envs::OwnedAction::Discrete(a));
-            if step.done {
-                break;
+impl BatchPolicy for ExactActor {
+    fn distributions(&mut self, imitator: &[&[f64]], _latents: &[Vec<f64>]) -> crate::Result<Vec<Vec<f32>>> {
+        if let Some(actions) = self.pending.take() {
+            for ((b, a), o) in self.imitators.iter_mut().zip(actions).zip(imitator) {
+                b.observe(a, o[0] == 1.0);
             }
         }
-        episode.last_obs = obs;
-        out.push(episode);
+        Ok(self
+            .imitators
+            .iter()
+            .map(|b| b.action_probs().into_iter().map(|p| p as f32).collect())
+            .collect())
     }
-    Ok(out)
+    fn taken(&mut self, actions: &[OwnedAction]) {
+        self.pending = Some(
+            actions
+                .iter()
+                .map(|a| match a {
+                    OwnedAction::Discrete(i) => *i,
+                    OwnedAction::Continuous(_) => usize::MAX,
+                })
+                .collect(),
+        );
+    }
+    fn head(&self) -> ActionHead {
+        ActionHead::Categorical(self.imitators.first().map_or(0, |b| b.params.arms))
+    }
+}
+
+/// The bandit expert: pulls θ with probability 0.6 (it reads θ from its observation,
+/// state ⊕ one-hot θ).
+pub struct BanditExpert(pub BanditParams);
+
+impl ExpertPolicy for BanditExpert {
+    fn act(&self, obs: &[Observation], rng: &mut ChaCha8Rng) -> crate::Result<Vec<OwnedAction>> {
+        obs.iter()
+            .map(|o| {
+                let theta = o.expert[1..]
+                    .iter()
+                    .position(|&x| x == 1.0)
+                    .ok_or_else(|| AgentError::Config("bandit expert observation without θ".into()))?;
+                Ok(OwnedAction::Discrete(sample(&self.0.expert_probs(theta), rng)?))
+            })
+            .collect()
+    }
 }
 
 fn sample(probs: &[f64], rng: &mut ChaCha8Rng) -> Result<usize, EnvError> {
@@ -170,49 +166,57 @@ fn sample(probs: &[f64], rng: &mut ChaCha8Rng) -> Result<usize, EnvError> {
         .sample(rng))
 }
 
-/// Scores `policy` on `episodes` episodes of the bandit (seeds `seed..seed + episodes`).
-pub fn best_arm_curves<P: BanditPolicy>(
-    policy: &mut P,
-    params: &BanditParams,
-    episodes: u64,
-    seed: u64,
-) -> Result<BestArmCurves, EnvError> {
-    let h = params.horizon;
-    let mut online = vec![0.0; h];
-    let mut expert = vec![0.0; h];
-    let (mut online_return, mut expert_return) = (0.0f64, 0.0f64);
-    let mut env = Bandit::new(params.clone())?;
-    for e in 0..episodes {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(e) ^ 0x00B4_DB17);
-        for (acting_expert, curve, ret) in [
-            (false, &mut online, &mut online_return),
-            (true, &mut expert, &mut expert_return),
-        ] {
-            let mut state = env.reset(seed.wrapping_add(e))?.imitator[0] == 1.0;
-            let theta = env.theta();
-            policy.reset(&env.latent())?;
-            for slot in curve.iter_mut() {
-                let probs = policy.action_probs(state)?;
-                *slot += probs[theta];
-                let a = if acting_expert {
-                    sample(&params.expert_probs(theta), &mut rng)?
-                } else {
-                    sample(&probs, &mut rng)?
-                };
-                let step = env.step(Action::Discrete(a))?;
-                *ret += step.reward;
-                state = step.obs.imitator[0] == 1.0;
-                policy.observe(a, state);
+/// Scores a policy on `episodes` bandit episodes (seeds `seed..seed + episodes`, all in
+/// lockstep): the per-step probability it gives the good arm on its own rollouts and
+/// along the expert's. `policy_for(B)` builds a fresh policy for `B` episodes.
+pub fn best_arm_curves<'a, F>(mut policy_for: F, episodes: u64, seed: u64) -> crate::Result<BestArmCurves>
+where
+    F: FnMut(usize) -> crate::Result<Box<dyn BatchPolicy + 'a>>,
+{
+    let params = BanditParams::default();
+    let options = EnvOptions::default();
+    let seeds: Vec<u64> = (0..episodes).map(|e| seed.wrapping_add(e)).collect();
+    let n = seeds.len().max(1) as f64;
+    let expert = BanditExpert(params.clone());
+    let mut curves = Vec::with_capacity(2);
+    let mut returns = Vec::with_capacity(2);
+    for acting_expert in [false, true] {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x00B4_DB17 ^ u64::from(acting_expert));
+        let mut policy = policy_for(seeds.len())?;
+        let mut curve = vec![0.0; params.horizon];
+        let rollouts = rollout_lockstep(EnvKind::Bandit, &options, &seeds, |obs, envs| {
+            let rows: Vec<&[f64]> = obs.iter().map(|o| o.imitator.as_slice()).collect();
+            let latents: Vec<Vec<f64>> = envs.envs().iter().map(|e| e.latent()).collect();
+            let t = envs.envs().first().map_or(0, |e| e.t());
+            let dists = policy.distributions(&rows, &latents)?;
+            for (d, l) in dists.iter().zip(&latents) {
+                let theta = l.iter().position(|&x| x == 1.0).unwrap_or(0);
+                curve[t] += f64::from(d[theta]) / n;
             }
-        }
+            let actions = if acting_expert {
+                expert.act(obs, &mut rng)?
+            } else {
+                dists
+                    .iter()
+                    .map(|d| {
+                        let p: Vec<f64> = d.iter().map(|&x| f64::from(x)).collect();
+                        Ok(OwnedAction::Discrete(sample(&p, &mut rng)?))
+                    })
+                    .collect::<crate::Result<Vec<_>>>()?
+            };
+            policy.taken(&actions);
+            Ok(actions)
+        })?;
+        returns.push(rollouts.results.iter().map(|r| r.ret).sum::<f64>() / n);
+        curves.push(curve);
     }
-    let n = episodes.max(1) as f64;
-    online.iter_mut().chain(expert.iter_mut()).for_each(|x| *x /= n);
+    let expert_curve = curves.pop().unwrap_or_default();
+    let online = curves.pop().unwrap_or_default();
     Ok(BestArmCurves {
         online,
-        expert,
-        online_return: online_return / n,
-        expert_return: expert_return / n,
+        expert: expert_curve,
+        online_return: returns[0],
+        expert_return: returns[1],
     })
 }
 
@@ -252,13 +256,15 @@ mod tests {
     #[test]
     fn the_conditional_imitator_deludes_itself_and_the_interventional_one_does_not() {
         let params = BanditParams::default();
-        let mut int = ExactBanditImitator::new(Evidence::Interventional, params.clone());
-        let mut cond = ExactBanditImitator::new(Evidence::Conditional, params.clone());
-        let ci = best_arm_curves(&mut int, &params, 2000, 0).unwrap();
-        let cc = best_arm_curves(&mut cond, &params, 2000, 0).unwrap();
+        let exact = |evidence| {
+            let params = params.clone();
+            move |b| Ok(Box::new(ExactActor::new(evidence, &params, b)) as Box<dyn BatchPolicy>)
+        };
+        let ci = best_arm_curves(exact(Evidence::Interventional), 2000, 0).unwrap();
+        let cc = best_arm_curves(exact(Evidence::Conditional), 2000, 0).unwrap();
         let late = |c: &[f64]| c[80..].iter().sum::<f64>() / 20.0;
         // Both start at chance; on expert data both approach the expert's 0.6.
-        assert!((ci.online[0] - 0.2).abs() < 1e-12 && (cc.online[0] - 0.2).abs() < 1e-12);
+        assert!((ci.online[0] - 0.2).abs() < 1e-6 && (cc.online[0] - 0.2).abs() < 1e-6);
         assert!(late(&ci.expert) > 0.55 && late(&cc.expert) > 0.55);
         // Acting on its own, the interventional imitator learns θ from the transitions; the
         // conditional one reads its own pulls as the expert's and stays far from 0.6.

@@ -6,41 +6,38 @@
 //! rounds so far. On its own histories the imitator's actions carry no extra information
 //! about θ, so it cannot learn to read θ off them.
 
+use crate::curve::CurvePoint;
+use crate::eval::rollout_lockstep;
 use crate::naive_bc::{adamw, fit, BcConfig};
-use crate::recurrent::{ActionHead, Episode, RecurrentActor, RecurrentPolicy};
+use crate::ppo::mix_seed;
+use crate::recurrent::{sample_action, Episode, RecurrentActor, RecurrentPolicy};
 use crate::{AgentError, Result};
-use envs::{Env, Observation, OwnedAction};
+use envs::{EnvKind, EnvOptions, Observation, OwnedAction};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{weighted::WeightedIndex, Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DaggerConfig {
     pub iterations: usize,
+    /// Episodes per round, run in lockstep.
     pub episodes_per_iteration: usize,
     /// Gradient steps after each round, on batches of the aggregated data.
     pub fit: BcConfig,
 }
 
-/// One labelled round trip: the history as it happened and the expert's label per step.
-struct Labelled {
-    episode: Episode,
-    labels: Vec<OwnedAction>,
-}
-
-/// Trains `policy` by DAgger. `expert` returns the expert's action for an observation
-/// (it sees the expert view, θ included).
-pub fn train<E, X>(
+/// Trains `policy` by DAgger in `kind`'s environment. `expert` returns the expert's action
+/// for each observation of a batch (it sees the expert view, θ included).
+pub fn train<X>(
     policy: &RecurrentPolicy,
     config: &DaggerConfig,
-    mut make_env: E,
+    kind: EnvKind,
+    options: &EnvOptions,
     mut expert: X,
     seed: u64,
-) -> Result<Vec<f64>>
+) -> Result<Vec<CurvePoint>>
 where
-    E: FnMut() -> Result<Box<dyn Env>>,
-    X: FnMut(&Observation, &mut ChaCha8Rng) -> Result<OwnedAction>,
+    X: FnMut(&[Observation], &mut ChaCha8Rng) -> Result<Vec<OwnedAction>>,
 {
     if config.iterations == 0 || config.episodes_per_iteration == 0 || config.fit.batch_episodes == 0 {
         return Err(AgentError::Config(
@@ -49,9 +46,10 @@ where
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut opt = adamw(&policy.params, &config.fit);
-    let mut env = make_env()?;
-    let mut data: Vec<Labelled> = Vec::new();
-    let mut losses = Vec::new();
+    let std = policy.action_std()?;
+    let mut episodes: Vec<Episode> = Vec::new();
+    let mut labels: Vec<Vec<OwnedAction>> = Vec::new();
+    let mut curve = Vec::with_capacity(config.iterations);
     for i in 0..config.iterations {
         // β: 1 in the first round, 0 in the last.
         let beta = if config.iterations == 1 {
@@ -59,81 +57,38 @@ where
         } else {
             1.0 - i as f64 / (config.iterations - 1) as f64
         };
-        for k in 0..config.episodes_per_iteration {
-            let episode_seed = seed
-                .wrapping_mul(7_919)
-                .wrapping_add((i * config.episodes_per_iteration + k) as u64);
-            data.push(rollout(
-                policy,
-                env.as_mut(),
-                &mut expert,
-                beta,
-                episode_seed,
-                &mut rng,
-            )?);
-        }
-        losses.extend(fit(&mut opt, &config.fit, data.len(), &mut rng, |idx| {
-            let episodes: Vec<&Episode> = idx.iter().map(|&j| &data[j].episode).collect();
-            let labels: Vec<&[OwnedAction]> = idx.iter().map(|&j| data[j].labels.as_slice()).collect();
-            policy.labelled_loss(&episodes, &labels)
-        })?);
+        let n = config.episodes_per_iteration;
+        let seeds: Vec<u64> = (0..n).map(|k| mix_seed(seed, (i * n + k) as u64)).collect();
+        let mut actor = RecurrentActor::batched(policy, n)?;
+        let mut round_labels: Vec<Vec<OwnedAction>> = vec![Vec::new(); n];
+        let rollouts = rollout_lockstep(kind, options, &seeds, |obs, _| {
+            let expert_actions = expert(obs, &mut rng)?;
+            let rows: Vec<&[f64]> = obs.iter().map(|o| o.imitator.as_slice()).collect();
+            let dists = actor.distributions(&rows)?;
+            let mut actions = Vec::with_capacity(n);
+            for ((label, dist), l) in expert_actions.into_iter().zip(&dists).zip(&mut round_labels) {
+                let own = sample_action(policy.head_kind, dist, std.as_deref(), &mut rng)?;
+                actions.push(if rng.random::<f64>() < beta { label.clone() } else { own });
+                l.push(label);
+            }
+            actor.taken_all(&actions);
+            Ok(actions)
+        })?;
+        let mean_return = rollouts.results.iter().map(|r| r.ret).sum::<f64>() / n as f64;
+        episodes.extend(rollouts.episodes);
+        labels.extend(round_labels);
+        let losses = fit(&mut opt, &config.fit, episodes.len(), &mut rng, |idx| {
+            let batch: Vec<&Episode> = idx.iter().map(|&j| &episodes[j]).collect();
+            let targets: Vec<&[OwnedAction]> = idx.iter().map(|&j| labels[j].as_slice()).collect();
+            policy.labelled_loss(&batch, &targets)
+        })?;
+        let loss = losses.iter().sum::<f64>() / losses.len().max(1) as f64;
+        curve.push(
+            CurvePoint::new(i, (i + 1) * config.fit.grad_steps)
+                .with("loss", loss)
+                .with("beta", beta)
+                .with("rollout_return", mean_return),
+        );
     }
-    Ok(losses)
-}
-
-fn rollout<X>(
-    policy: &RecurrentPolicy,
-    env: &mut dyn Env,
-    expert: &mut X,
-    beta: f64,
-    seed: u64,
-    rng: &mut ChaCha8Rng,
-) -> Result<Labelled>
-where
-    X: FnMut(&Observation, &mut ChaCha8Rng) -> Result<OwnedAction>,
-{
-    let mut obs = env.reset(seed)?;
-    let mut actor = RecurrentActor::new(policy)?;
-    let mut episode = Episode {
-        obs: Vec::new(),
-        actions: Vec::new(),
-        last_obs: Vec::new(),
-        latent: env.latent(),
-    };
-    let mut labels = Vec::new();
-    loop {
-        let label = expert(&obs, rng)?;
-        let dist = actor.distribution(&obs.imitator)?;
-        let own = sample_action(policy.head_kind, &dist, rng)?;
-        let action = if rng.random::<f64>() < beta { label.clone() } else { own };
-        let step = env.step(action.as_action())?;
-        actor.taken(action.clone());
-        episode.obs.push(std::mem::replace(&mut obs, step.obs).imitator);
-        episode.actions.push(action);
-        labels.push(label);
-        if step.done {
-            episode.last_obs = obs.imitator;
-            return Ok(Labelled { episode, labels });
-        }
-    }
-}
-
-/// Samples from a categorical distribution, or adds unit-scale noise to Gaussian means
-/// (exploration for the imitator's own steps).
-fn sample_action(head: ActionHead, dist: &[f32], rng: &mut ChaCha8Rng) -> Result<OwnedAction> {
-    Ok(match head {
-        ActionHead::Categorical(_) => {
-            let w = WeightedIndex::new(dist.iter().map(|&p| f64::from(p)))
-                .map_err(|e| AgentError::Config(e.to_string()))?;
-            OwnedAction::Discrete(w.sample(rng))
-        }
-        ActionHead::Gaussian(_) => OwnedAction::Continuous(
-            dist.iter()
-                .map(|&m| {
-                    let e: f64 = StandardNormal.sample(rng);
-                    f64::from(m) + 0.1 * e
-                })
-                .collect(),
-        ),
-    })
+    Ok(curve)
 }

@@ -1,7 +1,9 @@
 //! The deconfounded imitator.
 //!
 //! 1. An encoder q(θ̂ₜ | τ:ₜ) (the recurrent trunk over observation ⊕ previous action,
-//!    emitting a diagonal Gaussian) and a dynamics decoder p(sₜ₊₁ | sₜ, aₜ, θ̂ₜ) are trained
+//!    emitting a diagonal Gaussian) and a dynamics decoder p(sₜ₊₁…sₜ₊ₖ | sₜ, aₜ…aₜ₊ₖ₋₁, θ̂ₜ)
+//!    (one MLP emitting all k future observations; steps past the episode's end are
+//!    masked and their actions zero) are trained
 //!    as a sequential VAE on the imitator's *own* rollouts only: the ELBO's prior at step t
 //!    is the posterior at t − 1 (N(0, I) at t = 0). On its own rollouts the imitator's
 //!    actions carry no information about θ, so the encoder can only learn to read θ from
@@ -9,20 +11,23 @@
 //! 2. The policy π(a | sₜ, μₜ) is cloned from the expert's demonstrations, with μₜ the
 //!    encoder's mean at the current step (no gradient into the encoder).
 //! 3. It acts on the online posterior mean; its rollouts feed the next round of step 1.
-//!
-//! This version predicts one step ahead; the k-step prediction of the paper preset is not
-//! implemented yet.
 
+use crate::curve::CurvePoint;
+use crate::eval::rollout_lockstep;
 use crate::nn::{Mlp, Params};
 use crate::optim::{AdamW, AdamWConfig};
-use crate::recurrent::{action_log_prob, push_action, ActionHead, Episode, RecurrentConfig, RecurrentPolicy};
+use crate::ppo::mix_seed;
+use crate::recurrent::{
+    action_log_prob, distributions, push_action, sample_action, ActionHead, Episode, RecurrentActor,
+    RecurrentConfig, RecurrentPolicy,
+};
 use crate::{AgentError, Result};
 use candle_core::{Device, Tensor, D};
-use envs::{Env, OwnedAction};
+use envs::{EnvKind, EnvOptions, OwnedAction};
 use rand::seq::index::sample;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{weighted::WeightedIndex, Distribution, StandardNormal};
+use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -42,14 +47,16 @@ pub struct DeconfoundedConfig {
     pub lr: f64,
     /// Weight of the KL term.
     pub beta: f64,
-    /// Standard deviation of the decoder's Gaussian over the next observation.
+    /// Standard deviation of the decoder's Gaussian over the future observations.
     pub recon_std: f64,
+    /// How many future observations the decoder predicts (k ≥ 1).
+    pub prediction_steps: usize,
 }
 
 pub struct DeconfoundedImitator {
     pub config: DeconfoundedConfig,
     pub encoder: RecurrentPolicy,
-    model_params: Params,
+    pub model_params: Params,
     decoder: Mlp,
     pub policy_params: Params,
     policy: Mlp,
@@ -58,27 +65,23 @@ pub struct DeconfoundedImitator {
     obs_dim: usize,
 }
 
-/// What one call of [`DeconfoundedImitator::train`] reports per iteration.
-#[derive(Debug, Clone, Default, Serialize)]
-pub struct DeconfoundedStats {
-    pub iteration: usize,
-    pub recon: f64,
-    pub kl: f64,
-    pub policy_nll: f64,
-    pub own_return: f64,
-}
-
 impl DeconfoundedImitator {
     pub fn new(obs_dim: usize, head: ActionHead, config: DeconfoundedConfig, seed: u64) -> Result<Self> {
         let l = config.latent;
+        let k = config.prediction_steps;
+        if k == 0 || l == 0 {
+            return Err(AgentError::Config(
+                "the deconfounded imitator needs a latent and at least one prediction step".into(),
+            ));
+        }
         let encoder = RecurrentPolicy::encoder(obs_dim, head, 2 * l, config.encoder.clone(), seed)?;
         let mut model_params = Params::new(seed.wrapping_add(1));
         let decoder = Mlp::new(
             &mut model_params,
             "decoder",
-            obs_dim + head.outputs() + l,
+            obs_dim + k * head.outputs() + l,
             &config.decoder_hidden,
-            obs_dim,
+            k * obs_dim,
             1.0,
         )?;
         let mut policy_params = Params::new(seed.wrapping_add(2));
@@ -112,25 +115,52 @@ impl DeconfoundedImitator {
         Ok((out.narrow(1, 0, l)?, out.narrow(1, l, l)?.clamp(-5.0, 2.0)?))
     }
 
-    /// Normalised observations of every step, `[B·T, obs_dim]`, with or without actions.
-    fn step_rows(&self, episodes: &[&Episode], with_action: bool, next: bool) -> Result<Tensor> {
-        let width = self.obs_dim + if with_action { self.head.outputs() } else { 0 };
+    /// Normalised observations oₜ of every step, `[B·T, obs_dim]`.
+    fn obs_rows(&self, episodes: &[&Episode]) -> Result<Tensor> {
         let mut rows = Vec::new();
         let mut n = 0;
         for e in episodes {
-            for t in 0..e.actions.len() {
-                let o = if next { e.next_obs(t) } else { &e.obs[t] };
+            for o in &e.obs {
                 self.encoder.obs_norm.normalize_into(o, &mut rows);
-                if with_action {
-                    push_action(self.head, Some(&e.actions[t]), &mut rows)?;
+                n += 1;
+            }
+        }
+        Ok(Tensor::from_vec(rows, (n, self.obs_dim), &Device::Cpu)?)
+    }
+
+    /// Decoder inputs without θ̂ (oₜ ⊕ aₜ…aₜ₊ₖ₋₁, zeros past the end), its targets
+    /// (oₜ₊₁…oₜ₊ₖ) and the mask of targets inside the episode, each with `B·T` rows.
+    fn prediction_rows(&self, episodes: &[&Episode]) -> Result<(Tensor, Tensor, Tensor)> {
+        let (k, a) = (self.config.prediction_steps, self.head.outputs());
+        let (mut inputs, mut targets, mut mask) = (Vec::new(), Vec::new(), Vec::new());
+        let mut n = 0;
+        for e in episodes {
+            let len = e.actions.len();
+            for t in 0..len {
+                self.encoder.obs_norm.normalize_into(&e.obs[t], &mut inputs);
+                for j in 0..k {
+                    push_action(self.head, e.actions.get(t + j), &mut inputs)?;
+                    if t + j < len {
+                        self.encoder.obs_norm.normalize_into(e.next_obs(t + j), &mut targets);
+                        mask.extend(std::iter::repeat_n(1.0f32, self.obs_dim));
+                    } else {
+                        targets.extend(std::iter::repeat_n(0.0f32, self.obs_dim));
+                        mask.extend(std::iter::repeat_n(0.0f32, self.obs_dim));
+                    }
                 }
                 n += 1;
             }
         }
-        Ok(Tensor::from_vec(rows, (n, width), &Device::Cpu)?)
+        let dev = Device::Cpu;
+        Ok((
+            Tensor::from_vec(inputs, (n, self.obs_dim + k * a), &dev)?,
+            Tensor::from_vec(targets, (n, k * self.obs_dim), &dev)?,
+            Tensor::from_vec(mask, (n, k * self.obs_dim), &dev)?,
+        ))
     }
 
-    /// The negative ELBO on a batch of the imitator's own episodes: (reconstruction, KL).
+    /// The negative ELBO on a batch of the imitator's own episodes: (reconstruction, KL),
+    /// both per step.
     fn elbo(&self, episodes: &[&Episode], rng: &mut ChaCha8Rng) -> Result<(Tensor, Tensor)> {
         let (b, t, l) = (episodes.len(), episodes[0].actions.len(), self.config.latent);
         let out = self
@@ -139,11 +169,10 @@ impl DeconfoundedImitator {
         let (mu, log_sigma) = self.split(&out)?;
         let eps: Vec<f32> = (0..b * t * l).map(|_| StandardNormal.sample(rng)).collect();
         let z = (&mu + (log_sigma.exp()? * Tensor::from_vec(eps, (b * t, l), &Device::Cpu)?)?)?;
-        let pred = self
-            .decoder
-            .forward(&Tensor::cat(&[self.step_rows(episodes, true, false)?, z], 1)?)?;
-        let target = self.step_rows(episodes, false, true)?;
-        let recon = ((pred - target)?.sqr()?.sum(D::Minus1)? / (2.0 * self.config.recon_std.powi(2)))?.mean_all()?;
+        let (inputs, target, mask) = self.prediction_rows(episodes)?;
+        let pred = self.decoder.forward(&Tensor::cat(&[inputs, z], 1)?)?;
+        let sq = ((pred - target)?.sqr()? * mask)?;
+        let recon = (sq.sum(D::Minus1)? / (2.0 * self.config.recon_std.powi(2)))?.mean_all()?;
         // Prior at t: the posterior at t − 1 (N(0, I) at t = 0).
         let mu3 = mu.reshape((b, t, l))?;
         let ls3 = log_sigma.reshape((b, t, l))?;
@@ -162,19 +191,16 @@ impl DeconfoundedImitator {
             .encoder
             .sequence_outputs(&self.encoder.sequence_inputs(episodes)?)?;
         let (mu, _) = self.split(&out.detach())?;
-        self.policy
-            .forward(&Tensor::cat(&[self.step_rows(episodes, false, false)?, mu], 1)?)
+        self.policy.forward(&Tensor::cat(&[self.obs_rows(episodes)?, mu], 1)?)
     }
 
-    /// Trains for `config.iterations` rounds of (own rollouts → encoder/decoder → policy).
-    pub fn train<F>(&self, demos: &[Episode], mut make_env: F, seed: u64) -> Result<Vec<DeconfoundedStats>>
-    where
-        F: FnMut() -> Result<Box<dyn Env>>,
-    {
+    /// Trains for `config.iterations` rounds of (own rollouts in `kind`'s environment →
+    /// encoder/decoder → policy); returns one curve row per round.
+    pub fn train(&self, demos: &[Episode], kind: EnvKind, options: &EnvOptions, seed: u64) -> Result<Vec<CurvePoint>> {
         let c = &self.config;
-        if demos.is_empty() || c.batch_episodes == 0 {
+        if demos.is_empty() || c.batch_episodes == 0 || c.episodes_per_iteration == 0 {
             return Err(AgentError::Config(
-                "the deconfounded imitator needs demonstrations and a positive batch".into(),
+                "the deconfounded imitator needs demonstrations and positive batches".into(),
             ));
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -186,24 +212,17 @@ impl DeconfoundedImitator {
         model_vars.extend(self.model_params.vars());
         let mut model_opt = AdamW::new(model_vars, adam);
         let mut policy_opt = AdamW::new(self.policy_params.vars(), adam);
-        let mut env = make_env()?;
         let mut replay: Vec<Episode> = Vec::new();
-        let mut stats = Vec::with_capacity(c.iterations);
+        let mut curve = Vec::with_capacity(c.iterations);
         for iteration in 0..c.iterations {
-            let mut s = DeconfoundedStats {
-                iteration,
-                ..Default::default()
-            };
-            for i in 0..c.episodes_per_iteration {
-                let episode_seed = seed
-                    .wrapping_mul(1_000_003)
-                    .wrapping_add((iteration * c.episodes_per_iteration + i) as u64);
-                let (episode, ret) = self.rollout(env.as_mut(), episode_seed, &mut rng)?;
-                s.own_return += ret / c.episodes_per_iteration as f64;
-                replay.push(episode);
-            }
+            let n = c.episodes_per_iteration;
+            let seeds: Vec<u64> = (0..n).map(|i| mix_seed(seed, (iteration * n + i) as u64)).collect();
+            let rollouts = self.rollouts(kind, options, &seeds, &mut rng)?;
+            let own_return = rollouts.results.iter().map(|r| r.ret).sum::<f64>() / n as f64;
+            replay.extend(rollouts.episodes);
             let excess = replay.len().saturating_sub(c.replay_episodes);
             replay.drain(..excess);
+            let (mut recon_sum, mut kl_sum, mut nll_sum) = (0.0, 0.0, 0.0);
             for _ in 0..c.encoder_steps {
                 let batch: Vec<&Episode> = sample(&mut rng, replay.len(), c.batch_episodes.min(replay.len()))
                     .into_iter()
@@ -212,8 +231,8 @@ impl DeconfoundedImitator {
                 let (recon, kl) = self.elbo(&batch, &mut rng)?;
                 let loss = (&recon + (&kl * c.beta)?)?;
                 model_opt.step(&loss.backward()?, Some(1.0))?;
-                s.recon = f64::from(recon.to_scalar::<f32>()?);
-                s.kl = f64::from(kl.to_scalar::<f32>()?);
+                recon_sum += f64::from(recon.to_scalar::<f32>()?);
+                kl_sum += f64::from(kl.to_scalar::<f32>()?);
             }
             for _ in 0..c.policy_steps {
                 let batch: Vec<&Episode> = sample(&mut rng, demos.len(), c.batch_episodes.min(demos.len()))
@@ -226,127 +245,132 @@ impl DeconfoundedImitator {
                     .mean_all()?
                     .neg()?;
                 policy_opt.step(&nll.backward()?, Some(1.0))?;
-                s.policy_nll = f64::from(nll.to_scalar::<f32>()?);
+                nll_sum += f64::from(nll.to_scalar::<f32>()?);
             }
-            stats.push(s);
+            let mut point = CurvePoint::new(iteration, (iteration + 1) * (c.encoder_steps + c.policy_steps))
+                .with("rollout_return", own_return);
+            if c.encoder_steps > 0 {
+                point = point
+                    .with("recon", recon_sum / c.encoder_steps as f64)
+                    .with("kl", kl_sum / c.encoder_steps as f64);
+            }
+            if c.policy_steps > 0 {
+                point = point.with("policy_nll", nll_sum / c.policy_steps as f64);
+            }
+            curve.push(point);
         }
-        Ok(stats)
+        Ok(curve)
     }
 
-    /// One episode acting on the online posterior mean, sampling from the policy.
-    fn rollout(&self, env: &mut dyn Env, seed: u64, rng: &mut ChaCha8Rng) -> Result<(Episode, f64)> {
-        let mut obs = env.reset(seed)?.imitator;
-        let mut actor = DeconfoundedActor::new(self)?;
-        let mut episode = Episode {
-            obs: Vec::new(),
-            actions: Vec::new(),
-            last_obs: Vec::new(),
-            latent: env.latent(),
-        };
-        let mut ret = 0.0;
-        loop {
-            let dist = actor.distribution(&obs)?;
-            let action = match self.head {
-                ActionHead::Categorical(_) => {
-                    let w = WeightedIndex::new(dist.iter().map(|&p| f64::from(p)))
-                        .map_err(|e| AgentError::Config(e.to_string()))?;
-                    OwnedAction::Discrete(w.sample(rng))
-                }
-                ActionHead::Gaussian(_) => {
-                    let std: Vec<f32> = match &self.log_std {
-                        Some(l) => l.exp()?.to_vec1()?,
-                        None => vec![1.0; dist.len()],
-                    };
-                    OwnedAction::Continuous(
-                        dist.iter()
-                            .zip(std)
-                            .map(|(m, s)| {
-                                let e: f32 = StandardNormal.sample(rng);
-                                f64::from(m + s * e)
-                            })
-                            .collect(),
-                    )
-                }
-            };
-            let step = env.step(action.as_action())?;
-            ret += step.reward;
-            actor.taken(action.clone());
-            episode.obs.push(std::mem::replace(&mut obs, step.obs.imitator));
-            episode.actions.push(action);
-            if step.done {
-                episode.last_obs = obs;
-                return Ok((episode, ret));
-            }
-        }
+    /// Own episodes on `seeds`, in lockstep, acting on the online posterior mean and
+    /// sampling from the policy.
+    fn rollouts(
+        &self,
+        kind: EnvKind,
+        options: &EnvOptions,
+        seeds: &[u64],
+        rng: &mut ChaCha8Rng,
+    ) -> Result<crate::eval::Rollouts> {
+        let mut actor = DeconfoundedActor::batched(self, seeds.len())?;
+        let std = self.action_std()?;
+        rollout_lockstep(kind, options, seeds, |obs, _| {
+            let rows: Vec<&[f64]> = obs.iter().map(|o| o.imitator.as_slice()).collect();
+            let (_, dists) = actor.beliefs_and_distributions(&rows)?;
+            let actions = dists
+                .iter()
+                .map(|d| sample_action(self.head, d, std.as_deref(), rng))
+                .collect::<Result<Vec<_>>>()?;
+            actor.taken_all(&actions);
+            Ok(actions)
+        })
+    }
+
+    /// The policy's learned standard deviations (Gaussian heads).
+    pub fn action_std(&self) -> Result<Option<Vec<f32>>> {
+        Ok(match &self.log_std {
+            Some(l) => Some(l.exp()?.to_vec1()?),
+            None => None,
+        })
+    }
+
+    pub fn head(&self) -> ActionHead {
+        self.head
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
     }
 }
 
-/// The deconfounded imitator acting step by step in one episode.
+/// The deconfounded imitator acting step by step in `batch` episodes at once: the encoder
+/// runs online over the history, the policy acts on its posterior mean.
 pub struct DeconfoundedActor<'a> {
     imitator: &'a DeconfoundedImitator,
-    state: Tensor,
-    prev: Option<OwnedAction>,
-    pending: Option<Tensor>,
+    encoder: RecurrentActor<'a>,
+    /// θ̂ of the last step, for recordings.
+    beliefs: Option<Vec<Vec<f32>>>,
 }
 
 impl<'a> DeconfoundedActor<'a> {
     pub fn new(imitator: &'a DeconfoundedImitator) -> Result<Self> {
+        Self::batched(imitator, 1)
+    }
+
+    pub fn batched(imitator: &'a DeconfoundedImitator, batch: usize) -> Result<Self> {
         Ok(DeconfoundedActor {
             imitator,
-            state: imitator.encoder.initial_state(1)?,
-            prev: None,
-            pending: None,
+            encoder: RecurrentActor::batched(&imitator.encoder, batch)?,
+            beliefs: None,
         })
     }
 
     pub fn reset(&mut self) -> Result<()> {
-        *self = DeconfoundedActor::new(self.imitator)?;
-        Ok(())
+        self.beliefs = None;
+        self.encoder.reset()
     }
 
-    /// The online posterior mean θ̂ₜ after `obs`, and the policy's distribution on it.
-    pub fn belief_and_distribution(&mut self, obs: &[f64]) -> Result<(Vec<f32>, Vec<f32>)> {
+    /// The online posterior means θ̂ₜ after `obs`, and the policy's distributions on them.
+    pub fn beliefs_and_distributions(&mut self, obs: &[&[f64]]) -> Result<(Vec<Vec<f32>>, Vec<Vec<f32>>)> {
         let im = self.imitator;
-        let mut x = Vec::with_capacity(im.encoder.input_dim());
-        im.encoder.push_input(obs, self.prev.as_ref(), &mut x)?;
-        let x = Tensor::from_vec(x, (1, im.encoder.input_dim()), &Device::Cpu)?;
-        let (out, h) = im.encoder.step(&x, &self.state)?;
-        self.pending = Some(h);
-        let (mu, _) = im.split(&out)?;
-        let mut o = Vec::with_capacity(im.obs_dim);
-        im.encoder.obs_norm.normalize_into(obs, &mut o);
-        let o = Tensor::from_vec(o, (1, im.obs_dim), &Device::Cpu)?;
+        let (mu, _) = im.split(&self.encoder.outputs(obs)?)?;
+        let mut o = Vec::with_capacity(obs.len() * im.obs_dim);
+        for row in obs {
+            im.encoder.obs_norm.normalize_into(row, &mut o);
+        }
+        let o = Tensor::from_vec(o, (obs.len(), im.obs_dim), &Device::Cpu)?;
         let head_out = im.policy.forward(&Tensor::cat(&[o, mu.clone()], 1)?)?;
-        let dist = match im.head {
-            ActionHead::Categorical(_) => candle_nn::ops::softmax(&head_out, D::Minus1)?,
-            ActionHead::Gaussian(_) => head_out,
-        };
-        Ok((mu.flatten_all()?.to_vec1()?, dist.flatten_all()?.to_vec1()?))
+        Ok((mu.to_vec2()?, distributions(im.head, &head_out)?))
     }
 
     pub fn distribution(&mut self, obs: &[f64]) -> Result<Vec<f32>> {
-        Ok(self.belief_and_distribution(obs)?.1)
+        Ok(self.beliefs_and_distributions(&[obs])?.1.swap_remove(0))
+    }
+
+    pub fn taken_all(&mut self, actions: &[OwnedAction]) {
+        self.encoder.taken_all(actions)
     }
 
     pub fn taken(&mut self, action: OwnedAction) {
-        if let Some(h) = self.pending.take() {
-            self.state = h;
-        }
-        self.prev = Some(action);
+        self.encoder.taken(action)
     }
 }
 
-impl crate::bandit_truth::BanditPolicy for DeconfoundedActor<'_> {
-    fn reset(&mut self, _latent: &[f64]) -> std::result::Result<(), envs::EnvError> {
-        DeconfoundedActor::reset(self).map_err(|e| envs::EnvError::Policy(e.to_string()))
+impl crate::policy::BatchPolicy for DeconfoundedActor<'_> {
+    fn distributions(&mut self, imitator: &[&[f64]], _latents: &[Vec<f64>]) -> Result<Vec<Vec<f32>>> {
+        let (beliefs, dists) = self.beliefs_and_distributions(imitator)?;
+        self.beliefs = Some(beliefs);
+        Ok(dists)
     }
-    fn action_probs(&mut self, state: bool) -> std::result::Result<Vec<f64>, envs::EnvError> {
-        let p = self
-            .distribution(&[f64::from(u8::from(state))])
-            .map_err(|e| envs::EnvError::Policy(e.to_string()))?;
-        Ok(p.into_iter().map(f64::from).collect())
+    fn taken(&mut self, actions: &[OwnedAction]) {
+        self.taken_all(actions)
     }
-    fn observe(&mut self, action: usize, _next_state: bool) {
-        self.taken(OwnedAction::Discrete(action));
+    fn head(&self) -> ActionHead {
+        self.imitator.head
+    }
+    fn action_std(&self) -> Result<Option<Vec<f32>>> {
+        self.imitator.action_std()
+    }
+    fn beliefs(&self) -> Option<Vec<Vec<f32>>> {
+        self.beliefs.clone()
     }
 }

@@ -2,7 +2,8 @@
 //! initial states (DESIGN.md §6). Episodes run in lockstep so that a policy acts on the
 //! whole batch at once.
 
-use crate::Result;
+use crate::recurrent::Episode;
+use crate::{AgentError, Result};
 use envs::{EnvKind, EnvOptions, EpisodeResult, Observation, OwnedAction, VecEnv};
 
 /// First evaluation seed; training never uses seeds from this range.
@@ -16,7 +17,22 @@ pub fn eval_seeds(episodes: usize) -> Vec<u64> {
 /// Runs one episode per seed, all in lockstep. `act` gets the current observation of every
 /// environment (and the environments themselves, for oracle access to θ) and returns one
 /// action per environment.
-pub fn run_lockstep<F>(kind: EnvKind, options: &EnvOptions, seeds: &[u64], mut act: F) -> Result<Vec<EpisodeResult>>
+pub fn run_lockstep<F>(kind: EnvKind, options: &EnvOptions, seeds: &[u64], act: F) -> Result<Vec<EpisodeResult>>
+where
+    F: FnMut(&[Observation], &VecEnv) -> Result<Vec<OwnedAction>>,
+{
+    Ok(rollout_lockstep(kind, options, seeds, act)?.results)
+}
+
+/// Episodes run in lockstep, as the imitator saw them, with their scores.
+pub struct Rollouts {
+    pub episodes: Vec<Episode>,
+    pub results: Vec<EpisodeResult>,
+}
+
+/// [`run_lockstep`] that also records every episode (imitator observations, actions as the
+/// policy returned them, θ).
+pub fn rollout_lockstep<F>(kind: EnvKind, options: &EnvOptions, seeds: &[u64], mut act: F) -> Result<Rollouts>
 where
     F: FnMut(&[Observation], &VecEnv) -> Result<Vec<OwnedAction>>,
 {
@@ -26,19 +42,41 @@ where
         .collect::<std::result::Result<Vec<_>, _>>()?;
     let mut vec_env = VecEnv::new(envs);
     let mut obs = vec_env.reset(seeds)?;
-    let mut returns = vec![0.0; seeds.len()];
     let horizon = vec_env.spec().map_or(0, |s| s.horizon);
+    let mut episodes: Vec<Episode> = vec_env
+        .envs()
+        .iter()
+        .map(|e| Episode {
+            obs: Vec::with_capacity(horizon),
+            actions: Vec::with_capacity(horizon),
+            last_obs: Vec::new(),
+            latent: e.latent(),
+        })
+        .collect();
+    let mut returns = vec![0.0; seeds.len()];
     for _ in 0..horizon {
         let actions = act(&obs, &vec_env)?;
+        if actions.len() != seeds.len() {
+            return Err(AgentError::Config(format!(
+                "the policy returned {} actions for {} environments",
+                actions.len(),
+                seeds.len()
+            )));
+        }
         let borrowed: Vec<_> = actions.iter().map(|a| a.as_action()).collect();
         let steps = vec_env.step(&borrowed);
-        for (i, s) in steps.into_iter().enumerate() {
+        for ((i, s), a) in steps.into_iter().enumerate().zip(actions) {
             let s = s?;
             returns[i] += s.reward;
-            obs[i] = s.obs;
+            let e = &mut episodes[i];
+            e.obs.push(std::mem::replace(&mut obs[i], s.obs).imitator);
+            e.actions.push(a);
         }
     }
-    Ok(vec_env
+    for (e, o) in episodes.iter_mut().zip(obs) {
+        e.last_obs = o.imitator;
+    }
+    let results = vec_env
         .envs()
         .iter()
         .zip(seeds)
@@ -49,7 +87,8 @@ where
             length: env.t(),
             metric: env.metric(),
         })
-        .collect())
+        .collect();
+    Ok(Rollouts { episodes, results })
 }
 
 /// Mean and standard error of the mean.

@@ -4,15 +4,18 @@
 
 use crate::naive_bc::{adamw, fit, BcConfig};
 use crate::nn::{Mlp, Params};
-use crate::recurrent::{action_log_prob, ActionHead, Episode};
+use crate::normalizer::RunningNorm;
+use crate::recurrent::{action_log_prob, distributions, ActionHead, Episode};
 use crate::{AgentError, Result};
-use candle_core::{Device, Tensor, D};
+use candle_core::{Device, Tensor};
 use envs::OwnedAction;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 pub struct OracleBc {
     pub params: Params,
+    /// Normalises observation ⊕ θ; fitted on the demonstrations.
+    pub norm: RunningNorm,
     net: Mlp,
     log_std: Option<Tensor>,
     head: ActionHead,
@@ -28,8 +31,11 @@ impl OracleBc {
             ActionHead::Gaussian(d) => Some(params.tensor("log_std", &[d], |_| -0.5)?),
             ActionHead::Categorical(_) => None,
         };
+        let mut norm = RunningNorm::new(obs_dim + latent_dim);
+        norm.frozen = true; // identity until fitted on data
         Ok(OracleBc {
             params,
+            norm,
             net,
             log_std,
             head,
@@ -45,9 +51,21 @@ impl OracleBc {
             if obs.len() != self.obs_dim || latent.len() != self.latent_dim {
                 return Err(AgentError::Config("oracle BC input has the wrong size".into()));
             }
-            data.extend(obs.iter().chain(latent.iter()).map(|&x| x as f32));
+            let row: Vec<f64> = obs.iter().chain(latent.iter()).copied().collect();
+            self.norm.normalize_into(&row, &mut data);
         }
         Ok(Tensor::from_vec(data, (steps.len(), width), &Device::Cpu)?)
+    }
+
+    /// Fits the normaliser of observation ⊕ θ to the demonstrations, then freezes it.
+    pub fn fit_normalizer(&mut self, demos: &[Episode]) {
+        let rows: Vec<Vec<f64>> = demos
+            .iter()
+            .flat_map(|e| e.obs.iter().map(move |o| o.iter().chain(e.latent.iter()).copied().collect()))
+            .collect();
+        self.norm = RunningNorm::new(self.obs_dim + self.latent_dim);
+        self.norm.update(&rows);
+        self.norm.frozen = true;
     }
 
     /// Fits the policy to the demonstrations (each carrying its θ); returns the losses.
@@ -73,42 +91,27 @@ impl OracleBc {
         })
     }
 
-    /// Probabilities (categorical) or means (Gaussian) given the observation and θ.
-    pub fn distribution(&self, obs: &[f64], latent: &[f64]) -> Result<Vec<f32>> {
-        let out = self.net.forward(&self.rows(&[(obs, latent)])?)?;
-        Ok(match self.head {
-            ActionHead::Categorical(_) => candle_nn::ops::softmax(&out, D::Minus1)?.flatten_all()?.to_vec1()?,
-            ActionHead::Gaussian(_) => out.flatten_all()?.to_vec1()?,
-        })
-    }
 }
 
-/// Oracle BC acting in one bandit episode: it is handed θ at reset.
+/// Oracle BC acting in lockstep episodes: it reads each episode's θ.
 pub struct OracleActor<'a> {
     pub policy: &'a OracleBc,
-    latent: Vec<f64>,
 }
 
-impl<'a> OracleActor<'a> {
-    pub fn new(policy: &'a OracleBc) -> Self {
-        OracleActor {
-            policy,
-            latent: Vec::new(),
-        }
+impl crate::policy::BatchPolicy for OracleActor<'_> {
+    fn distributions(&mut self, imitator: &[&[f64]], latents: &[Vec<f64>]) -> Result<Vec<Vec<f32>>> {
+        let steps: Vec<(&[f64], &[f64])> = imitator.iter().zip(latents).map(|(o, l)| (*o, l.as_slice())).collect();
+        let out = self.policy.net.forward(&self.policy.rows(&steps)?)?;
+        distributions(self.policy.head, &out)
     }
-}
-
-impl crate::bandit_truth::BanditPolicy for OracleActor<'_> {
-    fn reset(&mut self, latent: &[f64]) -> std::result::Result<(), envs::EnvError> {
-        self.latent = latent.to_vec();
-        Ok(())
+    fn taken(&mut self, _actions: &[OwnedAction]) {}
+    fn head(&self) -> ActionHead {
+        self.policy.head
     }
-    fn action_probs(&mut self, state: bool) -> std::result::Result<Vec<f64>, envs::EnvError> {
-        let p = self
-            .policy
-            .distribution(&[f64::from(u8::from(state))], &self.latent)
-            .map_err(|e| envs::EnvError::Policy(e.to_string()))?;
-        Ok(p.into_iter().map(f64::from).collect())
+    fn action_std(&self) -> Result<Option<Vec<f32>>> {
+        Ok(match &self.policy.log_std {
+            Some(l) => Some(l.exp()?.to_vec1()?),
+            None => None,
+        })
     }
-    fn observe(&mut self, _action: usize, _next_state: bool) {}
 }

@@ -183,14 +183,12 @@ impl RecurrentPolicy {
         action_log_prob(self.head_kind, outputs, actions, self.log_std.as_ref())
     }
 
-    /// Probabilities (categorical) or means (Gaussian) from head outputs of one row.
-    pub fn distribution(&self, outputs_row: &Tensor) -> Result<Vec<f32>> {
-        match self.head_kind {
-            ActionHead::Categorical(_) => Ok(candle_nn::ops::softmax(outputs_row, D::Minus1)?
-                .flatten_all()?
-                .to_vec1()?),
-            ActionHead::Gaussian(_) => Ok(outputs_row.flatten_all()?.to_vec1()?),
-        }
+    /// The learned standard deviations of a Gaussian head.
+    pub fn action_std(&self) -> Result<Option<Vec<f32>>> {
+        Ok(match &self.log_std {
+            Some(l) => Some(l.exp()?.to_vec1()?),
+            None => None,
+        })
     }
 
     /// Behavioural-cloning loss: mean negative log-likelihood of the episodes' actions.
@@ -211,49 +209,140 @@ impl RecurrentPolicy {
     }
 }
 
-/// A recurrent policy acting step by step in one episode.
+/// A recurrent policy acting step by step in `batch` episodes at once (one batched GRU
+/// step per time step, so rollouts over many environments cost one forward pass).
 pub struct RecurrentActor<'a> {
     pub policy: &'a RecurrentPolicy,
+    batch: usize,
     state: Tensor,
-    prev: Option<OwnedAction>,
-    /// The state after the current observation, committed when the action is observed.
+    prev: Vec<Option<OwnedAction>>,
+    /// The state after the current observations, committed when the actions are observed.
     pending: Option<Tensor>,
 }
 
 impl<'a> RecurrentActor<'a> {
+    /// An actor for one episode.
     pub fn new(policy: &'a RecurrentPolicy) -> Result<Self> {
+        Self::batched(policy, 1)
+    }
+
+    /// An actor for `batch` episodes in lockstep.
+    pub fn batched(policy: &'a RecurrentPolicy, batch: usize) -> Result<Self> {
         Ok(RecurrentActor {
             policy,
-            state: policy.initial_state(1)?,
-            prev: None,
+            batch,
+            state: policy.initial_state(batch)?,
+            prev: vec![None; batch],
             pending: None,
         })
     }
 
     pub fn reset(&mut self) -> Result<()> {
-        self.state = self.policy.initial_state(1)?;
-        self.prev = None;
-        self.pending = None;
+        *self = Self::batched(self.policy, self.batch)?;
         Ok(())
     }
 
-    /// The action distribution (probabilities or means) given the history and `obs`.
-    pub fn distribution(&mut self, obs: &[f64]) -> Result<Vec<f32>> {
-        let mut x = Vec::with_capacity(self.policy.input_dim());
-        self.policy.push_input(obs, self.prev.as_ref(), &mut x)?;
-        let x = Tensor::from_vec(x, (1, self.policy.input_dim()), &Device::Cpu)?;
+    /// Head outputs `[batch, outputs]` given the histories and the current observations.
+    pub fn outputs(&mut self, obs: &[&[f64]]) -> Result<Tensor> {
+        if obs.len() != self.batch {
+            return Err(AgentError::Config(format!(
+                "{} observations for an actor of {} episodes",
+                obs.len(),
+                self.batch
+            )));
+        }
+        let mut x = Vec::with_capacity(self.batch * self.policy.input_dim());
+        for (o, prev) in obs.iter().zip(&self.prev) {
+            self.policy.push_input(o, prev.as_ref(), &mut x)?;
+        }
+        let x = Tensor::from_vec(x, (self.batch, self.policy.input_dim()), &Device::Cpu)?;
         let (out, h) = self.policy.step(&x, &self.state)?;
         self.pending = Some(h);
-        self.policy.distribution(&out)
+        Ok(out)
     }
 
-    /// Records the action taken after the last [`RecurrentActor::distribution`] call.
-    pub fn taken(&mut self, action: OwnedAction) {
+    /// The action distribution (probabilities or means) of every episode.
+    pub fn distributions(&mut self, obs: &[&[f64]]) -> Result<Vec<Vec<f32>>> {
+        let out = self.outputs(obs)?;
+        distributions(self.policy.head_kind, &out)
+    }
+
+    /// The distribution of a one-episode actor.
+    pub fn distribution(&mut self, obs: &[f64]) -> Result<Vec<f32>> {
+        Ok(self.distributions(&[obs])?.swap_remove(0))
+    }
+
+    /// Records the actions taken after the last [`RecurrentActor::outputs`] call.
+    pub fn taken_all(&mut self, actions: &[OwnedAction]) {
         if let Some(h) = self.pending.take() {
             self.state = h;
         }
-        self.prev = Some(action);
+        for (p, a) in self.prev.iter_mut().zip(actions) {
+            *p = Some(a.clone());
+        }
     }
+
+    /// [`RecurrentActor::taken_all`] for a one-episode actor.
+    pub fn taken(&mut self, action: OwnedAction) {
+        self.taken_all(std::slice::from_ref(&action));
+    }
+
+    /// The policy's learned standard deviations (Gaussian heads).
+    pub fn action_std(&self) -> Result<Option<Vec<f32>>> {
+        self.policy.action_std()
+    }
+}
+
+impl crate::policy::BatchPolicy for RecurrentActor<'_> {
+    fn distributions(&mut self, imitator: &[&[f64]], _latents: &[Vec<f64>]) -> Result<Vec<Vec<f32>>> {
+        RecurrentActor::distributions(self, imitator)
+    }
+    fn taken(&mut self, actions: &[OwnedAction]) {
+        self.taken_all(actions)
+    }
+    fn head(&self) -> ActionHead {
+        self.policy.head_kind
+    }
+    fn action_std(&self) -> Result<Option<Vec<f32>>> {
+        self.policy.action_std()
+    }
+}
+
+/// Probabilities (categorical) or means (Gaussian) of every row of head outputs.
+pub fn distributions(head: ActionHead, outputs: &Tensor) -> Result<Vec<Vec<f32>>> {
+    Ok(match head {
+        ActionHead::Categorical(_) => candle_nn::ops::softmax(outputs, D::Minus1)?.to_vec2()?,
+        ActionHead::Gaussian(_) => outputs.to_vec2()?,
+    })
+}
+
+/// Draws an action from a distribution row: a categorical sample, or the Gaussian mean
+/// plus `std`-scaled noise (`std = None`: the mean itself, for evaluation).
+pub fn sample_action<R: rand::Rng>(
+    head: ActionHead,
+    dist: &[f32],
+    std: Option<&[f32]>,
+    rng: &mut R,
+) -> Result<OwnedAction> {
+    use rand_distr::{weighted::WeightedIndex, Distribution, StandardNormal};
+    Ok(match head {
+        ActionHead::Categorical(_) => {
+            let w = WeightedIndex::new(dist.iter().map(|&p| f64::from(p)))
+                .map_err(|e| AgentError::Config(format!("bad action probabilities: {e}")))?;
+            OwnedAction::Discrete(w.sample(rng))
+        }
+        ActionHead::Gaussian(_) => OwnedAction::Continuous(match std {
+            None => dist.iter().map(|&m| f64::from(m)).collect(),
+            Some(s) => dist
+                .iter()
+                .zip(s)
+                .map(|(&m, &s)| {
+                    let e: f64 = StandardNormal.sample(rng);
+                    f64::from(m) + f64::from(s) * e
+                })
+                .collect(),
+        }),
+    })
 }
 
 /// Log-likelihood of `actions` under a categorical (logits) or Gaussian (means, with

@@ -1,29 +1,39 @@
 //! Learners on the confounded bandit against its exact answers (DESIGN.md §3.3).
 
-use agents::bandit_bench::naive_bc_config;
-use agents::bandit_truth::{best_arm_curves, expert_episodes, Evidence, ExactBanditImitator};
+use agents::bandit_truth::{best_arm_curves, BanditExpert, Evidence, ExactActor};
+use agents::learners::{budget, Algo, Imitator, Shapes};
 use agents::naive_bc::{self, BcConfig};
+use agents::policy::{demonstrations, BatchPolicy};
 use agents::presets::Preset;
 use agents::recurrent::{ActionHead, RecurrentActor, RecurrentPolicy};
-use envs::BanditParams;
+use envs::{BanditParams, EnvKind, EnvOptions};
 use std::time::Instant;
 
 fn mean_abs_gap(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y).abs()).sum::<f64>() / a.len() as f64
 }
 
+fn exact(evidence: Evidence) -> impl FnMut(usize) -> agents::Result<Box<dyn BatchPolicy>> {
+    move |b| Ok(Box::new(ExactActor::new(evidence, &BanditParams::default(), b)) as Box<dyn BatchPolicy>)
+}
+
+fn demos(n: u64) -> Vec<agents::recurrent::Episode> {
+    let seeds: Vec<u64> = (0..n).collect();
+    let expert = BanditExpert(BanditParams::default());
+    demonstrations(&expert, EnvKind::Bandit, &EnvOptions::default(), &seeds, 7).unwrap()
+}
+
 #[test]
 fn naive_bc_converges_to_the_conditional_policy() {
     agents::configure_threads(0);
-    let params = BanditParams::default();
-    let demos = expert_episodes(&params, 2000, 0).unwrap();
+    let demos = demos(2000);
     // The cpu preset's network with a shorter, faster schedule.
-    let (_, config, cpu) = naive_bc_config(Preset::Cpu);
-    let policy = RecurrentPolicy::new(1, ActionHead::Categorical(5), config, 1).unwrap();
+    let cpu = budget(EnvKind::Bandit, Preset::Cpu);
+    let policy = RecurrentPolicy::new(1, ActionHead::Categorical(5), cpu.policy, 1).unwrap();
     let bc = BcConfig {
         grad_steps: 250,
         lr: 5e-3,
-        ..cpu
+        ..cpu.bc
     };
     let t = Instant::now();
     let losses = naive_bc::train(&policy, &demos, &bc, 2).unwrap();
@@ -34,11 +44,13 @@ fn naive_bc_converges_to_the_conditional_policy() {
         losses[0],
         losses[losses.len() - 1]
     );
-
-    let mut actor = RecurrentActor::new(&policy).unwrap();
-    let learned = best_arm_curves(&mut actor, &params, 400, 10_000).unwrap();
-    let mut exact = ExactBanditImitator::new(Evidence::Conditional, params.clone());
-    let truth = best_arm_curves(&mut exact, &params, 400, 10_000).unwrap();
+    let learned = best_arm_curves(
+        |b| Ok(Box::new(RecurrentActor::batched(&policy, b)?) as Box<dyn BatchPolicy>),
+        400,
+        10_000,
+    )
+    .unwrap();
+    let truth = best_arm_curves(exact(Evidence::Conditional), 400, 10_000).unwrap();
     let (online, expert) = (
         mean_abs_gap(&learned.online, &truth.online),
         mean_abs_gap(&learned.expert, &truth.expert),
@@ -52,49 +64,29 @@ fn naive_bc_converges_to_the_conditional_policy() {
 
 #[test]
 fn deconfounded_imitator_escapes_the_conditional_plateau() {
-    use agents::bandit_bench::deconfounded_config;
-    use agents::deconfounded::{DeconfoundedActor, DeconfoundedConfig, DeconfoundedImitator};
+    use agents::deconfounded::DeconfoundedConfig;
     agents::configure_threads(0);
-    let params = BanditParams::default();
-    let demos = expert_episodes(&params, 2000, 0).unwrap();
-    // The cpu preset with half its rounds (the replay never fills at this length).
+    let demos = demos(2000);
+    // The cpu preset with a quarter of its rounds (the replay never fills at this length).
+    let cpu = budget(EnvKind::Bandit, Preset::Cpu);
     let config = DeconfoundedConfig {
         iterations: 10,
-        ..deconfounded_config(Preset::Cpu).1
+        ..cpu.deconfounded
     };
-    let imitator = DeconfoundedImitator::new(1, ActionHead::Categorical(5), config, 1).unwrap();
+    let shapes = Shapes::of(EnvKind::Bandit, &EnvOptions::default()).unwrap();
+    let imitator = agents::deconfounded::DeconfoundedImitator::new(1, shapes.head, config, 1).unwrap();
     let t = Instant::now();
-    let p = params.clone();
-    let stats = imitator
-        .train(
-            &demos,
-            || Ok(Box::new(envs::Bandit::new(p.clone())?) as Box<dyn envs::Env>),
-            3,
-        )
+    let curve = imitator
+        .train(&demos, EnvKind::Bandit, &EnvOptions::default(), 3)
         .unwrap();
-    for s in &stats {
-        eprintln!(
-            "iter {} recon {:.4} kl {:.4} policy nll {:.4} own return {:.1}",
-            s.iteration, s.recon, s.kl, s.policy_nll, s.own_return
-        );
+    for p in &curve {
+        eprintln!("iter {} {:?}", p.iteration, p.values);
     }
     eprintln!("deconfounded: trained in {:.1} s", t.elapsed().as_secs_f64());
-    let mut actor = DeconfoundedActor::new(&imitator).unwrap();
-    let learned = best_arm_curves(&mut actor, &params, 400, 10_000).unwrap();
-    let truth = best_arm_curves(
-        &mut ExactBanditImitator::new(Evidence::Interventional, params.clone()),
-        &params,
-        400,
-        10_000,
-    )
-    .unwrap();
-    let cond = best_arm_curves(
-        &mut ExactBanditImitator::new(Evidence::Conditional, params.clone()),
-        &params,
-        400,
-        10_000,
-    )
-    .unwrap();
+    let imitator = Imitator::Deconfounded(imitator);
+    let learned = best_arm_curves(|b| imitator.actor(b), 400, 10_000).unwrap();
+    let truth = best_arm_curves(exact(Evidence::Interventional), 400, 10_000).unwrap();
+    let cond = best_arm_curves(exact(Evidence::Conditional), 400, 10_000).unwrap();
     let (online, expert) = (
         mean_abs_gap(&learned.online, &truth.online),
         mean_abs_gap(&learned.expert, &truth.expert),
@@ -111,8 +103,7 @@ fn deconfounded_imitator_escapes_the_conditional_plateau() {
     }
     // The conditional policy locks onto its own early pulls and plateaus near 0.33 on its
     // own rollouts; an imitator whose belief reads only transitions keeps improving toward
-    // the interventional 0.6. At this budget it gets part of the way (0.40 at t = 99); the
-    // match within 0.05 that the imitators issue asks for is not reached yet.
+    // the interventional 0.6.
     let late = |c: &[f64]| c[80..].iter().sum::<f64>() / 20.0;
     let rise = |c: &[f64]| c[99] - c[10];
     assert!(
@@ -127,4 +118,37 @@ fn deconfounded_imitator_escapes_the_conditional_plateau() {
         rise(&learned.online),
         rise(&cond.online)
     );
+}
+
+#[test]
+fn every_learner_trains_and_round_trips_on_every_env_at_smoke_size() {
+    agents::configure_threads(0);
+    let dir = std::env::temp_dir().join(format!("deconfound-roundtrip-{}", std::process::id()));
+    let expert = BanditExpert(BanditParams::default());
+    for algo in Algo::for_env(EnvKind::Bandit) {
+        let trained = agents::learners::train(EnvKind::Bandit, algo, Preset::Smoke, 0, &expert).unwrap();
+        let b = budget(EnvKind::Bandit, Preset::Smoke);
+        let meta = agents::learners::ImitatorMeta {
+            format: 0,
+            env: "bandit".into(),
+            algo: algo.name().into(),
+            preset: "smoke".into(),
+            seed: 0,
+            commit: "test".into(),
+            wall_s: trained.wall_s,
+            shapes: Shapes::of(EnvKind::Bandit, &b.env_options()).unwrap(),
+            budget: b,
+            obs_norm: None,
+        };
+        let path = dir.join(algo.name());
+        agents::learners::save(&path, &trained.imitator, &meta).unwrap();
+        let (loaded, _) = agents::learners::load(&path, Some(EnvKind::Bandit)).unwrap();
+        let a = best_arm_curves(|n| trained.imitator.actor(n), 20, 5).unwrap();
+        let b = best_arm_curves(|n| loaded.actor(n), 20, 5).unwrap();
+        assert_eq!(a.online, b.online, "{algo}: the loaded imitator acts differently");
+        assert_eq!(a.expert, b.expert, "{algo}");
+        let wrong = agents::learners::load(&path, Some(EnvKind::AntGoal));
+        assert!(wrong.is_err(), "{algo}: a bandit checkpoint loads for ant-goal");
+    }
+    let _ = std::fs::remove_dir_all(dir);
 }

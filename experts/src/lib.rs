@@ -170,6 +170,13 @@ impl Expert {
     }
 }
 
+impl agents::policy::ExpertPolicy for Expert {
+    /// The expert acts deterministically: demonstrations are its mean actions.
+    fn act(&self, obs: &[Observation], _rng: &mut rand_chacha::ChaCha8Rng) -> Result<Vec<OwnedAction>> {
+        Expert::act(self, obs)
+    }
+}
+
 /// What `train` writes and reads in its checkpoint.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 struct TrainState {

@@ -1,12 +1,17 @@
-use super::{print_json, COMMIT};
-use agents::bandit_bench::{return_at_best_arm_rate, run_cell, BanditAlgo};
-use agents::bandit_truth::BestArmCurves;
+use super::{check_writable, expert_for, print_json, COMMIT};
+use agents::bandit_bench::return_at_best_arm_rate;
+use agents::bandit_truth::best_arm_curves;
 use agents::checkpoint::{load_json, save_json, write_atomic};
-use agents::eval::mean_sem;
+use agents::curve::{write_csv, CurvePoint};
+use agents::eval::{eval_seeds, mean_sem, run_lockstep, EVAL_SEED_BASE};
+use agents::learners::{self, budget, Algo, Budget, ImitatorMeta, Shapes};
+use agents::policy::{evaluate, ExpertPolicy};
 use agents::presets::Preset;
 use anyhow::{bail, Context};
 use clap::Args;
 use envs::{BanditParams, EnvKind};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -40,9 +45,17 @@ struct Cell {
     algo: String,
     seed: u64,
     preset: String,
+    /// Mean return over the evaluation episodes, on the learner's own rollouts.
     online_return: f64,
+    /// Mean task metric over the evaluation episodes.
+    #[serde(default)]
+    metric: f64,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     best_arm_online: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     best_arm_expert: Vec<f64>,
+    #[serde(default)]
+    curve: Vec<CurvePoint>,
     wall_s: f64,
     commit: String,
 }
@@ -56,13 +69,20 @@ struct Gap {
 #[derive(Serialize)]
 struct AlgoSummary {
     mean_return: f64,
+    /// Standard error over training seeds.
     sem_return: f64,
     normalized: f64,
+    mean_metric: f64,
+    /// Training and evaluation time, summed over seeds.
     wall_s: f64,
-    best_arm_online: Vec<f64>,
-    best_arm_expert: Vec<f64>,
-    gap_to_true_conditional: Gap,
-    gap_to_true_interventional: Gap,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    best_arm_online: Option<Vec<f64>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    best_arm_expert: Option<Vec<f64>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    gap_to_true_conditional: Option<Gap>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    gap_to_true_interventional: Option<Gap>,
 }
 
 #[derive(Serialize)]
@@ -72,9 +92,13 @@ struct Summary {
     seeds: u64,
     commit: &'static str,
     command: String,
-    eval_episodes: u64,
+    eval_episodes: usize,
+    horizon: usize,
+    metric_name: String,
     random_return: f64,
     expert_return: f64,
+    expert_metric: f64,
+    budget: Budget,
     algos: BTreeMap<String, AlgoSummary>,
     wall_s: f64,
 }
@@ -91,41 +115,123 @@ fn gap(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y).abs()).sum::<f64>() / a.len().max(1) as f64
 }
 
-pub fn run(args: BenchArgs) -> anyhow::Result<()> {
-    if args.env != EnvKind::Bandit {
-        bail!(
-            "bench --env {}: the MuJoCo imitators are not built yet; only `--env bandit` runs in this version",
-            args.env
-        );
+/// Trains and scores one (learner, seed) cell; its imitator is saved under `dir`.
+fn run_cell(
+    kind: EnvKind,
+    algo: Algo,
+    preset: Preset,
+    seed: u64,
+    expert: &dyn ExpertPolicy,
+    dir: &Path,
+) -> anyhow::Result<Cell> {
+    let start = Instant::now();
+    let trained = learners::train(kind, algo, preset, seed, expert)?;
+    let b = budget(kind, preset);
+    let meta = ImitatorMeta {
+        format: 0,
+        env: kind.name().to_string(),
+        algo: algo.name().to_string(),
+        preset: preset.name().to_string(),
+        seed,
+        commit: COMMIT.to_string(),
+        wall_s: trained.wall_s,
+        shapes: Shapes::of(kind, &b.env_options())?,
+        budget: b.clone(),
+        obs_norm: None,
+    };
+    learners::save(dir, &trained.imitator, &meta)?;
+    let mut cell = Cell {
+        algo: algo.name().to_string(),
+        seed,
+        preset: preset.name().to_string(),
+        online_return: 0.0,
+        metric: 0.0,
+        best_arm_online: Vec::new(),
+        best_arm_expert: Vec::new(),
+        curve: trained.curve,
+        wall_s: 0.0,
+        commit: COMMIT.to_string(),
+    };
+    if kind == EnvKind::Bandit {
+        let curves = best_arm_curves(|n| trained.imitator.actor(n), b.eval_episodes as u64, EVAL_SEED_BASE)?;
+        cell.online_return = curves.online_return;
+        cell.metric = curves.online.iter().sum::<f64>() / curves.online.len().max(1) as f64;
+        cell.best_arm_online = curves.online;
+        cell.best_arm_expert = curves.expert;
+    } else {
+        let seeds = eval_seeds(b.eval_episodes);
+        let r = evaluate(
+            trained.imitator.actor(seeds.len())?.as_mut(),
+            kind,
+            &b.env_options(),
+            &seeds,
+            EVAL_SEED_BASE,
+        )?;
+        let n = r.results.len().max(1) as f64;
+        cell.online_return = r.results.iter().map(|e| e.ret).sum::<f64>() / n;
+        cell.metric = r.results.iter().map(|e| e.metric).sum::<f64>() / n;
     }
+    cell.wall_s = start.elapsed().as_secs_f64();
+    Ok(cell)
+}
+
+/// Mean return and metric of the random policy and of the expert on the evaluation seeds.
+fn references(kind: EnvKind, b: &Budget, expert: &dyn ExpertPolicy) -> anyhow::Result<(f64, f64, f64)> {
+    if kind == EnvKind::Bandit {
+        let params = BanditParams::default();
+        return Ok((
+            return_at_best_arm_rate(&params, 1.0 / params.arms as f64),
+            return_at_best_arm_rate(&params, params.expert_p_good),
+            params.expert_p_good,
+        ));
+    }
+    let options = b.env_options();
+    let seeds = eval_seeds(b.eval_episodes);
+    let space = kind.make(&options)?.spec().action_space.clone();
+    let mut rng = ChaCha8Rng::seed_from_u64(EVAL_SEED_BASE);
+    let random = run_lockstep(kind, &options, &seeds, |obs, _| {
+        Ok(obs.iter().map(|_| space.sample_owned(&mut rng)).collect())
+    })?;
+    let mut rng = ChaCha8Rng::seed_from_u64(EVAL_SEED_BASE);
+    let by_expert = run_lockstep(kind, &options, &seeds, |obs, _| expert.act(obs, &mut rng))?;
+    let mean = |v: &[envs::EpisodeResult], f: fn(&envs::EpisodeResult) -> f64| {
+        v.iter().map(f).sum::<f64>() / v.len().max(1) as f64
+    };
+    Ok((
+        mean(&random, |e| e.ret),
+        mean(&by_expert, |e| e.ret),
+        mean(&by_expert, |e| e.metric),
+    ))
+}
+
+pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     if args.seeds == 0 {
         bail!("--seeds must be at least 1");
     }
-    let algos: Vec<BanditAlgo> = match &args.algos {
-        None => BanditAlgo::ALL.to_vec(),
+    let kind = args.env;
+    let algos: Vec<Algo> = match &args.algos {
+        None => Algo::for_env(kind),
         Some(names) => names
             .iter()
-            .map(|n| n.parse::<BanditAlgo>().map_err(anyhow::Error::msg))
+            .map(|n| Algo::parse_for(n, kind).map_err(anyhow::Error::msg))
             .collect::<anyhow::Result<_>>()?,
     };
     let out = args
         .out
         .clone()
-        .unwrap_or_else(|| Path::new("results").join(args.env.name()));
+        .unwrap_or_else(|| Path::new("results").join(kind.name()));
     let cells_dir = out.join("cells");
-    std::fs::create_dir_all(&cells_dir)
-        .with_context(|| format!("cannot create the output folder {}", out.display()))?;
-    write_atomic(&out.join(".write-test"), b"ok").context("the output folder is not writable")?;
-    let _ = std::fs::remove_file(out.join(".write-test"));
+    check_writable(&cells_dir)?;
+    let expert = expert_for(kind)?;
 
     let start = Instant::now();
-    let jobs: Vec<(BanditAlgo, u64)> = algos
+    let jobs: Vec<(Algo, u64)> = algos
         .iter()
         .flat_map(|&a| (0..args.seeds).map(move |s| (a, s)))
         .collect();
     // Finished cells are read (and checked) before any work starts, so a corrupt or
     // foreign output folder fails at once with one line.
-    let cell_path = |algo: BanditAlgo, seed: u64| cells_dir.join(format!("{algo}-seed{seed}.json"));
+    let cell_path = |algo: Algo, seed: u64| cells_dir.join(format!("{algo}-seed{seed}.json"));
     let mut done = Vec::new();
     for &(algo, seed) in &jobs {
         let path = cell_path(algo, seed);
@@ -151,7 +257,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
             names.join(", ")
         );
     }
-    let todo: Vec<(BanditAlgo, u64)> = jobs
+    let todo: Vec<(Algo, u64)> = jobs
         .iter()
         .copied()
         .filter(|&(a, s)| !cell_path(a, s).exists())
@@ -159,20 +265,16 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     let fresh = todo
         .par_iter()
         .map(|&(algo, seed)| -> anyhow::Result<Cell> {
-            eprintln!("training {algo} seed {seed} ({} preset) ...", args.preset);
-            let (curves, wall_s): (BestArmCurves, f64) = run_cell(algo, args.preset, seed)?;
-            let cell = Cell {
-                algo: algo.name().to_string(),
-                seed,
-                preset: args.preset.name().to_string(),
-                online_return: curves.online_return,
-                best_arm_online: curves.online,
-                best_arm_expert: curves.expert,
-                wall_s,
-                commit: COMMIT.to_string(),
-            };
+            eprintln!("training {algo} seed {seed} on {kind} ({} preset) ...", args.preset);
+            let dir = cells_dir.join(format!("{algo}-seed{seed}"));
+            let cell = run_cell(kind, algo, args.preset, seed, expert.as_ref(), &dir)
+                .with_context(|| format!("{algo} seed {seed}"))?;
+            write_csv(&out.join("curves").join(format!("{algo}-seed{seed}.csv")), &cell.curve)?;
             save_json(&cell_path(algo, seed), &cell)?;
-            eprintln!("finished {algo} seed {seed} in {wall_s:.1} s");
+            eprintln!(
+                "finished {algo} seed {seed} in {:.1} s: return {:.2}",
+                cell.wall_s, cell.online_return
+            );
             Ok(cell)
         })
         .collect::<anyhow::Result<Vec<_>>>()?;
@@ -180,47 +282,52 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     cells.extend(fresh);
     cells.sort_by_key(|c| c.seed);
 
-    let params = BanditParams::default();
-    let (random_return, expert_return) = (
-        return_at_best_arm_rate(&params, 1.0 / params.arms as f64),
-        return_at_best_arm_rate(&params, params.expert_p_good),
-    );
-    let truth = |a: BanditAlgo| -> anyhow::Result<(Vec<f64>, Vec<f64>)> {
-        let (c, _) = run_cell(a, args.preset, 0)?;
+    let b = budget(kind, args.preset);
+    let (random_return, expert_return, expert_metric) = references(kind, &b, expert.as_ref())?;
+    let truth = |a: Algo| -> anyhow::Result<(Vec<f64>, Vec<f64>)> {
+        let trained = learners::train(kind, a, args.preset, 0, expert.as_ref())?;
+        let c = best_arm_curves(|n| trained.imitator.actor(n), b.eval_episodes as u64, EVAL_SEED_BASE)?;
         Ok((c.online, c.expert))
     };
-    let (cond, int) = (
-        truth(BanditAlgo::TrueConditional)?,
-        truth(BanditAlgo::TrueInterventional)?,
-    );
+    let truths = if kind == EnvKind::Bandit {
+        Some((truth(Algo::TrueConditional)?, truth(Algo::TrueInterventional)?))
+    } else {
+        None
+    };
     let mut summary_algos = BTreeMap::new();
     for algo in &algos {
         let mine: Vec<&Cell> = cells.iter().filter(|c| c.algo == algo.name()).collect();
         let (mean_return, sem_return) = mean_sem(&mine.iter().map(|c| c.online_return).collect::<Vec<_>>());
-        let online = mean_curve(&mine, |c| &c.best_arm_online);
-        let expert = mean_curve(&mine, |c| &c.best_arm_expert);
-        summary_algos.insert(
-            algo.name().to_string(),
-            AlgoSummary {
-                mean_return,
-                sem_return,
-                normalized: (mean_return - random_return) / (expert_return - random_return),
-                wall_s: mine.iter().map(|c| c.wall_s).sum(),
-                gap_to_true_conditional: Gap {
-                    online: gap(&online, &cond.0),
-                    expert: gap(&expert, &cond.1),
-                },
-                gap_to_true_interventional: Gap {
-                    online: gap(&online, &int.0),
-                    expert: gap(&expert, &int.1),
-                },
-                best_arm_online: online,
-                best_arm_expert: expert,
-            },
-        );
+        let mut summary = AlgoSummary {
+            mean_return,
+            sem_return,
+            normalized: (mean_return - random_return) / (expert_return - random_return),
+            mean_metric: mine.iter().map(|c| c.metric).sum::<f64>() / mine.len().max(1) as f64,
+            wall_s: mine.iter().map(|c| c.wall_s).sum(),
+            best_arm_online: None,
+            best_arm_expert: None,
+            gap_to_true_conditional: None,
+            gap_to_true_interventional: None,
+        };
+        if let Some((cond, int)) = &truths {
+            let online = mean_curve(&mine, |c| &c.best_arm_online);
+            let expert = mean_curve(&mine, |c| &c.best_arm_expert);
+            summary.gap_to_true_conditional = Some(Gap {
+                online: gap(&online, &cond.0),
+                expert: gap(&expert, &cond.1),
+            });
+            summary.gap_to_true_interventional = Some(Gap {
+                online: gap(&online, &int.0),
+                expert: gap(&expert, &int.1),
+            });
+            summary.best_arm_online = Some(online);
+            summary.best_arm_expert = Some(expert);
+        }
+        summary_algos.insert(algo.name().to_string(), summary);
     }
+    let spec = kind.make(&b.env_options())?.spec().clone();
     let summary = Summary {
-        env: args.env.name().to_string(),
+        env: kind.name().to_string(),
         preset: args.preset.name().to_string(),
         seeds: args.seeds,
         commit: COMMIT,
@@ -228,9 +335,13 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
             .chain(std::env::args().skip(1))
             .collect::<Vec<_>>()
             .join(" "),
-        eval_episodes: agents::bandit_bench::eval_episodes(args.preset),
+        eval_episodes: b.eval_episodes,
+        horizon: spec.horizon,
+        metric_name: spec.metric_name.to_string(),
         random_return,
         expert_return,
+        expert_metric,
+        budget: b,
         algos: summary_algos,
         wall_s: start.elapsed().as_secs_f64(),
     };
@@ -245,24 +356,39 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
 
 fn markdown(s: &Summary) -> String {
     let mut md = format!(
-        "# {} — {} preset, {} seeds\n\nCommand: `{}`  \nCommit: `{}`  \nEvaluation: {} episodes on fixed seeds; random policy return {:.1}, expert return {:.1}.\n\n",
-        s.env, s.preset, s.seeds, s.command, s.commit, s.eval_episodes, s.random_return, s.expert_return
+        "# {} — {} preset, {} seeds\n\nCommand: `{}`  \nCommit: `{}`  \nEvaluation: {} episodes of {} steps on fixed seeds; random policy return {:.2}, expert return {:.2} ({} {:.3}).\n\n",
+        s.env, s.preset, s.seeds, s.command, s.commit, s.eval_episodes, s.horizon, s.random_return, s.expert_return, s.metric_name, s.expert_metric
     );
-    md.push_str("| learner | return (mean ± sem) | normalised | best arm online, t = 99 | gap to true-conditional (online / expert) | gap to true-interventional (online / expert) | wall s |\n");
-    md.push_str("| --- | --- | --- | --- | --- | --- | --- |\n");
-    for (name, a) in &s.algos {
+    let bandit = s.algos.values().any(|a| a.gap_to_true_conditional.is_some());
+    if bandit {
+        md.push_str("| learner | return (mean ± sem) | normalised | best arm online, t = 99 | gap to true-conditional (online / expert) | gap to true-interventional (online / expert) | wall s |\n");
+        md.push_str("| --- | --- | --- | --- | --- | --- | --- |\n");
+    } else {
         md.push_str(&format!(
-            "| {name} | {:.2} ± {:.2} | {:.3} | {:.3} | {:.3} / {:.3} | {:.3} / {:.3} | {:.1} |\n",
-            a.mean_return,
-            a.sem_return,
-            a.normalized,
-            a.best_arm_online.last().copied().unwrap_or(f64::NAN),
-            a.gap_to_true_conditional.online,
-            a.gap_to_true_conditional.expert,
-            a.gap_to_true_interventional.online,
-            a.gap_to_true_interventional.expert,
-            a.wall_s
+            "| learner | return (mean ± sem over seeds) | normalised | {} | wall s (all seeds) |\n",
+            s.metric_name
         ));
+        md.push_str("| --- | --- | --- | --- | --- |\n");
+    }
+    for (name, a) in &s.algos {
+        match (&a.gap_to_true_conditional, &a.gap_to_true_interventional) {
+            (Some(c), Some(i)) => md.push_str(&format!(
+                "| {name} | {:.2} ± {:.2} | {:.3} | {:.3} | {:.3} / {:.3} | {:.3} / {:.3} | {:.1} |\n",
+                a.mean_return,
+                a.sem_return,
+                a.normalized,
+                a.best_arm_online.as_ref().and_then(|c| c.last()).copied().unwrap_or(f64::NAN),
+                c.online,
+                c.expert,
+                i.online,
+                i.expert,
+                a.wall_s
+            )),
+            _ => md.push_str(&format!(
+                "| {name} | {:.2} ± {:.2} | {:.3} | {:.3} | {:.1} |\n",
+                a.mean_return, a.sem_return, a.normalized, a.mean_metric, a.wall_s
+            )),
+        }
     }
     md
 }

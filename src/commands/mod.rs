@@ -6,6 +6,7 @@ mod envs_cmd;
 mod expert;
 mod perf;
 mod rollout;
+mod train;
 
 use clap::{Parser, Subcommand};
 use serde::Serialize;
@@ -29,6 +30,8 @@ pub struct Cli {
 enum Command {
     /// List the environments with their observation and action sizes.
     Envs(envs_cmd::EnvsArgs),
+    /// Train one imitation learner and save it with its learning curve.
+    Train(train::TrainArgs),
     /// Train and evaluate learners over several seeds and write summary.json / summary.md.
     Bench(bench::BenchArgs),
     /// Train or evaluate the PPO experts.
@@ -43,6 +46,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     agents::configure_threads(0);
     match cli.command {
         Command::Bench(args) => bench::run(args),
+        Command::Train(args) => train::run(args),
         Command::Envs(args) => envs_cmd::run(args),
         Command::Expert(args) => expert::run(args),
         Command::Rollout(args) => rollout::run(args),
@@ -79,6 +83,25 @@ pub fn one_line(text: &str) -> String {
         .filter(|l| !l.is_empty())
         .collect::<Vec<_>>()
         .join("; ")
+}
+
+/// The expert every learner imitates: the shipped PPO expert, or the bandit's known one.
+pub fn expert_for(kind: envs::EnvKind) -> anyhow::Result<Box<dyn agents::policy::ExpertPolicy>> {
+    Ok(match kind {
+        envs::EnvKind::Bandit => Box::new(agents::bandit_truth::BanditExpert(envs::BanditParams::default())),
+        _ => Box::new(experts::Expert::shipped(kind)?),
+    })
+}
+
+/// Creates `dir` and checks that files can be written into it, before any work starts.
+pub fn check_writable(dir: &std::path::Path) -> anyhow::Result<()> {
+    use anyhow::Context;
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create the output folder {}", dir.display()))?;
+    let probe = dir.join(".write-test");
+    agents::checkpoint::write_atomic(&probe, b"ok")
+        .with_context(|| format!("the output folder {} is not writable", dir.display()))?;
+    let _ = std::fs::remove_file(probe);
+    Ok(())
 }
 
 /// Prints one JSON object on stdout.

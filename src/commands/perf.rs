@@ -75,8 +75,9 @@ struct ImitatorThroughput {
 fn measure_imitator(preset: agents::presets::Preset, budget: Duration) -> anyhow::Result<ImitatorThroughput> {
     use agents::recurrent::{ActionHead, Episode, RecurrentPolicy};
     use rand::{Rng, SeedableRng};
-    let (_, rc, bc) = agents::bandit_bench::naive_bc_config(preset);
-    let (obs_dim, act_dim, horizon) = (18, 6, 1000);
+    let b = agents::learners::budget(envs::EnvKind::HalfCheetahSpeed, preset);
+    let (rc, bc) = (b.policy, b.bc);
+    let (obs_dim, act_dim, horizon) = (18, 6, b.horizon.unwrap_or(1000));
     let policy = RecurrentPolicy::new(obs_dim, ActionHead::Gaussian(act_dim), rc.clone(), 0)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     let episodes: Vec<Episode> = (0..bc.batch_episodes)

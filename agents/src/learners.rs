@@ -1,0 +1,584 @@
+//! The imitation learners behind one interface: which learner applies to which env, the
+//! budget of each (env, preset), training from an expert, acting, and checkpoints.
+
+use crate::bandit_truth::{Evidence, ExactActor};
+use crate::checkpoint::{load_json, load_tensors, restore_vars, save_json, save_tensors};
+use crate::curve::{chunked, CurvePoint};
+use crate::dagger::{self, DaggerConfig};
+use crate::deconfounded::{DeconfoundedActor, DeconfoundedConfig, DeconfoundedImitator};
+use crate::naive_bc::{self, BcConfig};
+use crate::normalizer::RunningNorm;
+use crate::oracle_bc::{OracleActor, OracleBc};
+use crate::policy::{demonstrations, BatchPolicy, ExpertPolicy};
+use crate::ppo::mix_seed;
+use crate::presets::Preset;
+use crate::recurrent::{ActionHead, Episode, RecurrentActor, RecurrentConfig, RecurrentPolicy};
+use crate::{AgentError, Result};
+use candle_core::Tensor;
+use envs::{ActionSpace, BanditParams, EnvKind, EnvOptions};
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::fmt;
+use std::path::Path;
+use std::str::FromStr;
+use std::time::Instant;
+
+/// Every learner the harness knows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Algo {
+    TrueConditional,
+    TrueInterventional,
+    OracleBc,
+    NaiveBc,
+    Dagger,
+    Deconfounded,
+}
+
+impl Algo {
+    pub const ALL: [Algo; 6] = [
+        Algo::TrueConditional,
+        Algo::TrueInterventional,
+        Algo::OracleBc,
+        Algo::NaiveBc,
+        Algo::Dagger,
+        Algo::Deconfounded,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Algo::TrueConditional => "true-conditional",
+            Algo::TrueInterventional => "true-interventional",
+            Algo::OracleBc => "oracle-bc",
+            Algo::NaiveBc => "naive-bc",
+            Algo::Dagger => "dagger",
+            Algo::Deconfounded => "deconfounded",
+        }
+    }
+
+    /// The exact bandit answers exist only for the bandit.
+    pub fn applies_to(self, kind: EnvKind) -> bool {
+        !matches!(self, Algo::TrueConditional | Algo::TrueInterventional) || kind == EnvKind::Bandit
+    }
+
+    /// The learners that run on `kind`, in table order.
+    pub fn for_env(kind: EnvKind) -> Vec<Algo> {
+        Algo::ALL.into_iter().filter(|a| a.applies_to(kind)).collect()
+    }
+
+    /// Parses a learner name and checks that it runs on `kind`.
+    pub fn parse_for(name: &str, kind: EnvKind) -> std::result::Result<Algo, String> {
+        let algo: Algo = name.parse()?;
+        if !algo.applies_to(kind) {
+            let names: Vec<_> = Algo::for_env(kind).iter().map(|a| a.name()).collect();
+            return Err(format!(
+                "`{algo}` exists only for the bandit; on {kind} choose one of {}",
+                names.join(", ")
+            ));
+        }
+        Ok(algo)
+    }
+}
+
+impl fmt::Display for Algo {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Algo {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, Self::Err> {
+        Algo::ALL.into_iter().find(|a| a.name() == s).ok_or_else(|| {
+            let names: Vec<_> = Algo::ALL.iter().map(|a| a.name()).collect();
+            format!("unknown learner `{s}`; choose one of {}", names.join(", "))
+        })
+    }
+}
+
+/// Everything a preset fixes for one env: data, networks, schedules, evaluation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Budget {
+    /// Episode length for training and evaluation (`None`: the env's own).
+    pub horizon: Option<usize>,
+    /// Expert demonstrations.
+    pub demos: usize,
+    /// Evaluation episodes (on the fixed evaluation seeds).
+    pub eval_episodes: usize,
+    /// The recurrent imitator of naive BC and DAgger.
+    pub policy: RecurrentConfig,
+    pub oracle_hidden: Vec<usize>,
+    pub bc: BcConfig,
+    pub dagger: DaggerConfig,
+    pub deconfounded: DeconfoundedConfig,
+}
+
+impl Budget {
+    pub fn env_options(&self) -> EnvOptions {
+        EnvOptions {
+            horizon: self.horizon,
+            ..Default::default()
+        }
+    }
+}
+
+fn rc(embed: usize, gru: usize, head: &[usize]) -> RecurrentConfig {
+    RecurrentConfig {
+        embed,
+        gru,
+        head: head.to_vec(),
+    }
+}
+
+fn bc(grad_steps: usize, batch_episodes: usize, lr: f64) -> BcConfig {
+    BcConfig {
+        grad_steps,
+        batch_episodes,
+        lr,
+        weight_decay: 0.0,
+        max_grad_norm: 1.0,
+    }
+}
+
+/// DAgger rounds that share the BC budget's gradient steps.
+fn dagger_of(bc: &BcConfig, iterations: usize, episodes_per_iteration: usize) -> DaggerConfig {
+    DaggerConfig {
+        iterations,
+        episodes_per_iteration,
+        fit: BcConfig {
+            grad_steps: (bc.grad_steps / iterations).max(1),
+            ..bc.clone()
+        },
+    }
+}
+
+/// The budget of `kind` under `preset` (DESIGN.md §5; `cpu` is documented in the README).
+pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
+    match (kind, preset) {
+        (EnvKind::Bandit, Preset::Smoke) => {
+            let bc = bc(40, 16, 5e-3);
+            Budget {
+                horizon: None,
+                demos: 300,
+                eval_episodes: 100,
+                policy: rc(16, 16, &[16]),
+                oracle_hidden: vec![16],
+                dagger: dagger_of(&bc, 3, 16),
+                bc,
+                deconfounded: DeconfoundedConfig {
+                    latent: 4,
+                    encoder: rc(16, 16, &[16]),
+                    decoder_hidden: vec![16],
+                    policy_hidden: vec![16],
+                    iterations: 2,
+                    episodes_per_iteration: 8,
+                    replay_episodes: 64,
+                    encoder_steps: 10,
+                    policy_steps: 10,
+                    batch_episodes: 16,
+                    lr: 3e-3,
+                    beta: 0.02,
+                    recon_std: 0.5,
+                    prediction_steps: 1,
+                },
+            }
+        }
+        (EnvKind::Bandit, Preset::Cpu) => {
+            let bc = bc(600, 32, 3e-3);
+            Budget {
+                horizon: None,
+                demos: 4000,
+                eval_episodes: 1000,
+                policy: rc(32, 32, &[32]),
+                oracle_hidden: vec![32],
+                dagger: dagger_of(&bc, 10, 100),
+                bc,
+                deconfounded: DeconfoundedConfig {
+                    latent: 4,
+                    encoder: rc(32, 32, &[32]),
+                    decoder_hidden: vec![32],
+                    policy_hidden: vec![32],
+                    iterations: 40,
+                    episodes_per_iteration: 32,
+                    replay_episodes: 1024,
+                    encoder_steps: 100,
+                    policy_steps: 100,
+                    batch_episodes: 32,
+                    lr: 3e-3,
+                    beta: 0.02,
+                    recon_std: 0.5,
+                    prediction_steps: 1,
+                },
+            }
+        }
+        (EnvKind::Bandit, Preset::Paper) => paper(kind, 4000, 1000),
+        (_, Preset::Smoke) => {
+            let bc = bc(20, 4, 3e-3);
+            Budget {
+                horizon: Some(30),
+                demos: 8,
+                eval_episodes: 4,
+                policy: rc(16, 16, &[16]),
+                oracle_hidden: vec![16],
+                dagger: dagger_of(&bc, 2, 4),
+                bc,
+                deconfounded: DeconfoundedConfig {
+                    latent: 2,
+                    encoder: rc(16, 16, &[16]),
+                    decoder_hidden: vec![16],
+                    policy_hidden: vec![16],
+                    iterations: 2,
+                    episodes_per_iteration: 4,
+                    replay_episodes: 16,
+                    encoder_steps: 5,
+                    policy_steps: 5,
+                    batch_episodes: 4,
+                    lr: 3e-3,
+                    beta: 1.0,
+                    recon_std: 1.0,
+                    prediction_steps: 3,
+                },
+            }
+        }
+        (_, Preset::Cpu) => {
+            let halfcheetah = kind == EnvKind::HalfCheetahSpeed;
+            let bc = bc(1000, 16, 1e-3);
+            Budget {
+                horizon: if halfcheetah { Some(400) } else { None },
+                demos: 200,
+                eval_episodes: 24,
+                policy: rc(64, 64, &[64]),
+                oracle_hidden: vec![64, 64],
+                dagger: dagger_of(&bc, 10, 16),
+                bc,
+                deconfounded: DeconfoundedConfig {
+                    latent: if halfcheetah { 4 } else { 8 },
+                    encoder: rc(64, 64, &[64]),
+                    decoder_hidden: vec![128],
+                    policy_hidden: vec![64, 64],
+                    iterations: 20,
+                    episodes_per_iteration: 16,
+                    replay_episodes: 160,
+                    encoder_steps: 50,
+                    policy_steps: 50,
+                    batch_episodes: 16,
+                    lr: 1e-3,
+                    beta: 1.0,
+                    recon_std: 1.0,
+                    prediction_steps: 10,
+                },
+            }
+        }
+        (_, Preset::Paper) => paper(kind, 400, 50),
+    }
+}
+
+/// The paper's sizes: GRU 500, MLP 2×128, action embedding 128, latent 64 (HalfCheetah) /
+/// 8 (Ant, bandit); 300 iterations × 100 gradient steps on batches of 16 episodes, 16 new
+/// episodes per iteration, lr 3·10⁻⁴, β 1, prediction 10 (HalfCheetah) / 50 (Ant) steps.
+fn paper(kind: EnvKind, demos: usize, eval_episodes: usize) -> Budget {
+    let bc = bc(30_000, 16, 3e-4);
+    let horizon = match kind {
+        EnvKind::HalfCheetahSpeed => 1000,
+        EnvKind::AntGoal => 200,
+        EnvKind::Bandit => 100,
+    };
+    Budget {
+        horizon: None,
+        demos,
+        eval_episodes,
+        policy: rc(128, 500, &[128, 128]),
+        oracle_hidden: vec![128, 128],
+        dagger: dagger_of(&bc, 300, 16),
+        bc,
+        deconfounded: DeconfoundedConfig {
+            latent: if kind == EnvKind::HalfCheetahSpeed { 64 } else { 8 },
+            encoder: rc(128, 500, &[128, 128]),
+            decoder_hidden: vec![128, 128],
+            policy_hidden: vec![128, 128],
+            iterations: 300,
+            episodes_per_iteration: 16,
+            // 2·10⁶ transitions.
+            replay_episodes: 2_000_000 / horizon,
+            encoder_steps: 100,
+            policy_steps: 100,
+            batch_episodes: 16,
+            lr: 3e-4,
+            beta: 1.0,
+            recon_std: 1.0,
+            prediction_steps: match kind {
+                EnvKind::HalfCheetahSpeed => 10,
+                EnvKind::AntGoal => 50,
+                EnvKind::Bandit => 1,
+            },
+        },
+    }
+}
+
+/// A trained (or exact) imitator.
+pub enum Imitator {
+    Exact(Evidence),
+    Recurrent(RecurrentPolicy),
+    Oracle(OracleBc),
+    Deconfounded(DeconfoundedImitator),
+}
+
+/// The shapes an imitator is built for.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Shapes {
+    pub obs_dim: usize,
+    pub latent_dim: usize,
+    pub head: ActionHead,
+}
+
+impl Shapes {
+    pub fn of(kind: EnvKind, options: &EnvOptions) -> Result<Shapes> {
+        let env = kind.make(options)?;
+        let spec = env.spec();
+        Ok(Shapes {
+            obs_dim: spec.imitator_obs_dim,
+            latent_dim: spec.latent_dim,
+            head: match &spec.action_space {
+                ActionSpace::Discrete { n } => ActionHead::Categorical(*n),
+                ActionSpace::Box { .. } => ActionHead::Gaussian(spec.action_dim),
+            },
+        })
+    }
+}
+
+impl Imitator {
+    /// An untrained imitator of `algo`'s architecture.
+    pub fn build(algo: Algo, shapes: Shapes, budget: &Budget, seed: u64) -> Result<Imitator> {
+        Ok(match algo {
+            Algo::TrueConditional => Imitator::Exact(Evidence::Conditional),
+            Algo::TrueInterventional => Imitator::Exact(Evidence::Interventional),
+            Algo::NaiveBc | Algo::Dagger => Imitator::Recurrent(RecurrentPolicy::new(
+                shapes.obs_dim,
+                shapes.head,
+                budget.policy.clone(),
+                seed,
+            )?),
+            Algo::OracleBc => Imitator::Oracle(OracleBc::new(
+                shapes.obs_dim,
+                shapes.latent_dim,
+                shapes.head,
+                &budget.oracle_hidden,
+                seed,
+            )?),
+            Algo::Deconfounded => Imitator::Deconfounded(DeconfoundedImitator::new(
+                shapes.obs_dim,
+                shapes.head,
+                budget.deconfounded.clone(),
+                seed,
+            )?),
+        })
+    }
+
+    /// A fresh acting state for `batch` lockstep episodes.
+    pub fn actor(&self, batch: usize) -> Result<Box<dyn BatchPolicy + '_>> {
+        Ok(match self {
+            Imitator::Exact(evidence) => Box::new(ExactActor::new(*evidence, &BanditParams::default(), batch)),
+            Imitator::Recurrent(p) => Box::new(RecurrentActor::batched(p, batch)?),
+            Imitator::Oracle(p) => Box::new(OracleActor { policy: p }),
+            Imitator::Deconfounded(d) => Box::new(DeconfoundedActor::batched(d, batch)?),
+        })
+    }
+
+    /// Every trainable tensor, by a name unique across the imitator's parts.
+    fn vars(&self) -> Vec<(String, candle_core::Var)> {
+        let prefixed = |prefix: &str, p: &crate::nn::Params| {
+            p.vars()
+                .into_iter()
+                .map(|(n, v)| (format!("{prefix}.{n}"), v))
+                .collect::<Vec<_>>()
+        };
+        match self {
+            Imitator::Exact(_) => Vec::new(),
+            Imitator::Recurrent(p) => prefixed("policy", &p.params),
+            Imitator::Oracle(p) => prefixed("oracle", &p.params),
+            Imitator::Deconfounded(d) => {
+                let mut v = prefixed("encoder", &d.encoder.params);
+                v.extend(prefixed("model", &d.model_params));
+                v.extend(prefixed("policy", &d.policy_params));
+                v
+            }
+        }
+    }
+
+    fn normalizer(&self) -> Option<&RunningNorm> {
+        match self {
+            Imitator::Exact(_) => None,
+            Imitator::Recurrent(p) => Some(&p.obs_norm),
+            Imitator::Oracle(p) => Some(&p.norm),
+            Imitator::Deconfounded(d) => Some(&d.encoder.obs_norm),
+        }
+    }
+
+    fn set_normalizer(&mut self, norm: RunningNorm) {
+        match self {
+            Imitator::Exact(_) => {}
+            Imitator::Recurrent(p) => p.obs_norm = norm,
+            Imitator::Oracle(p) => p.norm = norm,
+            Imitator::Deconfounded(d) => d.encoder.obs_norm = norm,
+        }
+    }
+}
+
+/// A frozen normaliser fitted to `rows`.
+fn fitted(dim: usize, rows: &[Vec<f64>]) -> RunningNorm {
+    let mut norm = RunningNorm::new(dim);
+    norm.update(rows);
+    norm.frozen = true;
+    norm
+}
+
+/// The result of training one learner.
+pub struct Trained {
+    pub imitator: Imitator,
+    pub curve: Vec<CurvePoint>,
+    pub wall_s: f64,
+}
+
+/// Trains `algo` on `kind` with `preset`'s budget and training seed `seed`, from `expert`.
+pub fn train(kind: EnvKind, algo: Algo, preset: Preset, seed: u64, expert: &dyn ExpertPolicy) -> Result<Trained> {
+    if !algo.applies_to(kind) {
+        return Err(AgentError::Config(format!("`{algo}` does not run on {kind}")));
+    }
+    let start = Instant::now();
+    let budget = budget(kind, preset);
+    let options = budget.env_options();
+    let shapes = Shapes::of(kind, &options)?;
+    let mut imitator = Imitator::build(algo, shapes, &budget, mix_seed(seed, 12))?;
+    if let Imitator::Exact(_) = imitator {
+        return Ok(Trained {
+            imitator,
+            curve: Vec::new(),
+            wall_s: start.elapsed().as_secs_f64(),
+        });
+    }
+    // Demonstrations come from seeds that neither evaluation nor the learners' own
+    // rollouts use.
+    let demo_seeds: Vec<u64> = (0..budget.demos as u64).map(|i| mix_seed(mix_seed(seed, 11), i)).collect();
+    let demos = demonstrations(expert, kind, &options, &demo_seeds, mix_seed(seed, 14))?;
+    let obs_rows: Vec<Vec<f64>> = demos.iter().flat_map(|e| e.obs.iter().cloned()).collect();
+    if let Imitator::Oracle(p) = &mut imitator {
+        p.fit_normalizer(&demos);
+    } else {
+        imitator.set_normalizer(fitted(shapes.obs_dim, &obs_rows));
+    }
+    let train_seed = mix_seed(seed, 13);
+    let curve = match &imitator {
+        Imitator::Exact(_) => Vec::new(),
+        Imitator::Recurrent(p) if algo == Algo::NaiveBc => chunked(
+            &naive_bc::train(p, &demos, &budget.bc, train_seed)?,
+            20,
+            "loss",
+        ),
+        Imitator::Recurrent(p) => dagger::train(
+            p,
+            &budget.dagger,
+            kind,
+            &options,
+            |obs, rng| expert.act(obs, rng),
+            train_seed,
+        )?,
+        Imitator::Oracle(p) => chunked(&p.train(&demos, &budget.bc, train_seed)?, 20, "loss"),
+        Imitator::Deconfounded(d) => d.train(&demos, kind, &options, train_seed)?,
+    };
+    if let Some(bad) = curve.iter().flat_map(|p| p.values.iter()).find(|(_, v)| !v.is_finite()) {
+        return Err(AgentError::Diverged(format!("{} became {}", bad.0, bad.1)));
+    }
+    Ok(Trained {
+        imitator,
+        curve,
+        wall_s: start.elapsed().as_secs_f64(),
+    })
+}
+
+/// Demonstrations as `train` collects them (for scoring on expert trajectories).
+pub fn demos_for(kind: EnvKind, budget: &Budget, expert: &dyn ExpertPolicy, seed: u64) -> Result<Vec<Episode>> {
+    let seeds: Vec<u64> = (0..budget.demos as u64).map(|i| mix_seed(mix_seed(seed, 11), i)).collect();
+    demonstrations(expert, kind, &budget.env_options(), &seeds, mix_seed(seed, 14))
+}
+
+/// What `imitator.json` records beside the weights.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ImitatorMeta {
+    pub format: u32,
+    pub env: String,
+    pub algo: String,
+    pub preset: String,
+    pub seed: u64,
+    pub commit: String,
+    pub wall_s: f64,
+    pub shapes: Shapes,
+    pub budget: Budget,
+    pub obs_norm: Option<RunningNorm>,
+}
+
+const FORMAT: u32 = 1;
+
+/// Writes `imitator.safetensors` and then `imitator.json` into `dir` (each atomically; the
+/// JSON, written last, marks a complete checkpoint).
+pub fn save(dir: &Path, imitator: &Imitator, meta: &ImitatorMeta) -> Result<()> {
+    let tensors: HashMap<String, Tensor> = imitator
+        .vars()
+        .into_iter()
+        .map(|(n, v)| (n, v.as_tensor().clone()))
+        .collect();
+    save_tensors(&dir.join("imitator.safetensors"), &tensors)?;
+    let meta = ImitatorMeta {
+        format: FORMAT,
+        obs_norm: imitator.normalizer().cloned(),
+        ..meta.clone()
+    };
+    save_json(&dir.join("imitator.json"), &meta)
+}
+
+/// Loads a checkpoint written by [`save`], checking it against `kind` when given.
+pub fn load(dir: &Path, kind: Option<EnvKind>) -> Result<(Imitator, ImitatorMeta)> {
+    let json = dir.join("imitator.json");
+    let bad = |detail: String| AgentError::Checkpoint {
+        path: json.display().to_string(),
+        detail,
+    };
+    if !json.is_file() {
+        return Err(bad(
+            "no imitator here; train one with `deconfound train --env ENV --algo ALGO --out DIR`".into(),
+        ));
+    }
+    let meta: ImitatorMeta = load_json(&json)?;
+    if meta.format != FORMAT {
+        return Err(bad(format!(
+            "checkpoint format {} is not the supported {FORMAT}",
+            meta.format
+        )));
+    }
+    let env: EnvKind = meta.env.parse().map_err(bad)?;
+    if let Some(k) = kind.filter(|&k| k != env) {
+        return Err(bad(format!("this imitator is for `{env}`, not `{k}`")));
+    }
+    let algo: Algo = meta.algo.parse().map_err(bad)?;
+    let shapes = Shapes::of(env, &meta.budget.env_options())?;
+    if shapes != meta.shapes {
+        return Err(bad(format!(
+            "imitator shapes {:?} do not fit {env} ({:?})",
+            meta.shapes, shapes
+        )));
+    }
+    let mut imitator = Imitator::build(algo, shapes, &meta.budget, 0)?;
+    let vars = imitator.vars();
+    if !vars.is_empty() {
+        let weights = dir.join("imitator.safetensors");
+        restore_vars(&weights, &vars, &load_tensors(&weights)?)?;
+    }
+    if let Some(norm) = &meta.obs_norm {
+        let expected = imitator.normalizer().map(|n| n.dim());
+        if Some(norm.dim()) != expected {
+            return Err(bad("observation normaliser has the wrong size".into()));
+        }
+        let mut norm = norm.clone();
+        norm.frozen = true;
+        imitator.set_normalizer(norm);
+    }
+    Ok((imitator, meta))
+}

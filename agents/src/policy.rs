@@ -1,0 +1,69 @@
+//! What every acting policy offers: a batched, stateful step over `B` lockstep episodes.
+//! Evaluation, DAgger and the bandit's best-arm curves are written once against it.
+
+use crate::eval::{rollout_lockstep, Rollouts};
+use crate::recurrent::{sample_action, ActionHead};
+use crate::Result;
+use envs::{EnvKind, EnvOptions, Observation, OwnedAction};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+/// A policy acting in `B` episodes at once; it keeps each episode's history itself.
+pub trait BatchPolicy {
+    /// π(· | history, current observation) of every episode: probabilities (categorical
+    /// heads) or means (Gaussian heads). `imitator` are the imitator observations; `latents`
+    /// the episodes' θ, read only by oracle policies.
+    fn distributions(&mut self, imitator: &[&[f64]], latents: &[Vec<f64>]) -> Result<Vec<Vec<f32>>>;
+    /// Tells the policy which actions were taken after the last `distributions` call.
+    fn taken(&mut self, actions: &[OwnedAction]);
+    fn head(&self) -> ActionHead;
+    /// The standard deviations of a Gaussian head (for sampling during training).
+    fn action_std(&self) -> Result<Option<Vec<f32>>> {
+        Ok(None)
+    }
+    /// The current belief about θ of every episode, where the policy has one.
+    fn beliefs(&self) -> Option<Vec<Vec<f32>>> {
+        None
+    }
+}
+
+/// The expert, seeing the expert observation (θ included).
+pub trait ExpertPolicy: Sync {
+    fn act(&self, obs: &[Observation], rng: &mut ChaCha8Rng) -> Result<Vec<OwnedAction>>;
+}
+
+/// Runs `policy` on one episode per seed in lockstep. Continuous policies act with their
+/// mean; categorical ones sample (with a generator seeded by `sample_seed`).
+pub fn evaluate(
+    policy: &mut dyn BatchPolicy,
+    kind: EnvKind,
+    options: &EnvOptions,
+    seeds: &[u64],
+    sample_seed: u64,
+) -> Result<Rollouts> {
+    let mut rng = ChaCha8Rng::seed_from_u64(sample_seed);
+    let head = policy.head();
+    rollout_lockstep(kind, options, seeds, |obs, envs| {
+        let rows: Vec<&[f64]> = obs.iter().map(|o| o.imitator.as_slice()).collect();
+        let latents: Vec<Vec<f64>> = envs.envs().iter().map(|e| e.latent()).collect();
+        let dists = policy.distributions(&rows, &latents)?;
+        let actions = dists
+            .iter()
+            .map(|d| sample_action(head, d, None, &mut rng))
+            .collect::<Result<Vec<_>>>()?;
+        policy.taken(&actions);
+        Ok(actions)
+    })
+}
+
+/// Expert demonstrations, one episode per seed, as the imitator sees them (θ attached).
+pub fn demonstrations(
+    expert: &dyn ExpertPolicy,
+    kind: EnvKind,
+    options: &EnvOptions,
+    seeds: &[u64],
+    sample_seed: u64,
+) -> Result<Vec<crate::recurrent::Episode>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(sample_seed);
+    Ok(rollout_lockstep(kind, options, seeds, |obs, _| expert.act(obs, &mut rng))?.episodes)
+}

@@ -1,0 +1,123 @@
+use super::{expert_for, print_json, COMMIT};
+use agents::curve::write_csv;
+use agents::eval::{eval_seeds, mean_sem};
+use agents::learners::{self, budget, Algo, ImitatorMeta};
+use agents::policy::evaluate;
+use agents::presets::Preset;
+use anyhow::Context;
+use clap::Args;
+use envs::EnvKind;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+
+#[derive(Args, Debug)]
+pub struct TrainArgs {
+    #[arg(long)]
+    env: EnvKind,
+    /// Learner: oracle-bc, naive-bc, dagger, deconfounded (and true-conditional,
+    /// true-interventional on the bandit).
+    #[arg(long)]
+    algo: String,
+    #[arg(long, default_value = "cpu")]
+    preset: Preset,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output folder (default: runs/<env>/<algo>-seed<S>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Serialize)]
+struct TrainOut {
+    env: String,
+    algo: String,
+    preset: String,
+    seed: u64,
+    out: String,
+    wall_s: f64,
+    eval_episodes: usize,
+    mean_return: f64,
+    sem_return: f64,
+    metric_name: String,
+    mean_metric: f64,
+    commit: &'static str,
+}
+
+pub fn run(args: TrainArgs) -> anyhow::Result<()> {
+    let algo = Algo::parse_for(&args.algo, args.env).map_err(anyhow::Error::msg)?;
+    let out = args.out.clone().unwrap_or_else(|| {
+        Path::new("runs")
+            .join(args.env.name())
+            .join(format!("{algo}-seed{}", args.seed))
+    });
+    super::check_writable(&out)?;
+    let expert = expert_for(args.env)?;
+    eprintln!(
+        "training {algo} on {} ({} preset, seed {}) ...",
+        args.env, args.preset, args.seed
+    );
+    let trained = learners::train(args.env, algo, args.preset, args.seed, expert.as_ref())?;
+    let b = budget(args.env, args.preset);
+    let meta = ImitatorMeta {
+        format: 0,
+        env: args.env.name().to_string(),
+        algo: algo.name().to_string(),
+        preset: args.preset.name().to_string(),
+        seed: args.seed,
+        commit: COMMIT.to_string(),
+        wall_s: trained.wall_s,
+        shapes: learners::Shapes::of(args.env, &b.env_options())?,
+        budget: b.clone(),
+        obs_norm: None,
+    };
+    learners::save(&out, &trained.imitator, &meta)?;
+    write_csv(&out.join("curve.csv"), &trained.curve)?;
+    let seeds = eval_seeds(b.eval_episodes);
+    let rollouts = evaluate(
+        trained.imitator.actor(seeds.len())?.as_mut(),
+        args.env,
+        &b.env_options(),
+        &seeds,
+        agents::eval::EVAL_SEED_BASE,
+    )
+    .context("evaluating the trained imitator")?;
+    let returns: Vec<f64> = rollouts.results.iter().map(|r| r.ret).collect();
+    let (mean_return, sem_return) = mean_sem(&returns);
+    let result = TrainOut {
+        env: args.env.name().to_string(),
+        algo: algo.name().to_string(),
+        preset: args.preset.name().to_string(),
+        seed: args.seed,
+        out: out.display().to_string(),
+        wall_s: trained.wall_s,
+        eval_episodes: seeds.len(),
+        mean_return,
+        sem_return,
+        metric_name: args.env.make(&b.env_options())?.spec().metric_name.to_string(),
+        mean_metric: rollouts.results.iter().map(|r| r.metric).sum::<f64>() / seeds.len().max(1) as f64,
+        commit: COMMIT,
+    };
+    agents::checkpoint::save_json(&out.join("eval.json"), &result)?;
+    if args.json {
+        return print_json(&result);
+    }
+    eprintln!(
+        "trained in {:.1} s; wrote {}/imitator.safetensors, imitator.json, curve.csv, eval.json",
+        result.wall_s, result.out
+    );
+    println!(
+        "{} {} seed {}: return {:.2} ± {:.2} over {} evaluation episodes; {} {:.4}",
+        result.env,
+        result.algo,
+        result.seed,
+        result.mean_return,
+        result.sem_return,
+        result.eval_episodes,
+        result.metric_name,
+        result.mean_metric
+    );
+    Ok(())
+}
