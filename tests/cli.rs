@@ -294,5 +294,90 @@ fn bad_bench_input_gives_one_line_errors() {
         "/proc/deconfound/out",
     ]);
     assert!(e.contains("output folder"), "{e}");
-    one_line_error(&["bench", "--env", "ant-goal"]);
+    let e = one_line_error(&["bench", "--env", "ant-goal", "--algos", "true-conditional"]);
+    assert!(e.contains("only for the bandit"), "{e}");
+}
+
+#[test]
+fn bad_train_input_gives_one_line_errors() {
+    let e = one_line_error(&["train", "--env", "bandit", "--algo", "telepathy"]);
+    assert!(e.contains("telepathy"), "{e}");
+    let e = one_line_error(&["train", "--env", "moon", "--algo", "naive-bc"]);
+    assert!(e.contains("moon"), "{e}");
+    let e = one_line_error(&["train", "--env", "bandit", "--algo", "naive-bc", "--preset", "huge"]);
+    assert!(e.contains("huge"), "{e}");
+    let e = one_line_error(&["train", "--env", "ant-goal", "--algo", "true-interventional"]);
+    assert!(e.contains("only for the bandit"), "{e}");
+    let e = one_line_error(&[
+        "train",
+        "--env",
+        "bandit",
+        "--algo",
+        "naive-bc",
+        "--out",
+        "/proc/deconfound/out",
+    ]);
+    assert!(e.contains("output folder"), "{e}");
+}
+
+#[test]
+fn every_learner_trains_on_every_env_and_its_checkpoint_replays() {
+    let root = std::env::temp_dir().join(format!("deconfound-train-{}", std::process::id()));
+    for env in ["halfcheetah-speed", "ant-goal", "bandit"] {
+        for algo in ["oracle-bc", "naive-bc", "dagger", "deconfounded"] {
+            let dir = root.join(format!("{env}-{algo}"));
+            let out = deconfound(&[
+                "train",
+                "--env",
+                env,
+                "--algo",
+                algo,
+                "--preset",
+                "smoke",
+                "--json",
+                "--out",
+                dir.to_str().unwrap(),
+            ]);
+            assert!(
+                out.status.success(),
+                "{env} {algo}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+            assert!(v["mean_return"].as_f64().unwrap().is_finite(), "{env} {algo}: {v}");
+            for f in ["imitator.json", "imitator.safetensors", "curve.csv", "eval.json"] {
+                assert!(dir.join(f).is_file(), "{env} {algo}: no {f}");
+            }
+            let curve = std::fs::read_to_string(dir.join("curve.csv")).unwrap();
+            assert!(curve.lines().count() > 1, "{env} {algo}: empty curve");
+            // Replaying the checkpoint on the training run's evaluation seeds gives the
+            // same returns: the saved imitator is the trained one.
+            let replay = deconfound(&[
+                "rollout",
+                "--env",
+                env,
+                "--policy",
+                dir.to_str().unwrap(),
+                "--episodes",
+                &v["eval_episodes"].to_string(),
+                "--seed",
+                "1000000000",
+                "--json",
+            ]);
+            assert!(replay.status.success(), "{}", String::from_utf8_lossy(&replay.stderr));
+            let r: Value = serde_json::from_slice(&replay.stdout).unwrap();
+            if env != "bandit" {
+                let (a, b) = (r["mean_return"].as_f64().unwrap(), v["mean_return"].as_f64().unwrap());
+                assert!((a - b).abs() < 1e-9, "{env} {algo}: replay {a} vs trained {b}");
+            }
+        }
+    }
+    // A checkpoint for one env does not load for another; a corrupt one is one line.
+    let dir = root.join("bandit-naive-bc");
+    let e = one_line_error(&["rollout", "--env", "ant-goal", "--policy", dir.to_str().unwrap()]);
+    assert!(e.contains("bandit"), "{e}");
+    std::fs::write(dir.join("imitator.safetensors"), b"garbage").unwrap();
+    let e = one_line_error(&["rollout", "--env", "bandit", "--policy", dir.to_str().unwrap()]);
+    assert!(e.contains("imitator.safetensors"), "{e}");
+    let _ = std::fs::remove_dir_all(root);
 }

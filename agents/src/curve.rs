@@ -84,10 +84,7 @@ mod tests {
             CurvePoint::new(0, 10).with("loss", 1.5),
             CurvePoint::new(1, 20).with("loss", 1.0).with("kl", 0.25),
         ];
-        assert_eq!(
-            to_csv(&curve),
-            "iteration,grad_steps,kl,loss\n0,10,,1.5\n1,20,0.25,1\n"
-        );
+        assert_eq!(to_csv(&curve), "iteration,grad_steps,kl,loss\n0,10,,1.5\n1,20,0.25,1\n");
     }
 
     #[test]

@@ -18,8 +18,8 @@ use crate::nn::{Mlp, Params};
 use crate::optim::{AdamW, AdamWConfig};
 use crate::ppo::mix_seed;
 use crate::recurrent::{
-    action_log_prob, distributions, push_action, sample_action, ActionHead, Episode, RecurrentActor,
-    RecurrentConfig, RecurrentPolicy,
+    action_log_prob, distributions, push_action, sample_action, ActionHead, Episode, RecurrentActor, RecurrentConfig,
+    RecurrentPolicy,
 };
 use crate::{AgentError, Result};
 use candle_core::{Device, Tensor, D};

@@ -457,7 +457,9 @@ pub fn train(kind: EnvKind, algo: Algo, preset: Preset, seed: u64, expert: &dyn 
     }
     // Demonstrations come from seeds that neither evaluation nor the learners' own
     // rollouts use.
-    let demo_seeds: Vec<u64> = (0..budget.demos as u64).map(|i| mix_seed(mix_seed(seed, 11), i)).collect();
+    let demo_seeds: Vec<u64> = (0..budget.demos as u64)
+        .map(|i| mix_seed(mix_seed(seed, 11), i))
+        .collect();
     let demos = demonstrations(expert, kind, &options, &demo_seeds, mix_seed(seed, 14))?;
     let obs_rows: Vec<Vec<f64>> = demos.iter().flat_map(|e| e.obs.iter().cloned()).collect();
     if let Imitator::Oracle(p) = &mut imitator {
@@ -468,11 +470,9 @@ pub fn train(kind: EnvKind, algo: Algo, preset: Preset, seed: u64, expert: &dyn 
     let train_seed = mix_seed(seed, 13);
     let curve = match &imitator {
         Imitator::Exact(_) => Vec::new(),
-        Imitator::Recurrent(p) if algo == Algo::NaiveBc => chunked(
-            &naive_bc::train(p, &demos, &budget.bc, train_seed)?,
-            20,
-            "loss",
-        ),
+        Imitator::Recurrent(p) if algo == Algo::NaiveBc => {
+            chunked(&naive_bc::train(p, &demos, &budget.bc, train_seed)?, 20, "loss")
+        }
         Imitator::Recurrent(p) => dagger::train(
             p,
             &budget.dagger,
@@ -496,7 +496,9 @@ pub fn train(kind: EnvKind, algo: Algo, preset: Preset, seed: u64, expert: &dyn 
 
 /// Demonstrations as `train` collects them (for scoring on expert trajectories).
 pub fn demos_for(kind: EnvKind, budget: &Budget, expert: &dyn ExpertPolicy, seed: u64) -> Result<Vec<Episode>> {
-    let seeds: Vec<u64> = (0..budget.demos as u64).map(|i| mix_seed(mix_seed(seed, 11), i)).collect();
+    let seeds: Vec<u64> = (0..budget.demos as u64)
+        .map(|i| mix_seed(mix_seed(seed, 11), i))
+        .collect();
     demonstrations(expert, kind, &budget.env_options(), &seeds, mix_seed(seed, 14))
 }
 

@@ -61,7 +61,11 @@ impl OracleBc {
     pub fn fit_normalizer(&mut self, demos: &[Episode]) {
         let rows: Vec<Vec<f64>> = demos
             .iter()
-            .flat_map(|e| e.obs.iter().map(move |o| o.iter().chain(e.latent.iter()).copied().collect()))
+            .flat_map(|e| {
+                e.obs
+                    .iter()
+                    .map(move |o| o.iter().chain(e.latent.iter()).copied().collect())
+            })
             .collect();
         self.norm = RunningNorm::new(self.obs_dim + self.latent_dim);
         self.norm.update(&rows);
@@ -90,7 +94,6 @@ impl OracleBc {
                 .neg()?)
         })
     }
-
 }
 
 /// Oracle BC acting in lockstep episodes: it reads each episode's θ.

@@ -377,7 +377,11 @@ fn markdown(s: &Summary) -> String {
                 a.mean_return,
                 a.sem_return,
                 a.normalized,
-                a.best_arm_online.as_ref().and_then(|c| c.last()).copied().unwrap_or(f64::NAN),
+                a.best_arm_online
+                    .as_ref()
+                    .and_then(|c| c.last())
+                    .copied()
+                    .unwrap_or(f64::NAN),
                 c.online,
                 c.expert,
                 i.online,

@@ -18,7 +18,7 @@ pub struct RolloutArgs {
     #[arg(long)]
     env: EnvKind,
     /// `random` (uniform in the action box), `expert` (the shipped expert; for the bandit
-    /// its known stochastic expert), or the folder of a trained expert.
+    /// its known stochastic expert), or the folder of a trained expert or imitator.
     #[arg(long, default_value = "random")]
     policy: String,
     /// Number of episodes; episode i uses seed S + i.
@@ -27,7 +27,8 @@ pub struct RolloutArgs {
     /// First episode seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Episode length (defaults to the environment's horizon).
+    /// Episode length (defaults to the environment's horizon; for an imitator, the horizon
+    /// it was trained on).
     #[arg(long)]
     horizon: Option<usize>,
     /// Print one JSON object on stdout.
@@ -94,8 +95,16 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
+    let imitator_dir = Path::new(&args.policy);
+    let imitator = if imitator_dir.join("imitator.json").exists() {
+        Some(agents::learners::load(imitator_dir, Some(args.env))?)
+    } else {
+        None
+    };
     let options = EnvOptions {
-        horizon: args.horizon,
+        horizon: args
+            .horizon
+            .or_else(|| imitator.as_ref().and_then(|(_, meta)| meta.budget.horizon)),
         ..Default::default()
     };
     let spec = args
@@ -107,6 +116,17 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
     let seeds: Vec<u64> = (0..args.episodes).map(|i| args.seed.wrapping_add(i)).collect();
     let start = Instant::now();
     let episodes = match (args.policy.as_str(), args.env) {
+        _ if imitator.is_some() => {
+            let (imitator, _) = imitator.as_ref().context("imitator")?;
+            agents::policy::evaluate(
+                imitator.actor(seeds.len())?.as_mut(),
+                args.env,
+                &options,
+                &seeds,
+                policy_seed(args.seed),
+            )?
+            .results
+        }
         ("random", _) => random_episodes(args.env, &options, &seeds)?,
         ("expert", EnvKind::Bandit) => bandit_expert_episodes(&options, &seeds)?,
         (policy, kind) => {
