@@ -222,6 +222,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         .unwrap_or_else(|| Path::new("results").join(kind.name()));
     let cells_dir = out.join("cells");
     check_writable(&cells_dir)?;
+    super::plot::ensure_font()?;
     let expert = expert_for(kind)?;
 
     let start = Instant::now();
@@ -347,11 +348,103 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     };
     save_json(&out.join("summary.json"), &summary)?;
     write_atomic(&out.join("summary.md"), markdown(&summary).as_bytes())?;
-    eprintln!("wrote {}/summary.json and summary.md", out.display());
+    super::plot::write_png(
+        &out.join("curves.png"),
+        &format!("{} — {} preset, {} seeds", summary.env, summary.preset, summary.seeds),
+        &panels(&summary, &cells, &algos),
+    )?;
+    eprintln!("wrote {}/summary.json, summary.md and curves.png", out.display());
     if args.json {
         print_json(&summary)?;
     }
     Ok(())
+}
+
+/// The mean over seeds of one named value of the learning curves, against `x`.
+fn mean_series(cells: &[&Cell], value: &str, x: fn(&CurvePoint) -> f64) -> Vec<(f64, f64)> {
+    let len = cells.iter().map(|c| c.curve.len()).min().unwrap_or(0);
+    (0..len)
+        .filter_map(|i| {
+            let ys: Vec<f64> = cells
+                .iter()
+                .filter_map(|c| c.curve[i].values.get(value).copied())
+                .collect();
+            (ys.len() == cells.len() && !ys.is_empty())
+                .then(|| (x(&cells[0].curve[i]), ys.iter().sum::<f64>() / ys.len() as f64))
+        })
+        .collect()
+}
+
+/// The figure of a bench: the imitation loss of every learner over training, and either
+/// the bandit's best-arm curves (the paper's Figure 7.4) or the return of the learners'
+/// own rollouts during training against the final evaluation returns.
+fn panels(s: &Summary, cells: &[Cell], algos: &[Algo]) -> Vec<super::plot::Panel> {
+    use super::plot::{Panel, Series};
+    let of = |a: &Algo| -> Vec<&Cell> { cells.iter().filter(|c| c.algo == a.name()).collect() };
+    let loss = Panel {
+        title: "imitation loss (NLL of the expert's or labelled actions)".into(),
+        x_label: "gradient steps".into(),
+        y_label: "mean NLL".into(),
+        series: algos
+            .iter()
+            .filter_map(|a| {
+                let mine = of(a);
+                let name = if *a == Algo::Deconfounded { "policy_nll" } else { "loss" };
+                let points = mean_series(&mine, name, |p| p.grad_steps as f64);
+                (!points.is_empty()).then(|| Series {
+                    name: a.name().to_string(),
+                    points,
+                })
+            })
+            .collect(),
+    };
+    let bandit = s.algos.values().any(|a| a.best_arm_online.is_some());
+    let second = if bandit {
+        Panel {
+            title: "P(best arm) on the learners' own rollouts".into(),
+            x_label: "step t".into(),
+            y_label: "probability".into(),
+            series: s
+                .algos
+                .iter()
+                .filter_map(|(name, a)| {
+                    a.best_arm_online.as_ref().map(|c| Series {
+                        name: name.clone(),
+                        points: c.iter().enumerate().map(|(t, p)| (t as f64, *p)).collect(),
+                    })
+                })
+                .collect(),
+        }
+    } else {
+        let iterations = cells.iter().map(|c| c.curve.len()).max().unwrap_or(1).max(1) as f64;
+        let flat = |name: String, y: f64| Series {
+            name,
+            points: vec![(0.0, y), (iterations - 1.0, y)],
+        };
+        let mut series = vec![
+            flat("expert".into(), s.expert_return),
+            flat("random".into(), s.random_return),
+        ];
+        for (name, a) in &s.algos {
+            series.push(flat(format!("{name} (evaluation)"), a.mean_return));
+        }
+        for a in algos {
+            let points = mean_series(&of(a), "rollout_return", |p| p.iteration as f64);
+            if !points.is_empty() {
+                series.push(Series {
+                    name: format!("{a} (own rollouts in training)"),
+                    points,
+                });
+            }
+        }
+        Panel {
+            title: "episode return".into(),
+            x_label: "training iteration".into(),
+            y_label: "return".into(),
+            series,
+        }
+    };
+    vec![loss, second]
 }
 
 fn markdown(s: &Summary) -> String {

@@ -5,6 +5,7 @@ mod bench;
 mod envs_cmd;
 mod expert;
 mod perf;
+mod plot;
 mod rollout;
 mod train;
 
