@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # Installs what deconfound needs and this machine lacks (Debian 12): MuJoCo 2.2.2 and
-# libclang for the bindings. Already-installed packages are skipped. Sourced by run.sh
+# libclang for the bindings, DejaVu for the plots' labels. Already-installed packages are skipped. Sourced by run.sh
 # and test.sh.
 set -euo pipefail
 
-packages=(libmujoco-dev libclang-dev)
+packages=(libmujoco-dev libclang-dev fonts-dejavu-core)
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
