@@ -381,3 +381,128 @@ fn every_learner_trains_on_every_env_and_its_checkpoint_replays() {
     assert!(e.contains("imitator.safetensors"), "{e}");
     let _ = std::fs::remove_dir_all(root);
 }
+
+/// A recording reads back: `review` decodes it (and, with no viewer on the PATH, says how
+/// to install the matching one); where the rerun CLI is installed, `rerun rrd verify` also
+/// checks it.
+fn verify_recording(path: &std::path::Path) {
+    let empty = std::env::temp_dir().join(format!("deconfound-empty-path-{}", std::process::id()));
+    std::fs::create_dir_all(&empty).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_deconfound"))
+        .args(["review", path.to_str().unwrap()])
+        .env("PATH", &empty)
+        .output()
+        .unwrap();
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "no viewer on an empty PATH: {log}");
+    let lines: Vec<&str> = log.lines().collect();
+    assert_eq!(lines.len(), 2, "{log}");
+    assert!(lines[0].contains("messages") && lines[0].contains("entities"), "{log}");
+    assert!(
+        lines[1].starts_with("error: ") && lines[1].contains("pip install rerun-sdk==0.36.3"),
+        "{log}"
+    );
+    if let Ok(verify) = Command::new("rerun")
+        .args(["rrd", "verify", path.to_str().unwrap()])
+        .output()
+    {
+        assert!(
+            verify.status.success(),
+            "rerun rrd verify {}: {}",
+            path.display(),
+            String::from_utf8_lossy(&verify.stderr)
+        );
+    }
+}
+
+#[test]
+fn mujoco_smoke_benches_write_summary_plot_and_recording_and_resume() {
+    for env in ["halfcheetah-speed", "ant-goal"] {
+        let dir = std::env::temp_dir().join(format!("deconfound-cli-bench-{env}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let args = [
+            "bench",
+            "--env",
+            env,
+            "--preset",
+            "smoke",
+            "--seeds",
+            "2",
+            "--out",
+            dir.to_str().unwrap(),
+            "--json",
+        ];
+        let first = json(&args);
+        let algos: Vec<&String> = first["algos"].as_object().unwrap().keys().collect();
+        assert_eq!(algos, ["dagger", "deconfounded", "naive-bc", "oracle-bc"], "{env}");
+        for (algo, a) in first["algos"].as_object().unwrap() {
+            for key in ["mean_return", "sem_return", "normalized", "wall_s", "mean_metric"] {
+                assert!(a[key].as_f64().is_some_and(f64::is_finite), "{env} {algo}.{key}: {a}");
+            }
+        }
+        assert!(first["expert_return"].as_f64().unwrap() > first["random_return"].as_f64().unwrap());
+        for f in [
+            "summary.json",
+            "summary.md",
+            "curves.png",
+            "recording.rrd",
+            "curves/dagger-seed1.csv",
+        ] {
+            assert!(dir.join(f).is_file(), "{env}: {f} missing");
+        }
+        let png = std::fs::read(dir.join("curves.png")).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{env}: not a PNG");
+        verify_recording(&dir.join("recording.rrd"));
+
+        // Killed mid-bench: a cell and its checkpoint are gone, a half-written temporary file
+        // is left behind. The rerun redoes that cell only and reproduces the summary.
+        std::fs::remove_file(dir.join("cells/naive-bc-seed1.json")).unwrap();
+        std::fs::remove_dir_all(dir.join("cells/naive-bc-seed1")).unwrap();
+        std::fs::write(dir.join("cells/naive-bc-seed1.json.tmp999"), "{ half").unwrap();
+        let out2 = deconfound(&args);
+        assert!(out2.status.success(), "{}", String::from_utf8_lossy(&out2.stderr));
+        let log = String::from_utf8_lossy(&out2.stderr);
+        assert!(log.contains("reusing 7 finished cells"), "{log}");
+        let second: Value = serde_json::from_slice(&out2.stdout).unwrap();
+        for (algo, a) in first["algos"].as_object().unwrap() {
+            for key in ["mean_return", "sem_return", "normalized", "mean_metric"] {
+                assert_eq!(
+                    a[key], second["algos"][algo][key],
+                    "{env} {algo}.{key} changed on resume"
+                );
+            }
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
+
+#[test]
+fn rollout_records_scenes_for_any_policy() {
+    let dir = std::env::temp_dir().join(format!("deconfound-cli-record-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    for (env, policy) in [("ant-goal", "random"), ("halfcheetah-speed", "expert")] {
+        let path = dir.join(format!("{env}.rrd"));
+        let out = deconfound(&[
+            "rollout",
+            "--env",
+            env,
+            "--policy",
+            policy,
+            "--episodes",
+            "2",
+            "--horizon",
+            "20",
+            "--record",
+            path.to_str().unwrap(),
+            "--json",
+        ]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        verify_recording(&path);
+    }
+    let e = one_line_error(&["review", dir.join("missing.rrd").to_str().unwrap()]);
+    assert!(e.contains("missing.rrd"), "{e}");
+    std::fs::write(dir.join("bad.rrd"), b"not a recording").unwrap();
+    let e = one_line_error(&["review", dir.join("bad.rrd").to_str().unwrap()]);
+    assert!(e.contains("bad.rrd"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -302,6 +302,9 @@ impl DeconfoundedImitator {
     }
 }
 
+/// Per episode: the posterior mean θ̂ₜ, and the policy's distribution.
+pub type BeliefsAndDistributions = (Vec<Vec<f32>>, Vec<Vec<f32>>);
+
 /// The deconfounded imitator acting step by step in `batch` episodes at once: the encoder
 /// runs online over the history, the policy acts on its posterior mean.
 pub struct DeconfoundedActor<'a> {
@@ -330,7 +333,7 @@ impl<'a> DeconfoundedActor<'a> {
     }
 
     /// The online posterior means θ̂ₜ after `obs`, and the policy's distributions on them.
-    pub fn beliefs_and_distributions(&mut self, obs: &[&[f64]]) -> Result<(Vec<Vec<f32>>, Vec<Vec<f32>>)> {
+    pub fn beliefs_and_distributions(&mut self, obs: &[&[f64]]) -> Result<BeliefsAndDistributions> {
         let im = self.imitator;
         let (mu, _) = im.split(&self.encoder.outputs(obs)?)?;
         let mut o = Vec::with_capacity(obs.len() * im.obs_dim);

@@ -315,6 +315,7 @@ fn paper(kind: EnvKind, demos: usize, eval_episodes: usize) -> Budget {
 }
 
 /// A trained (or exact) imitator.
+#[allow(clippy::large_enum_variant)] // one per run; boxing buys nothing
 pub enum Imitator {
     Exact(Evidence),
     Recurrent(RecurrentPolicy),

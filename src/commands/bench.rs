@@ -353,10 +353,40 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         &format!("{} — {} preset, {} seeds", summary.env, summary.preset, summary.seeds),
         &panels(&summary, &cells, &algos),
     )?;
-    eprintln!("wrote {}/summary.json, summary.md and curves.png", out.display());
+    record(&out.join("recording.rrd"), kind, args.preset, &cells, &cells_dir)?;
+    eprintln!(
+        "wrote {}/summary.json, summary.md, curves.png and recording.rrd",
+        out.display()
+    );
     if args.json {
         print_json(&summary)?;
     }
+    Ok(())
+}
+
+/// Evaluation episodes recorded per learner (seed 0) in the bench's recording.
+const RECORDED_EPISODES: usize = 4;
+
+/// The bench's rerun recording: every cell's learning curve, and seed 0 of every learner
+/// replayed from its checkpoint on the first evaluation seeds (3D scenes, speeds, beliefs).
+fn record(path: &Path, kind: EnvKind, preset: Preset, cells: &[Cell], cells_dir: &Path) -> anyhow::Result<()> {
+    let rec = recording::Recording::create(path, &format!("deconfound bench {kind} {preset}"))?;
+    for cell in cells {
+        let run = format!("{}/seed{}", cell.algo, cell.seed);
+        rec.curve(&run, &cell.curve)?;
+        if cell.seed == 0 {
+            let (imitator, meta) = learners::load(&cells_dir.join(format!("{}-seed0", cell.algo)), Some(kind))?;
+            let seeds = eval_seeds(RECORDED_EPISODES);
+            rec.policy_episodes(
+                &run,
+                kind,
+                &meta.budget.env_options(),
+                &seeds,
+                imitator.actor(seeds.len())?.as_mut(),
+            )?;
+        }
+    }
+    rec.finish()?;
     Ok(())
 }
 

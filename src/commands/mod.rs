@@ -6,6 +6,7 @@ mod envs_cmd;
 mod expert;
 mod perf;
 mod plot;
+mod review;
 mod rollout;
 mod train;
 
@@ -41,6 +42,8 @@ enum Command {
     Rollout(rollout::RolloutArgs),
     /// Measure environment throughput against bare mj_step.
     Perf(perf::PerfArgs),
+    /// Open a recording in the rerun viewer (or say how to install it).
+    Review(review::ReviewArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -52,6 +55,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Expert(args) => expert::run(args),
         Command::Rollout(args) => rollout::run(args),
         Command::Perf(args) => perf::run(args),
+        Command::Review(args) => review::run(args),
     }
 }
 

@@ -31,6 +31,9 @@ pub struct RolloutArgs {
     /// it was trained on).
     #[arg(long)]
     horizon: Option<usize>,
+    /// Also write the episodes as a rerun recording (3D scenes, speeds, beliefs).
+    #[arg(long)]
+    record: Option<std::path::PathBuf>,
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -91,6 +94,41 @@ fn bandit_expert_episodes(options: &EnvOptions, seeds: &[u64]) -> anyhow::Result
         .collect()
 }
 
+/// Replays the same policy on the same seeds into a rerun recording, one run per episode.
+fn record(
+    path: &Path,
+    args: &RolloutArgs,
+    options: &EnvOptions,
+    seeds: &[u64],
+    imitator: Option<&agents::learners::Imitator>,
+) -> anyhow::Result<()> {
+    let kind = args.env;
+    let rec = recording::Recording::create(path, &format!("deconfound rollout {kind} {}", args.policy))?;
+    let expert: Option<Box<dyn agents::policy::ExpertPolicy>> = match (imitator, args.policy.as_str()) {
+        (Some(_), _) | (None, "random") => None,
+        (None, "expert") => Some(super::expert_for(kind)?),
+        (None, dir) => Some(Box::new(Expert::load(Path::new(dir), kind)?)),
+    };
+    for &seed in seeds {
+        let run = format!("seed{seed}");
+        let mut rng = ChaCha8Rng::seed_from_u64(policy_seed(seed));
+        if let Some(imitator) = imitator {
+            rec.policy_episodes(&run, kind, options, &[seed], imitator.actor(1)?.as_mut())?;
+        } else if let Some(expert) = &expert {
+            rec.episodes(&run, kind, options, &[seed], |obs, _| {
+                Ok((expert.act(obs, &mut rng)?, None))
+            })?;
+        } else {
+            rec.episodes(&run, kind, options, &[seed], |obs, envs| {
+                let space = &envs.envs()[0].spec().action_space;
+                Ok((obs.iter().map(|_| space.sample_owned(&mut rng)).collect(), None))
+            })?;
+        }
+    }
+    rec.finish()?;
+    Ok(())
+}
+
 pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
@@ -142,6 +180,10 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
             run_lockstep(kind, &options, &seeds, |obs, _| expert.act(obs))?
         }
     };
+    if let Some(path) = &args.record {
+        record(path, &args, &options, &seeds, imitator.as_ref().map(|(i, _)| i))?;
+        eprintln!("wrote the recording {}", path.display());
+    }
     let n = episodes.len() as f64;
     let out = RolloutOut {
         env: spec.name.to_string(),

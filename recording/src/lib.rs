@@ -1,0 +1,484 @@
+//! rerun recordings (`.rrd`, written with the rerun SDK) for reviewing runs: training
+//! curves over iterations, and evaluation episodes as 3D scenes built from MuJoCo's geom
+//! poses, with the target speed (`halfcheetah-speed`), the goal (`ant-goal`) and, for
+//! policies that infer θ, their belief against the true θ.
+//!
+//! Entity paths: `train/<run>/<value>` on the `iteration` timeline; `eval/<run>/scene/…`,
+//! `eval/<run>/speed`, `eval/<run>/target_speed`, `eval/<run>/belief/…` on the `step`
+//! timeline. The file is written under a temporary name and renamed when complete.
+
+use agents::curve::CurvePoint;
+use agents::policy::BatchPolicy;
+use agents::recurrent::ActionHead;
+use envs::{EnvKind, EnvOptions, Observation, OwnedAction, VecEnv};
+use mujoco_sys::{Data, GeomType};
+use rerun::{RecordingStream, RecordingStreamBuilder};
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, thiserror::Error)]
+pub enum RecordingError {
+    #[error("recording {path}: {detail}")]
+    Io { path: String, detail: String },
+    #[error(transparent)]
+    Agent(#[from] agents::AgentError),
+    #[error(transparent)]
+    Env(#[from] envs::EnvError),
+}
+
+pub type Result<T> = std::result::Result<T, RecordingError>;
+
+/// The rerun viewer version that reads these files (the SDK's own version).
+pub const RERUN_VERSION: &str = "0.36.3";
+
+/// An open recording; [`Recording::finish`] makes the file appear at its path.
+pub struct Recording {
+    stream: RecordingStream,
+    path: PathBuf,
+    tmp: PathBuf,
+}
+
+fn io_err(path: &Path, detail: impl std::fmt::Display) -> RecordingError {
+    RecordingError::Io {
+        path: path.display().to_string(),
+        detail: detail.to_string(),
+    }
+}
+
+impl Recording {
+    /// Starts a recording that will be saved at `path`, named `app` in the viewer.
+    pub fn create(path: &Path, app: &str) -> Result<Recording> {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(|e| io_err(dir, format!("cannot create folder: {e}")))?;
+        }
+        let mut name = path.file_name().map(|n| n.to_os_string()).unwrap_or_default();
+        name.push(format!(".tmp{}", std::process::id()));
+        let tmp = path.with_file_name(name);
+        // A fixed recording id keeps the file's contents a function of the run alone.
+        let stream = RecordingStreamBuilder::new("deconfound")
+            .recording_name(app)
+            .recording_id(app.to_string())
+            .save(&tmp)
+            .map_err(|e| io_err(path, format!("cannot start: {e}")))?;
+        Ok(Recording {
+            stream,
+            path: path.to_path_buf(),
+            tmp,
+        })
+    }
+
+    fn err(&self, e: impl std::fmt::Display) -> RecordingError {
+        io_err(&self.path, e)
+    }
+
+    /// Logs a learning curve: every named value on the `iteration` timeline.
+    pub fn curve(&self, run: &str, curve: &[CurvePoint]) -> Result<()> {
+        for p in curve {
+            self.stream.set_time_sequence("iteration", p.iteration as i64);
+            for (name, value) in &p.values {
+                self.stream
+                    .log(format!("train/{run}/{name}"), &rerun::Scalars::single(*value))
+                    .map_err(|e| self.err(e))?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Logs one scalar at `step` on the `step` timeline.
+    fn scalar(&self, entity: String, step: usize, value: f64) -> Result<()> {
+        self.stream.set_time_sequence("step", step as i64);
+        self.stream
+            .log(entity, &rerun::Scalars::single(value))
+            .map_err(|e| self.err(e))
+    }
+
+    /// Runs `policy` (acting with its means, or its most likely choice) on one episode per
+    /// seed and records them as [`Recording::episodes`] does.
+    pub fn policy_episodes(
+        &self,
+        run: &str,
+        kind: EnvKind,
+        options: &EnvOptions,
+        seeds: &[u64],
+        policy: &mut dyn BatchPolicy,
+    ) -> Result<Vec<f64>> {
+        self.episodes(run, kind, options, seeds, |obs, envs| {
+            let rows: Vec<&[f64]> = obs.iter().map(|o| o.imitator.as_slice()).collect();
+            let latents: Vec<Vec<f64>> = envs.envs().iter().map(|e| e.latent()).collect();
+            let dists = policy.distributions(&rows, &latents)?;
+            let actions: Vec<OwnedAction> = dists
+                .iter()
+                .map(|d| match policy.head() {
+                    ActionHead::Categorical(_) => OwnedAction::Discrete(
+                        d.iter()
+                            .enumerate()
+                            .max_by(|a, b| a.1.total_cmp(b.1))
+                            .map_or(0, |(i, _)| i),
+                    ),
+                    ActionHead::Gaussian(_) => OwnedAction::Continuous(d.iter().map(|&x| f64::from(x)).collect()),
+                })
+                .collect();
+            policy.taken(&actions);
+            Ok((actions, policy.beliefs()))
+        })
+    }
+
+    /// Runs one episode per seed in lockstep, `act` choosing every step's actions (and
+    /// optionally reporting the policy's beliefs θ̂), and records the first episode: its 3D
+    /// scene at every step, speed against target speed or the goal, and the belief through
+    /// a linear probe θ ≈ W·θ̂ + b fitted on all the episodes. Returns every episode's return.
+    pub fn episodes<F>(
+        &self,
+        run: &str,
+        kind: EnvKind,
+        options: &EnvOptions,
+        seeds: &[u64],
+        mut act: F,
+    ) -> Result<Vec<f64>>
+    where
+        F: FnMut(&[Observation], &VecEnv) -> agents::Result<(Vec<OwnedAction>, Option<Vec<Vec<f32>>>)>,
+    {
+        let mut latents: Option<Vec<Vec<f64>>> = None;
+        // (episode, step, θ̂ₜ), for the probe.
+        let mut beliefs: Vec<(usize, usize, Vec<f32>)> = Vec::new();
+        let mut previous_x: Option<f64> = None;
+        let as_agent = |e: RecordingError| agents::AgentError::Config(e.to_string());
+        // Each call sees the state before step t: the scene of step t is logged then.
+        let rollouts = agents::eval::rollout_lockstep(kind, options, seeds, |obs, envs| {
+            let first = &envs.envs()[0];
+            let t = first.t();
+            let theta = latents.get_or_insert_with(|| envs.envs().iter().map(|e| e.latent()).collect());
+            if t == 0 {
+                self.static_scene(run, kind, envs, &theta[0]).map_err(as_agent)?;
+            }
+            if let Some(data) = first.physics() {
+                self.scene(run, t, data).map_err(as_agent)?;
+                let x = data.qpos()[0];
+                if let (EnvKind::HalfCheetahSpeed, Some(x0)) = (kind, previous_x) {
+                    let dt = first.spec().frame_skip as f64 * data.model().timestep();
+                    self.scalar(format!("eval/{run}/speed"), t - 1, (x - x0) / dt)
+                        .map_err(as_agent)?;
+                    self.scalar(format!("eval/{run}/target_speed"), t - 1, theta[0][0])
+                        .map_err(as_agent)?;
+                }
+                previous_x = Some(x);
+            }
+            let (actions, b) = act(obs, envs)?;
+            if let Some(b) = b {
+                beliefs.extend(b.into_iter().enumerate().map(|(i, mu)| (i, t, mu)));
+            }
+            Ok(actions)
+        })?;
+        if let Some(theta) = &latents {
+            self.probe(run, &beliefs, theta)?;
+        }
+        Ok(rollouts.results.iter().map(|r| r.ret).collect())
+    }
+
+    /// The floor and, for `ant-goal`, the goal marker: logged once.
+    fn static_scene(&self, run: &str, kind: EnvKind, envs: &VecEnv, latent: &[f64]) -> Result<()> {
+        if envs.envs()[0].physics().is_none() {
+            return Ok(());
+        }
+        if kind == EnvKind::AntGoal && latent.len() >= 2 {
+            self.stream
+                .log_static(
+                    format!("eval/{run}/scene/goal"),
+                    &rerun::Ellipsoids3D::from_centers_and_radii([(latent[0] as f32, latent[1] as f32, 0.0)], [0.4])
+                        .with_colors([rerun::Color::from_rgb(230, 40, 40)]),
+                )
+                .map_err(|e| self.err(e))?;
+        }
+        Ok(())
+    }
+
+    /// Every geom at its current pose: capsules, boxes and spheres/ellipsoids; the plane as
+    /// a thin box.
+    fn scene(&self, run: &str, t: usize, data: &Data) -> Result<()> {
+        let model = data.model();
+        let (sizes, rgba) = (model.geom_size(), model.geom_rgba());
+        let (pos, mat) = (data.geom_xpos(), data.geom_xmat());
+        let mut capsules = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut boxes = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut balls = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for g in 0..model.ngeom() {
+            let q = quat_from_mat(&mat[g]);
+            let c = rgba[g].map(|x| (x.clamp(0.0, 1.0) * 255.0) as u8);
+            let color = rerun::Color::from_unmultiplied_rgba(c[0], c[1], c[2], c[3]);
+            let p = pos[g].map(|x| x as f32);
+            let s = sizes[g].map(|x| x as f32);
+            match model.geom_type(g) {
+                GeomType::Capsule | GeomType::Cylinder => {
+                    // rerun's capsule runs from its translation along local +z; MuJoCo's is
+                    // centred with half-length s[1] along its local z.
+                    let axis = [mat[g][2], mat[g][5], mat[g][8]].map(|x| x as f32);
+                    let start = [0, 1, 2].map(|k| p[k] - axis[k] * s[1]);
+                    capsules.0.push(2.0 * s[1]);
+                    capsules.1.push(s[0]);
+                    capsules.2.push(start);
+                    capsules.3.push(rerun::Quaternion::from_xyzw(q));
+                    capsules.4.push(color);
+                }
+                GeomType::Box => {
+                    boxes.0.push(p);
+                    boxes.1.push(s);
+                    boxes.2.push(rerun::Quaternion::from_xyzw(q));
+                    boxes.3.push(color);
+                }
+                GeomType::Sphere | GeomType::Ellipsoid => {
+                    let radii = if model.geom_type(g) == GeomType::Sphere {
+                        [s[0]; 3]
+                    } else {
+                        s
+                    };
+                    balls.0.push(p);
+                    balls.1.push(radii);
+                    balls.2.push(rerun::Quaternion::from_xyzw(q));
+                    balls.3.push(color);
+                }
+                GeomType::Plane => {
+                    // A plane of size 0 is infinite in MuJoCo: draw 20 m around the origin.
+                    let half = |x: f32| if x > 0.0 { x } else { 20.0 };
+                    boxes.0.push([p[0], p[1], p[2] - 0.01]);
+                    boxes.1.push([half(s[0]), half(s[1]), 0.01]);
+                    boxes.2.push(rerun::Quaternion::from_xyzw(q));
+                    boxes.3.push(rerun::Color::from_unmultiplied_rgba(200, 200, 200, 255));
+                }
+                GeomType::Other => {}
+            }
+        }
+        self.stream.set_time_sequence("step", t as i64);
+        let base = format!("eval/{run}/scene");
+        let log =
+            |entity: String, value: &dyn rerun::AsComponents| self.stream.log(entity, value).map_err(|e| self.err(e));
+        if !capsules.0.is_empty() {
+            log(
+                format!("{base}/capsules"),
+                &rerun::Capsules3D::from_lengths_and_radii(capsules.0, capsules.1)
+                    .with_translations(capsules.2)
+                    .with_quaternions(capsules.3)
+                    .with_colors(capsules.4),
+            )?;
+        }
+        if !boxes.0.is_empty() {
+            log(
+                format!("{base}/boxes"),
+                &rerun::Boxes3D::from_centers_and_half_sizes(boxes.0, boxes.1)
+                    .with_quaternions(boxes.2)
+                    .with_colors(boxes.3)
+                    .with_fill_mode(rerun::FillMode::Solid),
+            )?;
+        }
+        if !balls.0.is_empty() {
+            log(
+                format!("{base}/spheres"),
+                &rerun::Ellipsoids3D::from_centers_and_half_sizes(balls.0, balls.1)
+                    .with_quaternions(balls.2)
+                    .with_colors(balls.3)
+                    .with_fill_mode(rerun::FillMode::Solid),
+            )?;
+        }
+        Ok(())
+    }
+
+    /// Fits θ ≈ W·θ̂ + b by least squares over every (episode, step) and logs the probe's
+    /// reading of the first episode's belief against its true θ.
+    fn probe(&self, run: &str, beliefs: &[(usize, usize, Vec<f32>)], latents: &[Vec<f64>]) -> Result<()> {
+        let Some(dim) = beliefs.first().map(|b| b.2.len()) else {
+            return Ok(());
+        };
+        let features =
+            |mu: &[f32]| -> Vec<f64> { mu.iter().map(|&x| f64::from(x)).chain(std::iter::once(1.0)).collect() };
+        let n = dim + 1;
+        for (k, &true_theta) in latents[0].iter().enumerate() {
+            // Normal equations (XᵀX + λI) w = Xᵀy.
+            let mut a = vec![vec![0.0; n]; n];
+            let mut rhs = vec![0.0; n];
+            for (episode, _, mu) in beliefs {
+                let x = features(mu);
+                let y = latents[*episode][k];
+                for i in 0..n {
+                    rhs[i] += x[i] * y;
+                    for j in 0..n {
+                        a[i][j] += x[i] * x[j];
+                    }
+                }
+            }
+            for (i, row) in a.iter_mut().enumerate() {
+                row[i] += 1e-6;
+            }
+            let w = solve(a, rhs);
+            for (_, t, mu) in beliefs.iter().filter(|b| b.0 == 0) {
+                let x = features(mu);
+                let guess: f64 = x.iter().zip(&w).map(|(a, b)| a * b).sum();
+                self.scalar(format!("eval/{run}/belief/theta_{k}_probe"), *t, guess)?;
+                self.scalar(format!("eval/{run}/belief/theta_{k}_true"), *t, true_theta)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Flushes the recording and moves it to its final path.
+    pub fn finish(self) -> Result<()> {
+        self.stream.flush_blocking().map_err(|e| self.err(e))?;
+        drop(self.stream);
+        std::fs::rename(&self.tmp, &self.path).map_err(|e| io_err(&self.path, format!("cannot rename into place: {e}")))
+    }
+}
+
+/// Gaussian elimination with partial pivoting (small, well-conditioned systems).
+fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Vec<f64> {
+    let n = b.len();
+    for col in 0..n {
+        let pivot = (col..n)
+            .max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))
+            .unwrap_or(col);
+        a.swap(col, pivot);
+        b.swap(col, pivot);
+        let d = a[col][col];
+        if d.abs() < 1e-12 {
+            continue;
+        }
+        let (top, rest) = a.split_at_mut(col + 1);
+        let pivot_row = &top[col];
+        for (offset, row) in rest.iter_mut().enumerate() {
+            let f = row[col] / d;
+            for (x, p) in row[col..].iter_mut().zip(&pivot_row[col..]) {
+                *x -= f * p;
+            }
+            b[col + 1 + offset] -= f * b[col];
+        }
+    }
+    let mut x = vec![0.0; n];
+    for row in (0..n).rev() {
+        let s: f64 = (row + 1..n).map(|k| a[row][k] * x[k]).sum();
+        x[row] = if a[row][row].abs() < 1e-12 {
+            0.0
+        } else {
+            (b[row] - s) / a[row][row]
+        };
+    }
+    x
+}
+
+/// Unit quaternion `[x, y, z, w]` of a row-major 3×3 rotation matrix.
+fn quat_from_mat(m: &[f64; 9]) -> [f32; 4] {
+    let (m00, m01, m02, m10, m11, m12, m20, m21, m22) = (m[0], m[1], m[2], m[3], m[4], m[5], m[6], m[7], m[8]);
+    let trace = m00 + m11 + m22;
+    let (x, y, z, w) = if trace > 0.0 {
+        let s = (trace + 1.0).sqrt() * 2.0;
+        ((m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s)
+    } else if m00 > m11 && m00 > m22 {
+        let s = (1.0 + m00 - m11 - m22).sqrt() * 2.0;
+        (0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s)
+    } else if m11 > m22 {
+        let s = (1.0 + m11 - m00 - m22).sqrt() * 2.0;
+        ((m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s)
+    } else {
+        let s = (1.0 + m22 - m00 - m11).sqrt() * 2.0;
+        ((m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s)
+    };
+    [x as f32, y as f32, z as f32, w as f32]
+}
+
+/// What a recording file holds, read back with rerun's decoder.
+#[derive(Debug, Clone, Default)]
+pub struct Contents {
+    pub messages: usize,
+    pub entities: std::collections::BTreeSet<String>,
+}
+
+/// Reads an `.rrd` file back and lists its entity paths (a check that it is readable).
+pub fn read_back(path: &Path) -> Result<Contents> {
+    use rerun::log::LogMsg;
+    let file = std::fs::File::open(path).map_err(|e| io_err(path, format!("cannot open: {e}")))?;
+    let decoder = re_log_encoding::DecoderApp::decode_eager(std::io::BufReader::new(file))
+        .map_err(|e| io_err(path, format!("not a readable recording: {e}")))?;
+    let mut contents = Contents::default();
+    for msg in decoder {
+        let msg = msg.map_err(|e| io_err(path, format!("corrupt recording: {e}")))?;
+        contents.messages += 1;
+        if let LogMsg::ArrowMsg(_, arrow) = &msg {
+            let chunk =
+                rerun::log::Chunk::from_arrow_msg(arrow).map_err(|e| io_err(path, format!("corrupt chunk: {e}")))?;
+            contents.entities.insert(chunk.entity_path().to_string());
+        }
+    }
+    if contents.entities.is_empty() {
+        return Err(io_err(
+            path,
+            "holds no recorded data (not an .rrd written by deconfound?)",
+        ));
+    }
+    Ok(contents)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quaternions_match_their_rotation_matrices() {
+        // 90° about z: x → y.
+        let q = quat_from_mat(&[0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
+        let h = std::f32::consts::FRAC_1_SQRT_2;
+        for (a, b) in q.iter().zip([0.0, 0.0, h, h]) {
+            assert!((a - b).abs() < 1e-6, "{q:?}");
+        }
+        // 180° about x exercises the non-positive-trace branch.
+        let q = quat_from_mat(&[1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0]);
+        assert!((q[0].abs() - 1.0).abs() < 1e-6, "{q:?}");
+    }
+
+    #[test]
+    fn a_recorded_episode_reads_back_with_its_scene_and_speeds() {
+        let path = std::env::temp_dir().join(format!("deconfound-rec-{}.rrd", std::process::id()));
+        let rec = Recording::create(&path, "test").unwrap();
+        let options = EnvOptions {
+            horizon: Some(5),
+            ..Default::default()
+        };
+        rec.curve(
+            "a/seed0",
+            &[
+                CurvePoint::new(0, 1).with("loss", 1.0),
+                CurvePoint::new(1, 2).with("loss", 0.5),
+            ],
+        )
+        .unwrap();
+        let returns = rec
+            .episodes("a/seed0", EnvKind::HalfCheetahSpeed, &options, &[3, 4], |obs, _| {
+                Ok((
+                    obs.iter().map(|_| OwnedAction::Continuous(vec![0.1; 6])).collect(),
+                    Some(vec![vec![0.5], vec![-0.5]]),
+                ))
+            })
+            .unwrap();
+        assert_eq!(returns.len(), 2);
+        assert!(!path.exists(), "the file appears only when finished");
+        rec.finish().unwrap();
+        let contents = read_back(&path).unwrap();
+        for entity in [
+            "/train/a/seed0/loss",
+            "/eval/a/seed0/scene/capsules",
+            "/eval/a/seed0/speed",
+            "/eval/a/seed0/target_speed",
+            "/eval/a/seed0/belief/theta_0_probe",
+        ] {
+            assert!(
+                contents.entities.contains(entity),
+                "{entity} missing: {:?}",
+                contents.entities
+            );
+        }
+        std::fs::write(&path, b"garbage").unwrap();
+        assert!(read_back(&path).is_err());
+        let _ = std::fs::remove_file(path);
+    }
+
+    #[test]
+    fn the_probe_solver_recovers_a_linear_map() {
+        let a = vec![vec![2.0, 1.0], vec![1.0, 3.0]];
+        let x = solve(a, vec![5.0, 10.0]);
+        assert!((x[0] - 1.0).abs() < 1e-12 && (x[1] - 3.0).abs() < 1e-12, "{x:?}");
+    }
+}

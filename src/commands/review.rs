@@ -1,0 +1,34 @@
+use anyhow::{bail, Context};
+use clap::Args;
+use std::path::PathBuf;
+
+#[derive(Args, Debug)]
+pub struct ReviewArgs {
+    /// A recording written by `bench` or `rollout --record`.
+    file: PathBuf,
+}
+
+/// Opens the recording in the rerun viewer when it is on the PATH; otherwise says how to
+/// install the viewer of the version that wrote it.
+pub fn run(args: ReviewArgs) -> anyhow::Result<()> {
+    let contents = recording::read_back(&args.file)?;
+    eprintln!(
+        "{}: {} messages, {} entities",
+        args.file.display(),
+        contents.messages,
+        contents.entities.len()
+    );
+    // The viewer must match the SDK version that wrote the file.
+    let install = format!("pip install rerun-sdk=={}", recording::RERUN_VERSION);
+    match std::process::Command::new("rerun").arg(&args.file).status() {
+        Ok(status) if status.success() => Ok(()),
+        Ok(status) => bail!("the rerun viewer exited with {status}"),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            bail!(
+                "the rerun viewer is not on the PATH; install it with `{install}`, then run `rerun {}`",
+                args.file.display()
+            )
+        }
+        Err(e) => Err(e).context("cannot start the rerun viewer"),
+    }
+}
