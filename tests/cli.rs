@@ -264,6 +264,13 @@ fn bandit_smoke_bench_writes_a_summary_and_resumes_without_redoing_cells() {
         }
     }
 
+    // A finished seed-0 cell whose checkpoint (replayed into the recording) is gone is
+    // refused before any training.
+    std::fs::remove_dir_all(dir.join("cells/oracle-bc-seed0")).unwrap();
+    let e = one_line_error(&args);
+    assert!(e.contains("oracle-bc-seed0.json") && e.contains("checkpoint"), "{e}");
+    std::fs::remove_file(dir.join("cells/oracle-bc-seed0.json")).unwrap();
+
     std::fs::write(dir.join("cells/naive-bc-seed0.json"), "{ broken").unwrap();
     let e = one_line_error(&args);
     assert!(e.contains("naive-bc-seed0.json"), "{e}");

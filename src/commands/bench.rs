@@ -246,6 +246,17 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
                     cell.preset
                 );
             }
+            // Seed 0 is replayed from its checkpoint into the recording at the end: check it
+            // now rather than after hours of training.
+            if seed == 0 {
+                let dir = cells_dir.join(format!("{algo}-seed0"));
+                learners::load(&dir, Some(kind)).with_context(|| {
+                    format!(
+                        "{} is finished but its checkpoint is unusable; delete the cell to retrain it",
+                        path.display()
+                    )
+                })?;
+            }
             done.push(cell);
         }
     }
