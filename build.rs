@@ -20,6 +20,7 @@ fn main() {
         "envs/assets",
         "agents/src",
         "experts/src",
+        "recording/src",
     ] {
         println!("cargo:rerun-if-changed={path}");
     }
