@@ -197,7 +197,8 @@ pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
                     encoder: rc(32, 32, &[32]),
                     decoder_hidden: vec![32],
                     policy_hidden: vec![32],
-                    iterations: 40,
+                    // 20 rounds left a 0.11 gap to the interventional policy, 40 rounds 0.06.
+                    iterations: 80,
                     episodes_per_iteration: 32,
                     replay_episodes: 1024,
                     encoder_steps: 100,
