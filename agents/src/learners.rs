@@ -256,7 +256,8 @@ pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
                     encoder: rc(64, 64, &[64]),
                     decoder_hidden: vec![128],
                     policy_hidden: vec![64, 64],
-                    iterations: 20,
+                    // On ant-goal 20 rounds left the policy loss still falling (normalised 0.52).
+                    iterations: if halfcheetah { 20 } else { 40 },
                     episodes_per_iteration: 16,
                     replay_episodes: 160,
                     encoder_steps: 50,
