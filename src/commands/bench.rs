@@ -10,6 +10,7 @@ use agents::presets::Preset;
 use anyhow::{bail, Context};
 use clap::Args;
 use envs::{BanditParams, EnvKind};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -274,22 +275,33 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         .copied()
         .filter(|&(a, s)| !cell_path(a, s).exists())
         .collect();
+    let bar = ProgressBar::with_draw_target(Some(todo.len() as u64), ProgressDrawTarget::stderr());
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} cells")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
     let fresh = todo
         .par_iter()
         .map(|&(algo, seed)| -> anyhow::Result<Cell> {
-            eprintln!("training {algo} seed {seed} on {kind} ({} preset) ...", args.preset);
+            // Printed with the bar suspended: bar.println would drop the line when stderr is
+            // not a terminal.
+            bar.suspend(|| eprintln!("training {algo} seed {seed} on {kind} ({} preset) ...", args.preset));
             let dir = cells_dir.join(format!("{algo}-seed{seed}"));
             let cell = run_cell(kind, algo, args.preset, seed, expert.as_ref(), &dir)
                 .with_context(|| format!("{algo} seed {seed}"))?;
             write_csv(&out.join("curves").join(format!("{algo}-seed{seed}.csv")), &cell.curve)?;
             save_json(&cell_path(algo, seed), &cell)?;
-            eprintln!(
-                "finished {algo} seed {seed} in {:.1} s: return {:.2}",
-                cell.wall_s, cell.online_return
-            );
+            bar.suspend(|| {
+                eprintln!(
+                    "finished {algo} seed {seed} in {:.1} s: return {:.2}",
+                    cell.wall_s, cell.online_return
+                )
+            });
+            bar.inc(1);
             Ok(cell)
         })
         .collect::<anyhow::Result<Vec<_>>>()?;
+    bar.finish_and_clear();
     let mut cells = done;
     cells.extend(fresh);
     cells.sort_by_key(|c| c.seed);

@@ -107,7 +107,8 @@ fn draw(path: &Path, title: &str, panels: &[Panel]) -> Result<(), Box<dyn std::e
         chart
             .configure_series_labels()
             .label_font(("sans-serif", 13))
-            .background_style(WHITE.mix(0.85))
+            // See-through, so that no curve hides behind the legend.
+            .background_style(WHITE.mix(0.45))
             .border_style(BLACK)
             .draw()?;
     }
