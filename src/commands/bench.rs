@@ -428,6 +428,15 @@ fn mean_series(cells: &[&Cell], value: &str, x: fn(&CurvePoint) -> f64) -> Vec<(
         .collect()
 }
 
+/// A learner's (or reference's) colour, the same in every panel and every env's figure.
+fn color_of(name: &str) -> usize {
+    ["expert", "random"]
+        .into_iter()
+        .chain(Algo::ALL.iter().map(|a| a.name()))
+        .position(|n| n == name)
+        .unwrap_or(Algo::ALL.len() + 2)
+}
+
 /// The figure of a bench: the imitation loss of every learner over training, and either
 /// the bandit's best-arm curves (the paper's Figure 7.4) or the return of the learners'
 /// own rollouts during training against the final evaluation returns.
@@ -447,6 +456,8 @@ fn panels(s: &Summary, cells: &[Cell], algos: &[Algo]) -> Vec<super::plot::Panel
                 (!points.is_empty()).then(|| Series {
                     name: a.name().to_string(),
                     points,
+                    color: color_of(a.name()),
+                    thin: false,
                 })
             })
             .collect(),
@@ -464,22 +475,26 @@ fn panels(s: &Summary, cells: &[Cell], algos: &[Algo]) -> Vec<super::plot::Panel
                     a.best_arm_online.as_ref().map(|c| Series {
                         name: name.clone(),
                         points: c.iter().enumerate().map(|(t, p)| (t as f64, *p)).collect(),
+                        color: color_of(name),
+                        thin: false,
                     })
                 })
                 .collect(),
         }
     } else {
         let iterations = cells.iter().map(|c| c.curve.len()).max().unwrap_or(1).max(1) as f64;
-        let flat = |name: String, y: f64| Series {
+        let flat = |name: String, color: usize, y: f64| Series {
             name,
             points: vec![(0.0, y), (iterations - 1.0, y)],
+            color,
+            thin: false,
         };
         let mut series = vec![
-            flat("expert".into(), s.expert_return),
-            flat("random".into(), s.random_return),
+            flat("expert".into(), color_of("expert"), s.expert_return),
+            flat("random".into(), color_of("random"), s.random_return),
         ];
         for (name, a) in &s.algos {
-            series.push(flat(format!("{name} (evaluation)"), a.mean_return));
+            series.push(flat(format!("{name} (evaluation)"), color_of(name), a.mean_return));
         }
         for a in algos {
             let points = mean_series(&of(a), "rollout_return", |p| p.iteration as f64);
@@ -487,6 +502,8 @@ fn panels(s: &Summary, cells: &[Cell], algos: &[Algo]) -> Vec<super::plot::Panel
                 series.push(Series {
                     name: format!("{a} (own rollouts in training)"),
                     points,
+                    color: color_of(a.name()),
+                    thin: true,
                 });
             }
         }

@@ -9,6 +9,10 @@ use std::sync::OnceLock;
 pub struct Series {
     pub name: String,
     pub points: Vec<(f64, f64)>,
+    /// Index into the palette: the same learner keeps its colour across panels.
+    pub color: usize,
+    /// Drawn thin (a secondary view of a learner that also has a bold line).
+    pub thin: bool,
 }
 
 /// One chart of a figure.
@@ -97,12 +101,14 @@ fn draw(path: &Path, title: &str, panels: &[Panel]) -> Result<(), Box<dyn std::e
             .y_desc(panel.y_label.as_str())
             .label_style(("sans-serif", 13))
             .draw()?;
-        for (i, s) in panel.series.iter().enumerate() {
-            let color = Palette99::pick(i).to_rgba();
+        for s in &panel.series {
+            let style = Palette99::pick(s.color)
+                .to_rgba()
+                .stroke_width(if s.thin { 1 } else { 3 });
             chart
-                .draw_series(LineSeries::new(s.points.iter().copied(), color.stroke_width(2)))?
+                .draw_series(LineSeries::new(s.points.iter().copied(), style))?
                 .label(s.name.as_str())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], style));
         }
         chart
             .configure_series_labels()
