@@ -101,7 +101,12 @@ struct Summary {
     expert_metric: f64,
     budget: Budget,
     algos: BTreeMap<String, AlgoSummary>,
+    /// Elapsed time of this invocation (a resumed bench does not redo finished cells).
     wall_s: f64,
+    /// Sum of every cell's training and evaluation time, whichever run trained it.
+    cells_wall_s: f64,
+    /// How many cells each commit trained (a resumed bench may mix commits).
+    cell_commits: BTreeMap<String, usize>,
 }
 
 fn mean_curve(cells: &[&Cell], pick: impl Fn(&Cell) -> &Vec<f64>) -> Vec<f64> {
@@ -368,6 +373,11 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         budget: b,
         algos: summary_algos,
         wall_s: start.elapsed().as_secs_f64(),
+        cells_wall_s: cells.iter().map(|c| c.wall_s).sum(),
+        cell_commits: cells.iter().fold(BTreeMap::new(), |mut m, c| {
+            *m.entry(c.commit.clone()).or_insert(0) += 1;
+            m
+        }),
     };
     save_json(&out.join("summary.json"), &summary)?;
     write_atomic(&out.join("summary.md"), markdown(&summary).as_bytes())?;
@@ -522,6 +532,12 @@ fn markdown(s: &Summary) -> String {
         "# {} — {} preset, {} seeds\n\nCommand: `{}`  \nCommit: `{}`  \nEvaluation: {} episodes of {} steps on fixed seeds; random policy return {:.2}, expert return {:.2} ({} {:.3}).\n\n",
         s.env, s.preset, s.seeds, s.command, s.commit, s.eval_episodes, s.horizon, s.random_return, s.expert_return, s.metric_name, s.expert_metric
     );
+    let trained_by: Vec<String> = s.cell_commits.iter().map(|(c, n)| format!("`{c}` ({n})")).collect();
+    md.push_str(&format!(
+        "Cells trained by: {}; {:.0} s of cell time in all.\n\n",
+        trained_by.join(", "),
+        s.cells_wall_s
+    ));
     let bandit = s.algos.values().any(|a| a.gap_to_true_conditional.is_some());
     if bandit {
         md.push_str("| learner | return (mean ± sem) | normalised | best arm online, t = 99 | gap to true-conditional (online / expert) | gap to true-interventional (online / expert) | wall s |\n");
