@@ -460,6 +460,14 @@ fn mujoco_smoke_benches_write_summary_plot_and_recording_and_resume() {
         let png = std::fs::read(dir.join("curves.png")).unwrap();
         assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{env}: not a PNG");
         verify_recording(&dir.join("recording.rrd"));
+        let entities = recording::read_back(&dir.join("recording.rrd")).unwrap().entities;
+        for e in [
+            "/train/deconfounded/seed1/kl",
+            "/train/naive-bc/seed1/eval_return",
+            "/train/oracle-bc/seed0/eval_metric",
+        ] {
+            assert!(entities.contains(e), "{env}: {e} not in {entities:?}");
+        }
 
         // Killed mid-bench: a cell and its checkpoint are gone, a half-written temporary file
         // is left behind. The rerun redoes that cell only and reproduces the summary.

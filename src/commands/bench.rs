@@ -407,6 +407,19 @@ fn record(path: &Path, kind: EnvKind, preset: Preset, cells: &[Cell], cells_dir:
     for cell in cells {
         let run = format!("{}/seed{}", cell.algo, cell.seed);
         rec.curve(&run, &cell.curve)?;
+        // The cell's score on the evaluation seeds, at the iteration training ended.
+        let last = cell.curve.last();
+        rec.curve(
+            &run,
+            &[CurvePoint {
+                iteration: last.map_or(0, |p| p.iteration),
+                grad_steps: last.map_or(0, |p| p.grad_steps),
+                values: BTreeMap::from([
+                    ("eval_return".to_string(), cell.online_return),
+                    ("eval_metric".to_string(), cell.metric),
+                ]),
+            }],
+        )?;
         if cell.seed == 0 {
             let (imitator, meta) = learners::load(&cells_dir.join(format!("{}-seed0", cell.algo)), Some(kind))?;
             let seeds = eval_seeds(RECORDED_EPISODES);
