@@ -256,8 +256,9 @@ pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
                     encoder: rc(64, 64, &[64]),
                     decoder_hidden: vec![128],
                     policy_hidden: vec![64, 64],
-                    // On ant-goal 20 rounds left the policy loss still falling (normalised 0.52).
-                    iterations: if halfcheetah { 20 } else { 40 },
+                    // After 20 rounds the policy loss was still falling (ant-goal normalised 0.52,
+                    // halfcheetah-speed 0.89).
+                    iterations: 40,
                     episodes_per_iteration: 16,
                     replay_episodes: 160,
                     encoder_steps: 50,
