@@ -10,7 +10,6 @@ use agents::presets::Preset;
 use anyhow::{bail, Context};
 use clap::Args;
 use envs::{BanditParams, EnvKind};
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -280,11 +279,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         .copied()
         .filter(|&(a, s)| !cell_path(a, s).exists())
         .collect();
-    let bar = ProgressBar::with_draw_target(Some(todo.len() as u64), ProgressDrawTarget::stderr());
-    bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} cells")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = super::progress_bar(todo.len() as u64, "{elapsed_precise} [{bar:30}] {pos}/{len} cells");
     let fresh = todo
         .par_iter()
         .map(|&(algo, seed)| -> anyhow::Result<Cell> {

@@ -3,7 +3,6 @@ use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
 use envs::{EnvKind, EnvOptions};
 use experts::{shipped_dir, EvalSummary, Expert, TrainOptions};
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::Serialize;
 use std::path::PathBuf;
 
@@ -90,10 +89,9 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         max_iterations: a.max_iterations,
         commit: COMMIT.to_string(),
     };
-    let bar = ProgressBar::with_draw_target(Some(config.total_steps), ProgressDrawTarget::stderr());
-    bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} steps {per_sec} {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    let bar = super::progress_bar(
+        config.total_steps,
+        "{elapsed_precise} [{bar:30}] {pos}/{len} steps {per_sec} {msg}",
     );
     let meta = experts::train(a.env, &opts, |s, _| {
         bar.set_position(s.env_steps);

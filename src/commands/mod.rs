@@ -110,6 +110,15 @@ pub fn check_writable(dir: &std::path::Path) -> anyhow::Result<()> {
 }
 
 /// Prints one JSON object on stdout.
+/// A progress bar on stderr with `template` (indicatif's syntax), drawn only on a terminal.
+pub fn progress_bar(len: u64, template: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::with_draw_target(Some(len), indicatif::ProgressDrawTarget::stderr());
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(template).unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar
+}
+
 fn print_json<T: Serialize>(value: &T) -> anyhow::Result<()> {
     println!("{}", serde_json::to_string_pretty(value)?);
     Ok(())
