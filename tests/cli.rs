@@ -225,6 +225,7 @@ fn bandit_smoke_bench_writes_a_summary_and_resumes_without_redoing_cells() {
         "oracle-bc",
         "naive-bc",
         "deconfounded",
+        "gail",
     ] {
         let a = &first["algos"][algo];
         for key in ["mean_return", "sem_return", "normalized", "wall_s"] {
@@ -250,7 +251,7 @@ fn bandit_smoke_bench_writes_a_summary_and_resumes_without_redoing_cells() {
     assert!(out2.status.success());
     let log = String::from_utf8_lossy(&out2.stderr);
     assert!(
-        log.contains("reusing 11 finished cells") && log.contains("training naive-bc seed 1"),
+        log.contains("reusing 13 finished cells") && log.contains("training naive-bc seed 1"),
         "{log}"
     );
     assert!(!log.contains("training naive-bc seed 0"), "{log}");
@@ -331,7 +332,7 @@ fn bad_train_input_gives_one_line_errors() {
 fn every_learner_trains_on_every_env_and_its_checkpoint_replays() {
     let root = std::env::temp_dir().join(format!("deconfound-train-{}", std::process::id()));
     for env in ["halfcheetah-speed", "ant-goal", "bandit"] {
-        for algo in ["oracle-bc", "naive-bc", "dagger", "deconfounded"] {
+        for algo in ["oracle-bc", "naive-bc", "dagger", "deconfounded", "gail"] {
             let dir = root.join(format!("{env}-{algo}"));
             let out = deconfound(&[
                 "train",
@@ -441,7 +442,11 @@ fn mujoco_smoke_benches_write_summary_plot_and_recording_and_resume() {
         ];
         let first = json(&args);
         let algos: Vec<&String> = first["algos"].as_object().unwrap().keys().collect();
-        assert_eq!(algos, ["dagger", "deconfounded", "naive-bc", "oracle-bc"], "{env}");
+        assert_eq!(
+            algos,
+            ["dagger", "deconfounded", "gail", "naive-bc", "oracle-bc"],
+            "{env}"
+        );
         for (algo, a) in first["algos"].as_object().unwrap() {
             for key in ["mean_return", "sem_return", "normalized", "wall_s", "mean_metric"] {
                 assert!(a[key].as_f64().is_some_and(f64::is_finite), "{env} {algo}.{key}: {a}");
@@ -465,6 +470,7 @@ fn mujoco_smoke_benches_write_summary_plot_and_recording_and_resume() {
             "/train/deconfounded/seed1/kl",
             "/train/naive-bc/seed1/eval_return",
             "/train/oracle-bc/seed0/eval_metric",
+            "/train/gail/seed1/disc_loss",
         ] {
             assert!(entities.contains(e), "{env}: {e} not in {entities:?}");
         }
@@ -477,7 +483,7 @@ fn mujoco_smoke_benches_write_summary_plot_and_recording_and_resume() {
         let out2 = deconfound(&args);
         assert!(out2.status.success(), "{}", String::from_utf8_lossy(&out2.stderr));
         let log = String::from_utf8_lossy(&out2.stderr);
-        assert!(log.contains("reusing 7 finished cells"), "{log}");
+        assert!(log.contains("reusing 9 finished cells"), "{log}");
         let second: Value = serde_json::from_slice(&out2.stdout).unwrap();
         for (algo, a) in first["algos"].as_object().unwrap() {
             for key in ["mean_return", "sem_return", "normalized", "mean_metric"] {

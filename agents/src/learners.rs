@@ -6,11 +6,12 @@ use crate::checkpoint::{load_json, load_tensors, restore_vars, save_json, save_t
 use crate::curve::{chunked, CurvePoint};
 use crate::dagger::{self, DaggerConfig};
 use crate::deconfounded::{DeconfoundedActor, DeconfoundedConfig, DeconfoundedImitator};
+use crate::gail::{GailConfig, GailImitator};
 use crate::naive_bc::{self, BcConfig};
 use crate::normalizer::RunningNorm;
 use crate::oracle_bc::{OracleActor, OracleBc};
 use crate::policy::{demonstrations, BatchPolicy, ExpertPolicy};
-use crate::ppo::mix_seed;
+use crate::ppo::{mix_seed, PpoConfig};
 use crate::presets::Preset;
 use crate::recurrent::{ActionHead, Episode, RecurrentActor, RecurrentConfig, RecurrentPolicy};
 use crate::{AgentError, Result};
@@ -32,16 +33,18 @@ pub enum Algo {
     NaiveBc,
     Dagger,
     Deconfounded,
+    Gail,
 }
 
 impl Algo {
-    pub const ALL: [Algo; 6] = [
+    pub const ALL: [Algo; 7] = [
         Algo::TrueConditional,
         Algo::TrueInterventional,
         Algo::OracleBc,
         Algo::NaiveBc,
         Algo::Dagger,
         Algo::Deconfounded,
+        Algo::Gail,
     ];
 
     pub fn name(self) -> &'static str {
@@ -52,6 +55,7 @@ impl Algo {
             Algo::NaiveBc => "naive-bc",
             Algo::Dagger => "dagger",
             Algo::Deconfounded => "deconfounded",
+            Algo::Gail => "gail",
         }
     }
 
@@ -110,6 +114,9 @@ pub struct Budget {
     pub bc: BcConfig,
     pub dagger: DaggerConfig,
     pub deconfounded: DeconfoundedConfig,
+    /// Checkpoints written before GAIL existed read the paper's GAIL here.
+    #[serde(default)]
+    pub gail: GailConfig,
 }
 
 impl Budget {
@@ -180,6 +187,7 @@ pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
                     recon_std: 0.5,
                     prediction_steps: 1,
                 },
+                gail: gail(8, 2, 400, 3 * 8 * 100, 3e-3, &[16], 5, 8, false),
             }
         }
         (EnvKind::Bandit, Preset::Cpu) => {
@@ -209,6 +217,7 @@ pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
                     recon_std: 0.5,
                     prediction_steps: 1,
                 },
+                gail: gail(64, 4, 800, 150 * 64 * 100, 1e-3, &[32], 20, 16, false),
             }
         }
         (EnvKind::Bandit, Preset::Paper) => paper(kind, 4000, 1000),
@@ -238,11 +247,16 @@ pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
                     recon_std: 1.0,
                     prediction_steps: 3,
                 },
+                gail: gail(4, 2, 60, 2 * 4 * 30, 3e-3, &[16], 3, 4, true),
             }
         }
         (_, Preset::Cpu) => {
             let halfcheetah = kind == EnvKind::HalfCheetahSpeed;
             let bc = bc(1000, 16, 1e-3);
+            // GAIL: 200 iterations of 16 episodes. On halfcheetah-speed (seed 0, 100 iterations)
+            // 20 discriminator steps per iteration drove its accuracy to 98% and the generator
+            // nowhere (normalised −0.0); 5 and 1 steps cost a third less time.
+            let gail_steps = 200 * 16 * if halfcheetah { 400 } else { 200 };
             Budget {
                 horizon: if halfcheetah { Some(400) } else { None },
                 demos: 200,
@@ -269,6 +283,7 @@ pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
                     recon_std: 1.0,
                     prediction_steps: 10,
                 },
+                gail: gail(16, 4, 1600, gail_steps, 3e-4, &[64, 64], 5, 16, true),
             }
         }
         (_, Preset::Paper) => paper(kind, 400, 50),
@@ -314,6 +329,48 @@ fn paper(kind: EnvKind, demos: usize, eval_episodes: usize) -> Budget {
                 EnvKind::Bandit => 1,
             },
         },
+        gail: GailConfig {
+            ppo: PpoConfig {
+                total_steps: (300 * 64 * horizon) as u64,
+                ..GailConfig::default().ppo
+            },
+            ..GailConfig::default()
+        },
+    }
+}
+
+/// GAIL's budget: `episodes` per iteration, PPO `epochs` over minibatches of
+/// `minibatch_steps`, `total_steps` env steps, generator `lr`; the discriminator's widths,
+/// steps per iteration and batch (episodes per side). The rest as the paper (γ 0.99,
+/// λ 0.95, clip 0.2, gradient norm 0.5).
+#[allow(clippy::too_many_arguments)] // a table row; named fields would triple the presets
+fn gail(
+    episodes: usize,
+    epochs: usize,
+    minibatch_steps: usize,
+    total_steps: u64,
+    lr: f64,
+    disc_hidden: &[usize],
+    disc_steps: usize,
+    disc_batch: usize,
+    normalize_reward: bool,
+) -> GailConfig {
+    let paper = GailConfig::default();
+    GailConfig {
+        ppo: PpoConfig {
+            num_envs: episodes,
+            epochs,
+            minibatch_size: minibatch_steps,
+            total_steps,
+            lr,
+            normalize_reward,
+            ..paper.ppo
+        },
+        discriminator_hidden: disc_hidden.to_vec(),
+        discriminator_steps: disc_steps,
+        discriminator_batch_episodes: disc_batch,
+        discriminator_lr: lr,
+        ..paper
     }
 }
 
@@ -324,6 +381,7 @@ pub enum Imitator {
     Recurrent(RecurrentPolicy),
     Oracle(OracleBc),
     Deconfounded(DeconfoundedImitator),
+    Gail(GailImitator),
 }
 
 /// The shapes an imitator is built for.
@@ -374,6 +432,13 @@ impl Imitator {
                 budget.deconfounded.clone(),
                 seed,
             )?),
+            Algo::Gail => Imitator::Gail(GailImitator::new(
+                shapes.obs_dim,
+                shapes.head,
+                budget.policy.clone(),
+                budget.gail.clone(),
+                seed,
+            )?),
         })
     }
 
@@ -384,6 +449,7 @@ impl Imitator {
             Imitator::Recurrent(p) => Box::new(RecurrentActor::batched(p, batch)?),
             Imitator::Oracle(p) => Box::new(OracleActor { policy: p }),
             Imitator::Deconfounded(d) => Box::new(DeconfoundedActor::batched(d, batch)?),
+            Imitator::Gail(g) => Box::new(RecurrentActor::batched(&g.generator.policy, batch)?),
         })
     }
 
@@ -405,6 +471,12 @@ impl Imitator {
                 v.extend(prefixed("policy", &d.policy_params));
                 v
             }
+            Imitator::Gail(g) => {
+                let mut v = prefixed("policy", &g.generator.policy.params);
+                v.extend(prefixed("critic", &g.generator.critic.params));
+                v.extend(prefixed("discriminator", &g.discriminator.params));
+                v
+            }
         }
     }
 
@@ -414,6 +486,7 @@ impl Imitator {
             Imitator::Recurrent(p) => Some(&p.obs_norm),
             Imitator::Oracle(p) => Some(&p.norm),
             Imitator::Deconfounded(d) => Some(&d.encoder.obs_norm),
+            Imitator::Gail(g) => Some(&g.generator.policy.obs_norm),
         }
     }
 
@@ -423,6 +496,7 @@ impl Imitator {
             Imitator::Recurrent(p) => p.obs_norm = norm,
             Imitator::Oracle(p) => p.norm = norm,
             Imitator::Deconfounded(d) => d.encoder.obs_norm = norm,
+            Imitator::Gail(g) => g.generator.set_normalizer(norm),
         }
     }
 }
@@ -487,6 +561,7 @@ pub fn train(kind: EnvKind, algo: Algo, preset: Preset, seed: u64, expert: &dyn 
         )?,
         Imitator::Oracle(p) => chunked(&p.train(&demos, &budget.bc, train_seed)?, 20, "loss"),
         Imitator::Deconfounded(d) => d.train(&demos, kind, &options, train_seed)?,
+        Imitator::Gail(g) => g.train(&demos, kind, &options, train_seed)?,
     };
     if let Some(bad) = curve.iter().flat_map(|p| p.values.iter()).find(|(_, v)| !v.is_finite()) {
         return Err(AgentError::Diverged(format!("{} became {}", bad.0, bad.1)));

@@ -12,6 +12,7 @@ pub mod dagger;
 pub mod deconfounded;
 pub mod eval;
 pub mod fused;
+pub mod gail;
 pub mod gru;
 pub mod learners;
 pub mod naive_bc;

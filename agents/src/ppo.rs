@@ -2,6 +2,10 @@
 //! normalisation, entropy bonus, gradient-norm clipping, minibatch epochs, linear learning
 //! rate decay, running observation and return normalisation).
 //!
+//! The update ([`update`]) is written once against [`ActorCritic`]: the experts' Gaussian
+//! MLP ([`GaussianActorCritic`], trained by [`PpoTrainer`]) and GAIL's recurrent generator
+//! ([`crate::gail`]) are both trained by it.
+//!
 //! One iteration collects whole episodes from `num_envs` environments in lockstep (every
 //! episode runs to the horizon, so a rollout is `num_envs × horizon` steps), then updates.
 //! Episode seeds and sampling noise derive from (seed, iteration), so a run resumed from a
@@ -11,7 +15,7 @@ use crate::nn::{matrix, Mlp, Params};
 use crate::normalizer::RunningNorm;
 use crate::optim::{AdamW, AdamWConfig};
 use crate::{AgentError, Result};
-use candle_core::{Device, Tensor, D};
+use candle_core::{Device, Tensor, Var, D};
 use envs::{Action, EnvKind, EnvOptions, EnvSpec, Observation, VecEnv};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -28,7 +32,8 @@ const LN_2PI: f64 = 1.837_877_066_409_345_3;
 pub struct PpoConfig {
     /// Environments stepped in lockstep; a rollout is `num_envs × horizon` steps.
     pub num_envs: usize,
-    /// Hidden layer widths of the policy and value MLPs.
+    /// Hidden layer widths of the policy and value MLPs (a recurrent policy takes its sizes
+    /// from its own config and ignores this).
     pub hidden: Vec<usize>,
     pub epochs: usize,
     pub minibatch_size: usize,
@@ -41,6 +46,7 @@ pub struct PpoConfig {
     pub lr: f64,
     /// Decay the learning rate linearly to zero over `total_steps`.
     pub lr_decay: bool,
+    /// Initial log-std of a Gaussian policy.
     pub init_log_std: f64,
     /// Scale rewards by the running standard deviation of the discounted return.
     pub normalize_reward: bool,
@@ -146,10 +152,7 @@ pub struct IterationStats {
 pub struct PpoTrainer {
     pub config: PpoConfig,
     pub model: GaussianActorCritic,
-    /// Actor and critic share no parameters, so each has its own optimizer and their
-    /// updates run on two threads at once (see [`PpoTrainer::update`]).
-    actor_opt: AdamW,
-    critic_opt: AdamW,
+    opts: PpoOptimizers,
     envs: VecEnv,
     spec: EnvSpec,
     pub return_norm: RunningNorm,
@@ -196,21 +199,16 @@ impl PpoTrainer {
             config.init_log_std,
             mix_seed(seed, 1),
         )?;
-        let adam = AdamWConfig {
-            lr: config.lr,
-            eps: 1e-5,
-            ..Default::default()
-        };
         let (critic_vars, actor_vars): (Vec<_>, Vec<_>) = model
             .params
             .vars()
             .into_iter()
             .partition(|(name, _)| name.starts_with("critic."));
+        let opts = PpoOptimizers::new(actor_vars, critic_vars, config.lr);
         Ok(PpoTrainer {
             config,
             model,
-            actor_opt: AdamW::new(actor_vars, adam),
-            critic_opt: AdamW::new(critic_vars, adam),
+            opts,
             envs,
             spec,
             return_norm: RunningNorm::new(1),
@@ -240,14 +238,11 @@ impl PpoTrainer {
         };
         let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(self.seed, 1000 + self.iteration));
         let rollout = self.collect(&mut rng, &mut stats)?;
-        let progress = self.env_steps as f64 / self.config.total_steps.max(1) as f64;
-        let lr = if self.config.lr_decay {
-            self.config.lr * (1.0 - progress).max(0.0)
-        } else {
-            self.config.lr
-        };
-        self.actor_opt.config.lr = lr;
-        self.critic_opt.config.lr = lr;
+        let lr = learning_rate(
+            &self.config,
+            self.env_steps as f64 / self.config.total_steps.max(1) as f64,
+        );
+        self.opts.set_lr(lr);
         stats.lr = lr;
         let t = Instant::now();
         self.update(&rollout, &mut rng, &mut stats)?;
@@ -311,12 +306,16 @@ impl PpoTrainer {
             for (i, r) in results.into_iter().enumerate() {
                 let step = r?;
                 episode_returns[i] += step.reward;
-                let mut reward = step.reward;
-                if self.config.normalize_reward {
-                    discounted[i] = discounted[i] * self.config.gamma + step.reward;
-                    self.return_norm.update(&[vec![discounted[i]]]);
-                    reward /= (self.return_norm.var[0] + 1e-8).sqrt();
-                }
+                let reward = if self.config.normalize_reward {
+                    scale_reward(
+                        &mut self.return_norm,
+                        &mut discounted[i],
+                        self.config.gamma,
+                        step.reward,
+                    )
+                } else {
+                    step.reward
+                };
                 rewards.push(reward as f32);
                 current[i] = step.obs;
             }
@@ -354,96 +353,37 @@ impl PpoTrainer {
     fn update(&mut self, r: &Rollout, rng: &mut ChaCha8Rng, stats: &mut IterationStats) -> Result<()> {
         let b = r.logp.len();
         let (obs_dim, act_dim) = (self.model.obs_dim, self.model.act_dim);
-        let mean_adv = r.advantages.iter().sum::<f32>() / b as f32;
-        let std_adv = (r.advantages.iter().map(|a| (a - mean_adv).powi(2)).sum::<f32>() / b as f32).sqrt();
-        let adv: Vec<f32> = r.advantages.iter().map(|a| (a - mean_adv) / (std_adv + 1e-8)).collect();
         let dev = Device::Cpu;
         let obs = Tensor::from_slice(&r.obs, (b, obs_dim), &dev)?;
         let actions = Tensor::from_slice(&r.actions, (b, act_dim), &dev)?;
         let old_logp = Tensor::from_slice(&r.logp, b, &dev)?;
-        let adv = Tensor::from_vec(adv, b, &dev)?;
+        let adv = Tensor::from_vec(normalized_advantages(&r.advantages), b, &dev)?;
         let returns = Tensor::from_slice(&r.returns, b, &dev)?;
-        let mb = self.config.minibatch_size.min(b);
-        let mut order: Vec<u32> = (0..b as u32).collect();
-        let (mut n_mb, mut pl, mut vl, mut kl, mut cf) = (0usize, 0.0, 0.0, 0.0, 0.0);
-        let (lo, hi) = (1.0 - self.config.clip, 1.0 + self.config.clip);
-        for _ in 0..self.config.epochs {
-            order.shuffle(rng);
-            for chunk in order.chunks(mb) {
-                if chunk.len() < mb {
-                    continue; // equal-sized minibatches keep the gradient scale constant
-                }
+        let config = self.config.clone();
+        update(
+            &self.model,
+            &mut self.opts,
+            &config,
+            b,
+            config.minibatch_size,
+            |chunk| {
                 let idx = Tensor::from_slice(chunk, chunk.len(), &dev)?;
-                let o = obs.index_select(&idx, 0)?;
-                let a = actions.index_select(&idx, 0)?;
-                let old = old_logp.index_select(&idx, 0)?;
-                let ad = adv.index_select(&idx, 0)?;
-                let ret = returns.index_select(&idx, 0)?;
-
-                // The policy and value losses touch disjoint networks: differentiate and step
-                // them on two threads (candle's matmuls are single-threaded by design, so the
-                // second core would otherwise idle during the update).
-                let (model, config) = (&self.model, &self.config);
-                let (actor_opt, critic_opt) = (&mut self.actor_opt, &mut self.critic_opt);
-                let (policy, value) = rayon::join(
-                    || -> Result<(f64, Vec<f32>, Vec<f32>)> {
-                        let mean = model.actor.forward(&o)?;
-                        let log_ratio = (model.log_prob(&mean, &a)? - &old)?;
-                        let ratio = log_ratio.exp()?;
-                        let surr1 = (&ratio * &ad)?;
-                        let surr2 = (ratio.clamp(lo, hi)? * &ad)?;
-                        let policy_loss = surr1.minimum(&surr2)?.mean_all()?.neg()?;
-                        let loss = (&policy_loss - (model.entropy()? * config.ent_coef)?)?;
-                        actor_opt.step(&loss.backward()?, Some(config.max_grad_norm))?;
-                        Ok((
-                            f64::from(policy_loss.to_scalar::<f32>()?),
-                            ratio.to_vec1()?,
-                            log_ratio.to_vec1()?,
-                        ))
-                    },
-                    || -> Result<f64> {
-                        let value = model.critic.forward(&o)?.squeeze(1)?;
-                        let value_loss = ((value - &ret)?.sqr()?.mean_all()? * 0.5)?;
-                        critic_opt.step(&(&value_loss * config.vf_coef)?.backward()?, Some(config.max_grad_norm))?;
-                        Ok(f64::from(value_loss.to_scalar::<f32>()?))
-                    },
-                );
-                let (policy_loss, ratio_v, lr_v) = policy?;
-                pl += policy_loss;
-                vl += value?;
-                kl += ratio_v
-                    .iter()
-                    .zip(&lr_v)
-                    .map(|(r, l)| f64::from(r - 1.0 - l))
-                    .sum::<f64>()
-                    / mb as f64;
-                cf += ratio_v
-                    .iter()
-                    .filter(|&&r| f64::from(r) < lo || f64::from(r) > hi)
-                    .count() as f64
-                    / mb as f64;
-                n_mb += 1;
-            }
-        }
-        let n = n_mb.max(1) as f64;
-        stats.policy_loss = pl / n;
-        stats.value_loss = vl / n;
-        stats.approx_kl = kl / n;
-        stats.clip_fraction = cf / n;
-        stats.entropy = f64::from(self.model.entropy()?.to_scalar::<f32>()?);
-        if !(stats.policy_loss.is_finite() && stats.value_loss.is_finite()) {
-            return Err(AgentError::Diverged(format!(
-                "losses {} / {}",
-                stats.policy_loss, stats.value_loss
-            )));
-        }
-        Ok(())
+                Ok(Minibatch {
+                    inputs: (obs.index_select(&idx, 0)?, actions.index_select(&idx, 0)?),
+                    old_logp: old_logp.index_select(&idx, 0)?,
+                    advantages: adv.index_select(&idx, 0)?,
+                    returns: returns.index_select(&idx, 0)?,
+                })
+            },
+            rng,
+            stats,
+        )
     }
 
     /// Weights and optimizer state as named tensors (for checkpoints).
     pub fn state_tensors(&self) -> Result<HashMap<String, Tensor>> {
-        let mut out = self.actor_opt.state("actor")?;
-        out.extend(self.critic_opt.state("critic")?);
+        let mut out = self.opts.actor.state("actor")?;
+        out.extend(self.opts.critic.state("critic")?);
         for (name, var) in self.model.params.vars() {
             out.insert(name, var.as_tensor().clone());
         }
@@ -453,9 +393,181 @@ impl PpoTrainer {
     /// Restores weights and optimizer state saved by [`PpoTrainer::state_tensors`].
     pub fn load_state_tensors(&mut self, path: &std::path::Path, saved: &HashMap<String, Tensor>) -> Result<()> {
         crate::checkpoint::restore_vars(path, &self.model.params.vars(), saved)?;
-        self.actor_opt.load_state(saved, "actor")?;
-        self.critic_opt.load_state(saved, "critic")
+        self.opts.actor.load_state(saved, "actor")?;
+        self.opts.critic.load_state(saved, "critic")
     }
+}
+
+/// A policy and a value function that share no parameters, as PPO trains them.
+pub trait ActorCritic: Sync {
+    /// The inputs of one minibatch (rows of steps, or whole episodes).
+    type Batch: Sync;
+    /// Log-probabilities `[n]` of the minibatch's taken actions, and the policy's mean
+    /// entropy (a scalar).
+    fn log_prob_and_entropy(&self, batch: &Self::Batch) -> Result<(Tensor, Tensor)>;
+    /// Value estimates `[n]`.
+    fn values(&self, batch: &Self::Batch) -> Result<Tensor>;
+}
+
+impl ActorCritic for GaussianActorCritic {
+    /// Normalised observations and actions, one row per step.
+    type Batch = (Tensor, Tensor);
+    fn log_prob_and_entropy(&self, (obs, actions): &Self::Batch) -> Result<(Tensor, Tensor)> {
+        let mean = self.actor.forward(obs)?;
+        Ok((self.log_prob(&mean, actions)?, self.entropy()?))
+    }
+    fn values(&self, (obs, _): &Self::Batch) -> Result<Tensor> {
+        Ok(self.critic.forward(obs)?.squeeze(1)?)
+    }
+}
+
+/// One minibatch: the inputs and, per step, the rollout's log-probabilities, normalised
+/// advantages and returns.
+pub struct Minibatch<B> {
+    pub inputs: B,
+    pub old_logp: Tensor,
+    pub advantages: Tensor,
+    pub returns: Tensor,
+}
+
+/// The actor's and the critic's optimizers. They are separate so that the two updates run
+/// on two threads at once (see [`update`]); gradient-norm clipping is per network.
+pub struct PpoOptimizers {
+    pub actor: AdamW,
+    pub critic: AdamW,
+}
+
+impl PpoOptimizers {
+    pub fn new(actor: Vec<(String, Var)>, critic: Vec<(String, Var)>, lr: f64) -> PpoOptimizers {
+        let adam = AdamWConfig {
+            lr,
+            eps: 1e-5,
+            ..Default::default()
+        };
+        PpoOptimizers {
+            actor: AdamW::new(actor, adam),
+            critic: AdamW::new(critic, adam),
+        }
+    }
+
+    pub fn set_lr(&mut self, lr: f64) {
+        self.actor.config.lr = lr;
+        self.critic.config.lr = lr;
+    }
+}
+
+/// The learning rate after the fraction `progress` of the run (linear decay to zero when
+/// `lr_decay` is set).
+pub fn learning_rate(config: &PpoConfig, progress: f64) -> f64 {
+    if config.lr_decay {
+        config.lr * (1.0 - progress).max(0.0)
+    } else {
+        config.lr
+    }
+}
+
+/// Reward normalisation: divides `reward` by the running standard deviation of the
+/// discounted return, whose per-episode running value is `discounted`.
+pub fn scale_reward(norm: &mut RunningNorm, discounted: &mut f64, gamma: f64, reward: f64) -> f64 {
+    *discounted = *discounted * gamma + reward;
+    norm.update(&[vec![*discounted]]);
+    reward / (norm.var[0] + 1e-8).sqrt()
+}
+
+/// Advantages scaled to zero mean and unit variance over the whole rollout.
+pub fn normalized_advantages(advantages: &[f32]) -> Vec<f32> {
+    let b = advantages.len().max(1) as f32;
+    let mean = advantages.iter().sum::<f32>() / b;
+    let std = (advantages.iter().map(|a| (a - mean).powi(2)).sum::<f32>() / b).sqrt();
+    advantages.iter().map(|a| (a - mean) / (std + 1e-8)).collect()
+}
+
+/// The clipped-surrogate update every PPO here runs: `config.epochs` passes over the
+/// rollout's `units` (single steps, or whole episodes for a recurrent policy) in shuffled
+/// minibatches of `units_per_minibatch`, built by `minibatch` from unit indices. A last
+/// incomplete minibatch of a pass is skipped, which keeps the gradient scale constant.
+#[allow(clippy::too_many_arguments)] // one call site per policy kind; a struct would only rename them
+pub fn update<M: ActorCritic>(
+    model: &M,
+    opts: &mut PpoOptimizers,
+    config: &PpoConfig,
+    units: usize,
+    units_per_minibatch: usize,
+    mut minibatch: impl FnMut(&[u32]) -> Result<Minibatch<M::Batch>>,
+    rng: &mut ChaCha8Rng,
+    stats: &mut IterationStats,
+) -> Result<()> {
+    let mb = units_per_minibatch.clamp(1, units.max(1));
+    let mut order: Vec<u32> = (0..units as u32).collect();
+    let (mut n_mb, mut pl, mut vl, mut kl, mut cf, mut ent) = (0usize, 0.0, 0.0, 0.0, 0.0, 0.0);
+    let (lo, hi) = (1.0 - config.clip, 1.0 + config.clip);
+    for _ in 0..config.epochs {
+        order.shuffle(rng);
+        for chunk in order.chunks(mb) {
+            if chunk.len() < mb {
+                continue;
+            }
+            let batch = minibatch(chunk)?;
+            // The policy and value losses touch disjoint networks: differentiate and step
+            // them on two threads (candle's matmuls are single-threaded by design, so the
+            // second core would otherwise idle during the update).
+            let (actor_opt, critic_opt) = (&mut opts.actor, &mut opts.critic);
+            let (policy, value) = rayon::join(
+                || -> Result<(f64, f64, Vec<f32>, Vec<f32>)> {
+                    let (logp, entropy) = model.log_prob_and_entropy(&batch.inputs)?;
+                    let log_ratio = (logp - &batch.old_logp)?;
+                    let ratio = log_ratio.exp()?;
+                    let surr1 = (&ratio * &batch.advantages)?;
+                    let surr2 = (ratio.clamp(lo, hi)? * &batch.advantages)?;
+                    let policy_loss = surr1.minimum(&surr2)?.mean_all()?.neg()?;
+                    let loss = (&policy_loss - (&entropy * config.ent_coef)?)?;
+                    actor_opt.step(&loss.backward()?, Some(config.max_grad_norm))?;
+                    Ok((
+                        f64::from(policy_loss.to_scalar::<f32>()?),
+                        f64::from(entropy.to_scalar::<f32>()?),
+                        ratio.to_vec1()?,
+                        log_ratio.to_vec1()?,
+                    ))
+                },
+                || -> Result<f64> {
+                    let value = model.values(&batch.inputs)?;
+                    let value_loss = ((value - &batch.returns)?.sqr()?.mean_all()? * 0.5)?;
+                    critic_opt.step(&(&value_loss * config.vf_coef)?.backward()?, Some(config.max_grad_norm))?;
+                    Ok(f64::from(value_loss.to_scalar::<f32>()?))
+                },
+            );
+            let (policy_loss, entropy, ratio_v, lr_v) = policy?;
+            let steps = ratio_v.len().max(1) as f64;
+            pl += policy_loss;
+            ent += entropy;
+            vl += value?;
+            kl += ratio_v
+                .iter()
+                .zip(&lr_v)
+                .map(|(r, l)| f64::from(r - 1.0 - l))
+                .sum::<f64>()
+                / steps;
+            cf += ratio_v
+                .iter()
+                .filter(|&&r| f64::from(r) < lo || f64::from(r) > hi)
+                .count() as f64
+                / steps;
+            n_mb += 1;
+        }
+    }
+    let n = n_mb.max(1) as f64;
+    stats.policy_loss = pl / n;
+    stats.value_loss = vl / n;
+    stats.approx_kl = kl / n;
+    stats.clip_fraction = cf / n;
+    stats.entropy = ent / n;
+    if !(stats.policy_loss.is_finite() && stats.value_loss.is_finite()) {
+        return Err(AgentError::Diverged(format!(
+            "losses {} / {}",
+            stats.policy_loss, stats.value_loss
+        )));
+    }
+    Ok(())
 }
 
 /// Generalised advantage estimation over a `[T, N]` step-major rollout whose episodes all

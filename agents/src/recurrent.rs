@@ -135,23 +135,31 @@ impl RecurrentPolicy {
 
     /// `[B, T, input_dim]` inputs and the actions taken, for `B` episodes of equal length.
     pub fn sequence_inputs(&self, episodes: &[&Episode]) -> Result<Tensor> {
+        self.inputs_of(episodes, false)
+    }
+
+    /// `[B, T + 1, input_dim]`: [`RecurrentPolicy::sequence_inputs`] followed by the step
+    /// after the last action (o_T ⊕ a_{T−1}), where a value function bootstraps.
+    pub fn sequence_inputs_with_last(&self, episodes: &[&Episode]) -> Result<Tensor> {
+        self.inputs_of(episodes, true)
+    }
+
+    fn inputs_of(&self, episodes: &[&Episode], with_last: bool) -> Result<Tensor> {
         let t = episodes.first().map_or(0, |e| e.obs.len());
-        let mut data = Vec::with_capacity(episodes.len() * t * self.input_dim());
+        let steps = t + usize::from(with_last);
+        let mut data = Vec::with_capacity(episodes.len() * steps * self.input_dim());
         for e in episodes {
             if e.obs.len() != t || e.actions.len() != t {
                 return Err(AgentError::Config("episodes in a batch must have equal lengths".into()));
             }
-            for k in 0..t {
-                self.push_input(
-                    &e.obs[k],
-                    if k == 0 { None } else { Some(&e.actions[k - 1]) },
-                    &mut data,
-                )?;
+            for k in 0..steps {
+                let obs = if k < t { &e.obs[k] } else { &e.last_obs };
+                self.push_input(obs, if k == 0 { None } else { Some(&e.actions[k - 1]) }, &mut data)?;
             }
         }
         Ok(Tensor::from_vec(
             data,
-            (episodes.len(), t, self.input_dim()),
+            (episodes.len(), steps, self.input_dim()),
             &Device::Cpu,
         )?)
     }
@@ -181,6 +189,18 @@ impl RecurrentPolicy {
     /// Log-likelihood of the taken actions under the head outputs `[N, outputs]`, per row.
     pub fn log_prob(&self, outputs: &Tensor, actions: &[&OwnedAction]) -> Result<Tensor> {
         action_log_prob(self.head_kind, outputs, actions, self.log_std.as_ref())
+    }
+
+    /// Mean entropy of the action distributions given by head outputs `[N, outputs]`.
+    pub fn entropy(&self, outputs: &Tensor) -> Result<Tensor> {
+        match (self.head_kind, &self.log_std) {
+            (ActionHead::Categorical(_), _) => {
+                let logp = candle_nn::ops::log_softmax(outputs, D::Minus1)?;
+                Ok((logp.exp()? * &logp)?.sum(D::Minus1)?.mean_all()?.neg()?)
+            }
+            (ActionHead::Gaussian(d), Some(log_std)) => Ok((log_std.sum_all()? + 0.5 * d as f64 * (1.0 + LN_2PI))?),
+            (ActionHead::Gaussian(_), None) => Err(AgentError::Config("Gaussian head without log-std".into())),
+        }
     }
 
     /// The learned standard deviations of a Gaussian head.

@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 pub struct TrainArgs {
     #[arg(long)]
     env: EnvKind,
-    /// Learner: oracle-bc, naive-bc, dagger, deconfounded (and true-conditional,
+    /// Learner: oracle-bc, naive-bc, dagger, deconfounded, gail (and true-conditional,
     /// true-interventional on the bandit).
     #[arg(long)]
     algo: String,
