@@ -48,23 +48,7 @@ impl Default for GailConfig {
     /// The paper's GAIL (DESIGN.md §5); checkpoints from before GAIL existed read this.
     fn default() -> GailConfig {
         GailConfig {
-            ppo: PpoConfig {
-                num_envs: 64,
-                hidden: Vec::new(),
-                epochs: 10,
-                minibatch_size: 400,
-                gamma: 0.99,
-                gae_lambda: 0.95,
-                clip: 0.2,
-                ent_coef: 0.0,
-                vf_coef: 0.5,
-                max_grad_norm: 0.5,
-                lr: 3e-4,
-                lr_decay: false,
-                init_log_std: -0.5,
-                normalize_reward: false,
-                total_steps: 300 * 64 * 1000,
-            },
+            ppo: PpoConfig::standard(64, Vec::new(), 10, 400, 300 * 64 * 1000),
             discriminator_hidden: vec![128, 128],
             discriminator_steps: 20,
             discriminator_batch_episodes: 16,

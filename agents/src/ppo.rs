@@ -53,6 +53,37 @@ pub struct PpoConfig {
     pub total_steps: u64,
 }
 
+impl PpoConfig {
+    /// The constants every PPO here shares — γ 0.99, λ 0.95, clip 0.2, no entropy bonus,
+    /// value coefficient 0.5, gradient norm 0.5, lr 3·10⁻⁴, initial log-std −0.5, constant
+    /// learning rate, raw rewards — with the given rollout and update sizes.
+    pub fn standard(
+        num_envs: usize,
+        hidden: Vec<usize>,
+        epochs: usize,
+        minibatch_size: usize,
+        total_steps: u64,
+    ) -> PpoConfig {
+        PpoConfig {
+            num_envs,
+            hidden,
+            epochs,
+            minibatch_size,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            clip: 0.2,
+            ent_coef: 0.0,
+            vf_coef: 0.5,
+            max_grad_norm: 0.5,
+            lr: 3e-4,
+            lr_decay: false,
+            init_log_std: -0.5,
+            normalize_reward: false,
+            total_steps,
+        }
+    }
+}
+
 /// Splits a 64-bit seed into independent streams (SplitMix64 finaliser).
 pub fn mix_seed(a: u64, b: u64) -> u64 {
     let mut z = a ^ b
@@ -138,6 +169,8 @@ pub struct IterationStats {
     pub mean_metric: f64,
     pub policy_loss: f64,
     pub value_loss: f64,
+    /// The policy's mean entropy over the update's minibatches (the shipped experts'
+    /// curves, written before GAIL, hold the entropy after the update).
     pub entropy: f64,
     pub approx_kl: f64,
     pub clip_fraction: f64,

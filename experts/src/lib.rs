@@ -19,22 +19,12 @@ pub const FORMAT: u32 = 1;
 
 /// The PPO hyperparameters used to train each env's expert.
 pub fn ppo_config(kind: EnvKind) -> Result<PpoConfig> {
+    // 16 envs × horizon 1000, 10 epochs of minibatches of 1024, 3 M steps, with γ 0.99,
+    // λ 0.95, clip 0.2, lr 3·10⁻⁴ decaying to 0, reward normalisation (PpoConfig::standard).
     let base = PpoConfig {
-        num_envs: 16,
-        hidden: vec![64, 64],
-        epochs: 10,
-        minibatch_size: 1024,
-        gamma: 0.99,
-        gae_lambda: 0.95,
-        clip: 0.2,
-        ent_coef: 0.0,
-        vf_coef: 0.5,
-        max_grad_norm: 0.5,
-        lr: 3e-4,
         lr_decay: true,
-        init_log_std: -0.5,
         normalize_reward: true,
-        total_steps: 3_000_000,
+        ..PpoConfig::standard(16, vec![64, 64], 10, 1024, 3_000_000)
     };
     match kind {
         EnvKind::HalfCheetahSpeed => Ok(base),
