@@ -446,13 +446,17 @@ fn mean_series(cells: &[&Cell], value: &str, x: fn(&CurvePoint) -> f64) -> Vec<(
         .collect()
 }
 
-/// A learner's (or reference's) colour, the same in every panel and every env's figure.
+/// A learner's (or reference's) colour, the same in every panel and every env's figure:
+/// its slot in plotters' Palette99, in the order expert, random, then `Algo::ALL`. GAIL
+/// skips slot 8 (lime), too close to true-conditional's yellow, for 12 (brown).
 fn color_of(name: &str) -> usize {
+    const SLOTS: [usize; Algo::ALL.len() + 2] = [0, 1, 2, 3, 4, 5, 6, 7, 12];
     ["expert", "random"]
         .into_iter()
         .chain(Algo::ALL.iter().map(|a| a.name()))
         .position(|n| n == name)
-        .unwrap_or(Algo::ALL.len() + 2)
+        .and_then(|i| SLOTS.get(i).copied())
+        .unwrap_or(SLOTS.len())
 }
 
 /// The figure of a bench: the imitation loss of every learner over training, and either
