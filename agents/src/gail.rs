@@ -144,11 +144,11 @@ impl Discriminator {
         Ok(self.net.forward(rows)?.squeeze(1)?)
     }
 
-    /// Binary cross-entropy with expert rows labelled 1 and generator rows 0 (each side
-    /// weighted equally).
-    pub fn loss(&self, expert: &Tensor, generator: &Tensor) -> Result<Tensor> {
-        let e = softplus(&self.logits(expert)?.neg()?)?.mean_all()?;
-        let g = softplus(&self.logits(generator)?)?.mean_all()?;
+    /// Binary cross-entropy from the logits of expert rows (label 1) and generator rows
+    /// (label 0), each side weighted equally.
+    pub fn loss(expert_logits: &Tensor, generator_logits: &Tensor) -> Result<Tensor> {
+        let e = softplus(&expert_logits.neg()?)?.mean_all()?;
+        let g = softplus(generator_logits)?.mean_all()?;
         Ok((e + g)?)
     }
 
@@ -220,13 +220,15 @@ impl GailImitator {
                     .into_iter()
                     .map(|i| own[i])
                     .collect();
-                let e = self.discriminator.next_obs_rows(norm, &expert_batch)?;
-                let o = self.discriminator.next_obs_rows(norm, &own_batch)?;
-                let loss = self.discriminator.loss(&e, &o)?;
+                let d = &self.discriminator;
+                let e = d.logits(&d.next_obs_rows(norm, &expert_batch)?)?;
+                let o = d.logits(&d.next_obs_rows(norm, &own_batch)?)?;
+                let loss = Discriminator::loss(&e, &o)?;
+                // Accuracies of this step's batch, before the step.
+                expert_acc += positive_fraction(&e)?;
+                own_acc += 1.0 - positive_fraction(&o)?;
                 disc_opt.step(&loss.backward()?, c.discriminator_max_grad_norm)?;
                 disc_loss += f64::from(loss.to_scalar::<f32>()?);
-                expert_acc += positive_fraction(&self.discriminator.logits(&e)?)?;
-                own_acc += 1.0 - positive_fraction(&self.discriminator.logits(&o)?)?;
             }
             let rewards = self
                 .discriminator
@@ -434,12 +436,12 @@ mod tests {
                 ..Default::default()
             },
         );
-        let first = disc.loss(&e, &o).unwrap().to_scalar::<f32>().unwrap();
+        let loss = || Discriminator::loss(&disc.logits(&e).unwrap(), &disc.logits(&o).unwrap()).unwrap();
+        let first = loss().to_scalar::<f32>().unwrap();
         for _ in 0..100 {
-            let loss = disc.loss(&e, &o).unwrap();
-            opt.step(&loss.backward().unwrap(), None).unwrap();
+            opt.step(&loss().backward().unwrap(), None).unwrap();
         }
-        let last = disc.loss(&e, &o).unwrap().to_scalar::<f32>().unwrap();
+        let last = loss().to_scalar::<f32>().unwrap();
         assert!(first > 1.0 && last < 0.1, "loss {first} → {last}");
         let acc_e = positive_fraction(&disc.logits(&e).unwrap()).unwrap();
         let acc_o = 1.0 - positive_fraction(&disc.logits(&o).unwrap()).unwrap();

@@ -255,7 +255,8 @@ pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
             let bc = bc(1000, 16, 1e-3);
             // GAIL: 200 iterations of 16 episodes. On halfcheetah-speed (seed 0, 100 iterations)
             // 20 discriminator steps per iteration drove its accuracy to 98% and the generator
-            // nowhere (normalised −0.0); 5 and 1 steps cost a third less time.
+            // nowhere (evaluation −657 against the random policy's −671) in 250 s; with 5
+            // steps the run took 142 s and its training rollouts improved to about −400.
             let gail_steps = 200 * 16 * if halfcheetah { 400 } else { 200 };
             Budget {
                 horizon: if halfcheetah { Some(400) } else { None },
@@ -340,9 +341,9 @@ fn paper(kind: EnvKind, demos: usize, eval_episodes: usize) -> Budget {
 }
 
 /// GAIL's budget: `episodes` per iteration, PPO `epochs` over minibatches of
-/// `minibatch_steps`, `total_steps` env steps, generator `lr`; the discriminator's widths,
-/// steps per iteration and batch (episodes per side). The rest as the paper (γ 0.99,
-/// λ 0.95, clip 0.2, gradient norm 0.5).
+/// `minibatch_steps`, `total_steps` env steps, `lr` (generator and discriminator); the
+/// discriminator's widths, steps per iteration and batch (episodes per side). The rest as
+/// the paper (γ 0.99, λ 0.95, clip 0.2, gradient norm 0.5).
 #[allow(clippy::too_many_arguments)] // a table row; named fields would triple the presets
 fn gail(
     episodes: usize,
