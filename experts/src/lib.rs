@@ -28,9 +28,13 @@ pub fn ppo_config(kind: EnvKind) -> Result<PpoConfig> {
     };
     match kind {
         EnvKind::HalfCheetahSpeed => Ok(base),
-        // 32 envs × horizon 200: rollouts of 6400 steps, 60 gradient steps each.
+        // 64 envs × horizon 200: rollouts of 12800 steps, 5 epochs of 6 minibatches of 2048
+        // (30 gradient steps each). 32 envs with 10 epochs of 1024 (60 steps per 6400) ended
+        // at return −1150 and distance 3.6 after the same 10 M steps, its clip fraction ~0.25.
         EnvKind::AntGoal => Ok(PpoConfig {
-            num_envs: 32,
+            num_envs: 64,
+            epochs: 5,
+            minibatch_size: 2048,
             total_steps: 10_000_000,
             ..base
         }),
