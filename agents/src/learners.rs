@@ -271,8 +271,8 @@ pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
                     encoder: rc(64, 64, &[64]),
                     decoder_hidden: vec![128],
                     policy_hidden: vec![64, 64],
-                    // After 20 rounds the policy loss was still falling (ant-goal normalised 0.52,
-                    // halfcheetah-speed 0.89).
+                    // After 20 rounds the policy loss was still falling (ant-goal normalised 0.52
+                    // with the first expert, halfcheetah-speed 0.89).
                     iterations: 40,
                     episodes_per_iteration: 16,
                     replay_episodes: 160,
