@@ -13,13 +13,12 @@
 //! 3. It acts on the online posterior mean; its rollouts feed the next round of step 1.
 
 use crate::curve::CurvePoint;
-use crate::eval::rollout_lockstep;
 use crate::nn::{Mlp, Params};
 use crate::optim::{AdamW, AdamWConfig};
+use crate::policy::act_lockstep;
 use crate::ppo::mix_seed;
 use crate::recurrent::{
-    action_log_prob, distributions, push_action, sample_action, ActionHead, Episode, RecurrentActor, RecurrentConfig,
-    RecurrentPolicy,
+    action_log_prob, distributions, push_action, ActionHead, Episode, RecurrentActor, RecurrentConfig, RecurrentPolicy,
 };
 use crate::{AgentError, Result};
 use candle_core::{Device, Tensor, D};
@@ -272,17 +271,7 @@ impl DeconfoundedImitator {
         rng: &mut ChaCha8Rng,
     ) -> Result<crate::eval::Rollouts> {
         let mut actor = DeconfoundedActor::batched(self, seeds.len())?;
-        let std = self.action_std()?;
-        rollout_lockstep(kind, options, seeds, |obs, _| {
-            let rows: Vec<&[f64]> = obs.iter().map(|o| o.imitator.as_slice()).collect();
-            let (_, dists) = actor.beliefs_and_distributions(&rows)?;
-            let actions = dists
-                .iter()
-                .map(|d| sample_action(self.head, d, std.as_deref(), rng))
-                .collect::<Result<Vec<_>>>()?;
-            actor.taken_all(&actions);
-            Ok(actions)
-        })
+        act_lockstep(&mut actor, kind, options, seeds, true, rng)
     }
 
     /// The policy's learned standard deviations (Gaussian heads).

@@ -12,15 +12,16 @@
 //! and the discriminator's gradient-norm clip (`discriminator_max_grad_norm`).
 
 use crate::curve::CurvePoint;
-use crate::eval::{rollout_lockstep, Rollouts};
+use crate::eval::Rollouts;
 use crate::nn::{Mlp, Params};
 use crate::normalizer::RunningNorm;
 use crate::optim::{AdamW, AdamWConfig};
+use crate::policy::act_lockstep;
 use crate::ppo::{
     gae, learning_rate, mix_seed, normalized_advantages, scale_reward, update, ActorCritic, IterationStats, Minibatch,
     PpoConfig, PpoOptimizers,
 };
-use crate::recurrent::{sample_action, ActionHead, Episode, RecurrentActor, RecurrentConfig, RecurrentPolicy};
+use crate::recurrent::{ActionHead, Episode, RecurrentActor, RecurrentConfig, RecurrentPolicy};
 use crate::{AgentError, Result};
 use candle_core::{Device, Tensor};
 use envs::{EnvKind, EnvOptions, OwnedAction};
@@ -274,19 +275,8 @@ impl GailImitator {
 
     /// The generator's own episodes on `seeds`, in lockstep, sampling from its policy.
     fn rollouts(&self, kind: EnvKind, options: &EnvOptions, seeds: &[u64], rng: &mut ChaCha8Rng) -> Result<Rollouts> {
-        let policy = &self.generator.policy;
-        let mut actor = RecurrentActor::batched(policy, seeds.len())?;
-        let std = policy.action_std()?;
-        rollout_lockstep(kind, options, seeds, |obs, _| {
-            let rows: Vec<&[f64]> = obs.iter().map(|o| o.imitator.as_slice()).collect();
-            let actions = actor
-                .distributions(&rows)?
-                .iter()
-                .map(|d| sample_action(policy.head_kind, d, std.as_deref(), rng))
-                .collect::<Result<Vec<_>>>()?;
-            actor.taken_all(&actions);
-            Ok(actions)
-        })
+        let mut actor = RecurrentActor::batched(&self.generator.policy, seeds.len())?;
+        act_lockstep(&mut actor, kind, options, seeds, true, rng)
     }
 }
 

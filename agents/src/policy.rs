@@ -42,14 +42,29 @@ pub fn evaluate(
     sample_seed: u64,
 ) -> Result<Rollouts> {
     let mut rng = ChaCha8Rng::seed_from_u64(sample_seed);
+    act_lockstep(policy, kind, options, seeds, false, &mut rng)
+}
+
+/// Runs `policy` on one episode per seed in lockstep, drawing its actions with `rng`.
+/// `explore`: Gaussian heads sample with their learned std (a learner's own rollouts in
+/// training); otherwise they act with the mean. Categorical heads always sample.
+pub fn act_lockstep(
+    policy: &mut dyn BatchPolicy,
+    kind: EnvKind,
+    options: &EnvOptions,
+    seeds: &[u64],
+    explore: bool,
+    rng: &mut ChaCha8Rng,
+) -> Result<Rollouts> {
     let head = policy.head();
+    let std = if explore { policy.action_std()? } else { None };
     rollout_lockstep(kind, options, seeds, |obs, envs| {
         let rows: Vec<&[f64]> = obs.iter().map(|o| o.imitator.as_slice()).collect();
         let latents: Vec<Vec<f64>> = envs.envs().iter().map(|e| e.latent()).collect();
         let dists = policy.distributions(&rows, &latents)?;
         let actions = dists
             .iter()
-            .map(|d| sample_action(head, d, None, &mut rng))
+            .map(|d| sample_action(head, d, std.as_deref(), rng))
             .collect::<Result<Vec<_>>>()?;
         policy.taken(&actions);
         Ok(actions)
