@@ -30,12 +30,14 @@ pub fn ppo_config(kind: EnvKind) -> Result<PpoConfig> {
         EnvKind::HalfCheetahSpeed => Ok(base),
         // 64 envs × horizon 200: rollouts of 12800 steps, 5 epochs of 6 minibatches of 2048
         // (30 gradient steps each). 32 envs with 10 epochs of 1024 (60 steps per 6400) ended
-        // at return −1150 and distance 3.6 after the same 10 M steps, its clip fraction ~0.25.
+        // at return −1150 and distance 3.6 after 10 M steps, its clip fraction ~0.25. This
+        // config at 10 M steps reached −940 / 1.61 and was still improving when the decayed
+        // learning rate reached zero, hence 20 M.
         EnvKind::AntGoal => Ok(PpoConfig {
             num_envs: 64,
             epochs: 5,
             minibatch_size: 2048,
-            total_steps: 10_000_000,
+            total_steps: 20_000_000,
             ..base
         }),
         EnvKind::Bandit => Err(AgentError::Config(
