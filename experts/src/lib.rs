@@ -93,6 +93,10 @@ pub struct ExpertMeta {
     pub commit: String,
     pub obs_norm: RunningNorm,
     pub eval: Option<EvalSummary>,
+    /// The `total_steps` of each earlier run that this one extended (`--extend`), oldest
+    /// first; empty for a run trained in one go.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub extended_from: Vec<u64>,
 }
 
 /// A trained expert: acts deterministically (the Gaussian's mean) on expert observations.
@@ -186,6 +190,8 @@ struct TrainState {
     obs_norm: RunningNorm,
     return_norm: RunningNorm,
     curve: Vec<IterationStats>,
+    #[serde(default)]
+    extended_from: Vec<u64>,
 }
 
 /// Options of one training run.
@@ -201,6 +207,11 @@ pub struct TrainOptions {
     pub eval_episodes: usize,
     /// Stop after this many iterations of this call (for tests of resuming).
     pub max_iterations: Option<u64>,
+    /// Continue a checkpoint whose config differs only in a smaller `total_steps`. The
+    /// learning rate then follows the new schedule, `lr · (1 − steps / total_steps)`, so a
+    /// finished run whose rate had decayed to zero restarts at the rate the new schedule
+    /// gives its step count.
+    pub extend: bool,
     pub commit: String,
 }
 
@@ -268,13 +279,37 @@ pub fn train(
     let ckpt = opts.out.join(CHECKPOINT);
     let mut curve = Vec::new();
     let mut wall_before = 0.0;
+    let mut extended_from = Vec::new();
     if ckpt.exists() {
         let (state, tensors) = read_checkpoint(&ckpt)?;
-        if state.env != kind.name() || state.seed != opts.seed || state.config != opts.config {
-            return Err(AgentError::Checkpoint {
-                path: ckpt.display().to_string(),
-                detail: "belongs to another run (env, seed or config differ); remove it or choose another --out".into(),
-            });
+        let refuse = |detail: String| AgentError::Checkpoint {
+            path: ckpt.display().to_string(),
+            detail,
+        };
+        let same_but_steps = PpoConfig {
+            total_steps: opts.config.total_steps,
+            ..state.config.clone()
+        } == opts.config;
+        if state.env != kind.name() || state.seed != opts.seed || !same_but_steps {
+            return Err(refuse(
+                "belongs to another run (env, seed or config differ); remove it or choose another --out".into(),
+            ));
+        }
+        extended_from = state.extended_from.clone();
+        if state.config.total_steps != opts.config.total_steps {
+            if !opts.extend {
+                return Err(refuse(format!(
+                    "was trained for {} steps, not {}; pass --extend to continue it to {}, or choose another --out",
+                    state.config.total_steps, opts.config.total_steps, opts.config.total_steps
+                )));
+            }
+            if opts.config.total_steps <= state.env_steps {
+                return Err(refuse(format!(
+                    "is already at {} steps; --extend needs --steps above that",
+                    state.env_steps
+                )));
+            }
+            extended_from.push(state.config.total_steps);
         }
         trainer.load_state_tensors(&ckpt, &tensors)?;
         trainer.model.obs_norm = state.obs_norm;
@@ -296,6 +331,7 @@ pub fn train(
         obs_norm: trainer.model.obs_norm.clone(),
         return_norm: trainer.return_norm.clone(),
         curve: curve.clone(),
+        extended_from: extended_from.clone(),
     };
     let mut this_call = 0u64;
     while !trainer.done() {
@@ -333,6 +369,7 @@ pub fn train(
         commit: opts.commit.clone(),
         obs_norm: model_norm,
         eval: None,
+        extended_from: extended_from.clone(),
     };
     let weights: HashMap<String, Tensor> = trainer
         .model

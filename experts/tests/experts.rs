@@ -28,6 +28,7 @@ fn options(out: &Path) -> TrainOptions {
         checkpoint_every: 1,
         eval_episodes: 3,
         max_iterations: None,
+        extend: false,
         commit: "test".into(),
     }
 }
@@ -143,6 +144,51 @@ fn an_interrupted_run_resumes_from_its_checkpoint_and_matches_the_uninterrupted_
     assert!(err.to_string().contains("another run"), "{err}");
     let _ = std::fs::remove_dir_all(&a);
     let _ = std::fs::remove_dir_all(&b);
+}
+
+#[test]
+fn a_finished_run_is_extended_only_when_asked_and_continues_from_its_last_step() {
+    agents::configure_threads(0);
+    let dir = temp_dir("extend");
+    let mut opts = options(&dir);
+    opts.eval_episodes = 0;
+    experts::train(EnvKind::HalfCheetahSpeed, &opts, |_, _| {}).unwrap();
+    let before = std::fs::read(dir.join("expert.safetensors")).unwrap();
+
+    // More steps without --extend is refused and changes nothing.
+    opts.config.total_steps = 240;
+    let err = experts::train(EnvKind::HalfCheetahSpeed, &opts, |_, _| {})
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("pass --extend"), "{err}");
+    assert_eq!(std::fs::read(dir.join("expert.safetensors")).unwrap(), before);
+
+    opts.extend = true;
+    let mut seen = Vec::new();
+    let meta = experts::train(EnvKind::HalfCheetahSpeed, &opts, |s, _| seen.push((s.iteration, s.lr))).unwrap();
+    let iterations: Vec<u64> = seen.iter().map(|s| s.0).collect();
+    assert_eq!(iterations, vec![4, 5], "continues at the saved iteration");
+    let lr = opts.config.lr;
+    assert!((seen[0].1 - lr * (1.0 - 160.0 / 240.0)).abs() < 1e-12, "{seen:?}");
+    assert_eq!((meta.env_steps, meta.iterations), (240, 6));
+    assert_eq!(meta.extended_from, vec![160]);
+    assert_eq!(
+        Expert::load(&dir, EnvKind::HalfCheetahSpeed)
+            .unwrap()
+            .meta
+            .extended_from,
+        vec![160]
+    );
+    let curve = std::fs::read_to_string(dir.join("curve.csv")).unwrap();
+    assert_eq!(curve.lines().count(), 7, "the curve keeps the first run's rows");
+
+    // Fewer steps than already trained cannot be an extension.
+    opts.config.total_steps = 200;
+    let err = experts::train(EnvKind::HalfCheetahSpeed, &opts, |_, _| {})
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("already at 240 steps"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

@@ -42,6 +42,10 @@ struct TrainArgs {
     /// Episode length (reduced horizons for tests; default: the env's).
     #[arg(long)]
     horizon: Option<usize>,
+    /// Continue the (finished or interrupted) run in --out to the larger --steps; the
+    /// learning rate follows the new schedule from the step reached.
+    #[arg(long, requires = "steps")]
+    extend: bool,
     /// Stop after N iterations of this call, leaving a checkpoint to resume from.
     #[arg(long, hide = true)]
     max_iterations: Option<u64>,
@@ -87,6 +91,7 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         checkpoint_every: a.checkpoint_every,
         eval_episodes: a.eval_episodes,
         max_iterations: a.max_iterations,
+        extend: a.extend,
         commit: COMMIT.to_string(),
     };
     let bar = super::progress_bar(
