@@ -32,7 +32,8 @@ pub fn ppo_config(kind: EnvKind) -> Result<PpoConfig> {
         // (30 gradient steps each). 32 envs with 10 epochs of 1024 (60 steps per 6400) ended
         // at return −1150 and distance 3.6 after 10 M steps, its clip fraction ~0.25. This
         // config at 10 M steps reached −940 / 1.61 and was still improving when the decayed
-        // learning rate reached zero, hence 20 M.
+        // learning rate reached zero, hence 20 M (−735 / 1.06). The shipped expert is this
+        // run extended to 40 M steps (`--steps 40000000 --extend`): −530 / 0.47.
         EnvKind::AntGoal => Ok(PpoConfig {
             num_envs: 64,
             epochs: 5,
