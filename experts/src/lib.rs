@@ -208,8 +208,8 @@ pub struct TrainOptions {
     pub eval_episodes: usize,
     /// Stop after this many iterations of this call (for tests of resuming).
     pub max_iterations: Option<u64>,
-    /// Continue a checkpoint whose config differs only in a smaller `total_steps`. The
-    /// learning rate then follows the new schedule, `lr · (1 − steps / total_steps)`, so a
+    /// Continue a checkpoint whose config differs only in `total_steps`, up to the new
+    /// budget, which must exceed the steps already trained. The learning rate then follows the new schedule, `lr · (1 − steps / total_steps)`, so a
     /// finished run whose rate had decayed to zero restarts at the rate the new schedule
     /// gives its step count.
     pub extend: bool,
@@ -296,7 +296,7 @@ pub fn train(
                 "belongs to another run (env, seed or config differ); remove it or choose another --out".into(),
             ));
         }
-        extended_from = state.extended_from.clone();
+        extended_from = state.extended_from;
         if state.config.total_steps != opts.config.total_steps {
             if !opts.extend {
                 return Err(refuse(format!(
@@ -370,7 +370,7 @@ pub fn train(
         commit: opts.commit.clone(),
         obs_norm: model_norm,
         eval: None,
-        extended_from: extended_from.clone(),
+        extended_from,
     };
     let weights: HashMap<String, Tensor> = trainer
         .model
