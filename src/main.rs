@@ -6,6 +6,12 @@ mod commands;
 use clap::Parser;
 use std::process::ExitCode;
 
+/// Training allocates and frees buffers of megabytes at every gradient step; glibc's
+/// allocator hands them back to the kernel each time, and the page faults that follow cost
+/// a third of a step (measured: 15.5 → 23 recurrent-imitator steps/s with mimalloc).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> ExitCode {
     // A panic is a bug: report it in one line instead of a trace.
     std::panic::set_hook(Box::new(|info| {

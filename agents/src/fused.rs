@@ -1,5 +1,6 @@
-//! A fused hidden layer tail: `LayerNorm(ELU(z + bias)) · γ + β` over the last dimension,
-//! forward and backward in one pass each.
+//! Fused ops, forward and backward in one pass each: the hidden layer tail
+//! `LayerNorm(ELU(z + bias)) · γ + β`, a bias add, and the Gaussian log-density of the
+//! imitators' action heads.
 //!
 //! Built from candle primitives this costs about a dozen ops with broadcasting, each
 //! allocating and walking the tensor (ELU alone took 455 µs on a 1024×64 batch here, a
@@ -7,11 +8,17 @@
 //! is a few tight loops. The backward pass returns plain tensors: no second-order
 //! gradients are ever needed.
 
-use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
+use crate::fastmath::exp_nonpositive;
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 
 const EPS: f32 = 1e-5;
 
-pub struct EluLayerNorm;
+/// The op keeps, per row, the normalised values n, the ELU slopes and 1/σ from its
+/// forward pass, so the backward pass recomputes nothing.
+#[derive(Default)]
+pub struct EluLayerNorm {
+    saved: std::sync::Mutex<Vec<f32>>,
+}
 
 /// The data of a custom op's input, which must be contiguous f32 (`op` names the op in
 /// the error). Shared by every fused op of this crate.
@@ -20,23 +27,6 @@ pub(crate) fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> Res
         (CpuStorage::F32(v), Some((a, b))) => Ok(&v[a..b]),
         _ => Err(candle_core::Error::Msg(format!("{op}: inputs must be contiguous f32"))),
     }
-}
-
-/// eˣ for x ≤ 0 without a libm call: 2^(x·log₂e) split into an integer power (built in
-/// the exponent bits) and a degree-6 polynomial for the fraction in [−½, ½]; relative
-/// error below 10⁻⁶, branch-free so the loops vectorise. Inputs below −87 give 0.
-#[inline]
-fn exp_nonpositive(x: f32) -> f32 {
-    let t = (x.max(-87.0)) * std::f32::consts::LOG2_E;
-    // Round to nearest for t ≤ 0 with a truncating conversion (no libm floor call).
-    let i = (t - 0.5) as i32;
-    let f = t - i as f32; // in [−0.5, 0.5]
-                          // 2^f: Taylor coefficients of e^(f ln 2).
-    let p = 1.0
-        + f * (std::f32::consts::LN_2
-            + f * (0.240_226_5
-                + f * (0.055_504_11 + f * (0.009_618_129 + f * (0.001_333_355_8 + f * 0.000_154_035_3)))));
-    f32::from_bits(((i + 127) as u32) << 23) * p
 }
 
 #[inline]
@@ -100,14 +90,29 @@ impl CustomOp3 for EluLayerNorm {
             return Err(candle_core::Error::Msg("elu-layer-norm: shape mismatch".into()));
         }
         let (gamma, beta) = affine.split_at(h);
+        let rows = z.len() / h;
         let mut out = vec![0.0f32; z.len()];
+        // n (rows × h), the slopes (rows × h), 1/σ (rows).
+        let mut saved = vec![0.0f32; 2 * z.len() + rows];
+        let (n_all, rest) = saved.split_at_mut(z.len());
+        let (slope_all, inv_all) = rest.split_at_mut(z.len());
         let mut scratch = vec![0.0f32; h];
-        for (zr, yr) in z.chunks_exact(h).zip(out.chunks_exact_mut(h)) {
+        let parts = z
+            .chunks_exact(h)
+            .zip(out.chunks_exact_mut(h))
+            .zip(n_all.chunks_exact_mut(h).zip(slope_all.chunks_exact_mut(h)))
+            .zip(inv_all.iter_mut());
+        for (((zr, yr), (nr, sr)), inv_out) in parts {
             let (mean, inv) = row_stats(zr, bias, yr, &mut scratch);
-            for ((y, g), b) in yr.iter_mut().zip(gamma).zip(beta) {
-                *y = (*y - mean) * inv * g + b;
+            *inv_out = inv;
+            for ((((y, n), sl), g), b) in yr.iter_mut().zip(nr.iter_mut()).zip(sr.iter_mut()).zip(gamma).zip(beta) {
+                // ELU'(x) = 1 for x > 0, eˣ = ELU(x) + 1 otherwise.
+                *sl = if *y > 0.0 { 1.0 } else { *y + 1.0 };
+                *n = (*y - mean) * inv;
+                *y = *n * g + b;
             }
         }
+        *self.saved.lock().unwrap_or_else(|p| p.into_inner()) = saved;
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
 
@@ -120,35 +125,41 @@ impl CustomOp3 for EluLayerNorm {
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let h = bias.elem_count();
-        let zv = z.flatten_all()?.to_vec1::<f32>()?;
-        let bv = bias.flatten_all()?.to_vec1::<f32>()?;
+        let len = z.elem_count();
+        let rows = len / h;
+        let saved = self.saved.lock().unwrap_or_else(|p| p.into_inner());
+        if saved.len() != 2 * len + rows {
+            return Err(candle_core::Error::Msg(
+                "elu-layer-norm: backward before forward".into(),
+            ));
+        }
+        let (n_all, rest) = saved.split_at(len);
+        let (slope_all, inv_all) = rest.split_at(len);
         let av = affine.flatten_all()?.to_vec1::<f32>()?;
         let gv = grad.flatten_all()?.to_vec1::<f32>()?;
         let gamma = &av[..h];
-        let mut dz = vec![0.0f32; zv.len()];
+        let mut dz = vec![0.0f32; len];
         let mut dbias = vec![0.0f32; h];
         let mut daffine = vec![0.0f32; 2 * h];
-        let mut e = vec![0.0f32; h];
-        let mut n = vec![0.0f32; h];
+        let (dgamma, dbeta) = daffine.split_at_mut(h);
         let mut dn = vec![0.0f32; h];
         let mut dnn = vec![0.0f32; h];
-        for ((zr, gr), dzr) in zv.chunks_exact(h).zip(gv.chunks_exact(h)).zip(dz.chunks_exact_mut(h)) {
-            let (mean, inv) = row_stats(zr, &bv, &mut e, &mut dnn);
-            for j in 0..h {
-                n[j] = (e[j] - mean) * inv;
-                daffine[j] += gr[j] * n[j];
-                daffine[h + j] += gr[j];
-                dn[j] = gr[j] * gamma[j];
-                dnn[j] = dn[j] * n[j];
+        for (r, &inv) in inv_all.iter().enumerate() {
+            let span = r * h..(r + 1) * h;
+            let (gr, nr, sr) = (&gv[span.clone()], &n_all[span.clone()], &slope_all[span.clone()]);
+            for ((((dn, dnn), g), n), gm) in dn.iter_mut().zip(dnn.iter_mut()).zip(gr).zip(nr).zip(gamma) {
+                *dn = g * gm;
+                *dnn = *dn * n;
+            }
+            for (((dga, dbe), g), n) in dgamma.iter_mut().zip(dbeta.iter_mut()).zip(gr).zip(nr) {
+                *dga += g * n;
+                *dbe += g;
             }
             let mean_dn = sum8(&dn) / h as f32;
             let mean_dn_n = sum8(&dnn) / h as f32;
-            for j in 0..h {
-                let de = inv * (dn[j] - mean_dn - n[j] * mean_dn_n);
-                // ELU'(x) = 1 for x > 0, eˣ = ELU(x) + 1 otherwise.
-                let slope = if zr[j] + bv[j] > 0.0 { 1.0 } else { e[j] + 1.0 };
-                dzr[j] = de * slope;
-                dbias[j] += dzr[j];
+            for ((((dz, db), dn), n), sl) in dz[span].iter_mut().zip(dbias.iter_mut()).zip(&dn).zip(nr).zip(sr) {
+                *dz = inv * (dn - mean_dn - n * mean_dn_n) * sl;
+                *db += *dz;
             }
         }
         let dev = z.device();
@@ -163,7 +174,145 @@ impl CustomOp3 for EluLayerNorm {
 /// `LayerNorm(ELU(z + bias))` scaled and shifted by `affine = [γ; β]` (shape `[2, H]`).
 pub fn elu_layer_norm(z: &Tensor, bias: &Tensor, affine: &Tensor) -> Result<Tensor> {
     z.contiguous()?
-        .apply_op3(&bias.contiguous()?, &affine.contiguous()?, EluLayerNorm)
+        .apply_op3(&bias.contiguous()?, &affine.contiguous()?, EluLayerNorm::default())
+}
+
+struct AddBias;
+
+impl CustomOp2 for AddBias {
+    fn name(&self) -> &'static str {
+        "add-bias"
+    }
+
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+        let z = contiguous_f32(s1, l1, self.name())?;
+        let bias = contiguous_f32(s2, l2, self.name())?;
+        let k = bias.len();
+        if k == 0 || z.len() % k != 0 || l1.dims().last() != Some(&k) {
+            return Err(candle_core::Error::Msg("add-bias: shape mismatch".into()));
+        }
+        let mut out = z.to_vec();
+        for row in out.chunks_exact_mut(k) {
+            for (o, b) in row.iter_mut().zip(bias) {
+                *o += b;
+            }
+        }
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        _z: &Tensor,
+        bias: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let k = bias.elem_count();
+        let g = grad.flatten_all()?.to_vec1::<f32>()?;
+        let mut db = vec![0.0f32; k];
+        for row in g.chunks_exact(k) {
+            for (d, x) in db.iter_mut().zip(row) {
+                *d += x;
+            }
+        }
+        Ok((
+            Some(grad.clone()),
+            Some(Tensor::from_vec(db, bias.shape(), bias.device())?),
+        ))
+    }
+}
+
+/// `z + bias` over the last dimension (a bias row broadcast over `z`'s rows).
+pub fn add_bias(z: &Tensor, bias: &Tensor) -> Result<Tensor> {
+    z.contiguous()?.apply_op2(&bias.contiguous()?, AddBias)
+}
+
+const HALF_LN_2PI: f32 = 0.918_938_5;
+
+struct GaussianLogProb;
+
+impl CustomOp3 for GaussianLogProb {
+    fn name(&self) -> &'static str {
+        "gaussian-log-prob"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let mean = contiguous_f32(s1, l1, self.name())?;
+        let log_std = contiguous_f32(s2, l2, self.name())?;
+        let actions = contiguous_f32(s3, l3, self.name())?;
+        let d = log_std.len();
+        if d == 0 || mean.len() % d != 0 || actions.len() != mean.len() || l1.dims().last() != Some(&d) {
+            return Err(candle_core::Error::Msg("gaussian-log-prob: shape mismatch".into()));
+        }
+        let inv_std: Vec<f32> = log_std.iter().map(|l| (-l).exp()).collect();
+        let norm = log_std.iter().sum::<f32>() + d as f32 * HALF_LN_2PI;
+        let out = mean
+            .chunks_exact(d)
+            .zip(actions.chunks_exact(d))
+            .map(|(m, a)| {
+                let quad: f32 = m
+                    .iter()
+                    .zip(a)
+                    .zip(&inv_std)
+                    .map(|((m, a), s)| ((a - m) * s).powi(2))
+                    .sum();
+                -0.5 * quad - norm
+            })
+            .collect::<Vec<f32>>();
+        let rows = mean.len() / d;
+        Ok((CpuStorage::F32(out), Shape::from(rows)))
+    }
+
+    fn bwd(
+        &self,
+        mean: &Tensor,
+        log_std: &Tensor,
+        actions: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let d = log_std.elem_count();
+        let m = mean.flatten_all()?.to_vec1::<f32>()?;
+        let a = actions.flatten_all()?.to_vec1::<f32>()?;
+        let g = grad.flatten_all()?.to_vec1::<f32>()?;
+        let inv_var: Vec<f32> = log_std.to_vec1::<f32>()?.iter().map(|l| (-2.0 * l).exp()).collect();
+        let mut dmean = vec![0.0f32; m.len()];
+        let mut dlog_std = vec![0.0f32; d];
+        for (((mr, ar), dr), gi) in m
+            .chunks_exact(d)
+            .zip(a.chunks_exact(d))
+            .zip(dmean.chunks_exact_mut(d))
+            .zip(&g)
+        {
+            for j in 0..d {
+                let diff = ar[j] - mr[j];
+                let w = diff * diff * inv_var[j];
+                // ∂/∂μ = (a − μ)/σ²; ∂/∂ log σ = (a − μ)²/σ² − 1.
+                dr[j] = gi * diff * inv_var[j];
+                dlog_std[j] += gi * (w - 1.0);
+            }
+        }
+        Ok((
+            Some(Tensor::from_vec(dmean, mean.shape(), mean.device())?),
+            Some(Tensor::from_vec(dlog_std, log_std.shape(), log_std.device())?),
+            None,
+        ))
+    }
+}
+
+/// log N(a | μ, diag(exp(log_std))²) of every row: `mean` and `actions` `[N, d]`,
+/// `log_std` `[d]`; the result is `[N]`, differentiable in `mean` and `log_std`.
+pub fn gaussian_log_prob(mean: &Tensor, log_std: &Tensor, actions: &Tensor) -> Result<Tensor> {
+    mean.contiguous()?
+        .apply_op3(&log_std.contiguous()?, &actions.contiguous()?, GaussianLogProb)
 }
 
 #[cfg(test)]
@@ -182,18 +331,49 @@ mod tests {
     }
 
     #[test]
-    fn fast_exp_is_accurate_on_the_negative_axis() {
-        // ELU uses eˣ − 1, so the absolute error is what reaches the network.
-        for i in 0..=20_000 {
-            let x = -(i as f32) * 0.005;
-            let (fast, exact) = (exp_nonpositive(x), x.exp());
-            assert!((fast - exact).abs() <= 1.5e-7, "x = {x}: {fast} vs {exact}");
+    fn bias_add_and_gaussian_log_prob_match_candle_primitives() {
+        let dev = Device::Cpu;
+        let mean = Var::from_tensor(&Tensor::randn(0f32, 1.0, (9, 3), &dev).unwrap()).unwrap();
+        let bias = Var::from_tensor(&Tensor::randn(0f32, 1.0, 3, &dev).unwrap()).unwrap();
+        let log_std = Var::from_tensor(&Tensor::randn(-0.5f32, 0.4, 3, &dev).unwrap()).unwrap();
+        let actions = Tensor::randn(0f32, 1.0, (9, 3), &dev).unwrap();
+        let weights = Tensor::randn(0f32, 1.0, 9, &dev).unwrap();
+        let shifted = add_bias(&mean, &bias).unwrap();
+        let fused = gaussian_log_prob(&shifted, &log_std, &actions).unwrap();
+        let plain = {
+            let m = mean.broadcast_add(&bias).unwrap();
+            let z = actions
+                .broadcast_sub(&m)
+                .unwrap()
+                .broadcast_div(&log_std.exp().unwrap())
+                .unwrap();
+            let quad = (z.sqr().unwrap().sum(D::Minus1).unwrap() * -0.5).unwrap();
+            let norm = (log_std.sum_all().unwrap() + 3.0 * f64::from(HALF_LN_2PI)).unwrap();
+            quad.broadcast_sub(&norm).unwrap()
+        };
+        // Relative to the values' scale: a narrow Gaussian gives log-densities in the hundreds.
+        let scale = |t: &Tensor| {
+            1.0 + t
+                .abs()
+                .unwrap()
+                .max_keepdim(0)
+                .unwrap()
+                .max_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap()
+        };
+        assert!(max_diff(&fused, &plain) < 1e-6 * scale(&plain));
+        let gf = (fused * &weights).unwrap().sum_all().unwrap().backward().unwrap();
+        let gp = (plain * &weights).unwrap().sum_all().unwrap().backward().unwrap();
+        for v in [&mean, &bias, &log_std] {
+            let (a, b) = (gf.get(v.as_tensor()).unwrap(), gp.get(v.as_tensor()).unwrap());
             assert!(
-                x < -10.0 || (fast - exact).abs() <= 1e-6 * exact,
-                "x = {x}: {fast} vs {exact}"
+                max_diff(a, b) < 1e-5 * scale(b),
+                "gradient differs by {}",
+                max_diff(a, b)
             );
         }
-        assert_eq!(exp_nonpositive(-1000.0), exp_nonpositive(-87.0));
     }
 
     #[test]

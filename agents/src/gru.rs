@@ -1,61 +1,92 @@
-//! A GRU whose gate arithmetic is one fused op per time step.
+//! A GRU whose recurrence is one fused op over the whole sequence.
 //!
 //! r = σ(x_r + h_r), z = σ(x_z + h_z), n = tanh(x_n + r ⊙ h_n), h' = (1 − z) ⊙ n + z ⊙ h,
 //! with x_* = W_i x + b_i (computed for the whole sequence in one matmul) and
-//! h_* = W_h h + b_h. Built from candle primitives a step is about fifteen small ops;
-//! fused it is a matmul, a bias add and one pass over the gates, and the backward pass
-//! is hand-written in the same way.
+//! h_* = W_h h + b_h. Built from candle primitives a step is about fifteen small ops, and
+//! backpropagation through time pays for every slice of the sequence with a zero-padded
+//! gradient of the whole sequence. Fused, the forward pass is one small matmul per step
+//! and one pass over the gates, which keeps the gate activations; the backward pass is one
+//! small matmul per step (into h_{t−1}) and one large one for W_hh's gradient, with nothing
+//! recomputed.
 
+use crate::fastmath::{sigmoid, tanh};
 use crate::fused::contiguous_f32;
 use crate::nn::Params;
 use crate::Result;
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 use rand::Rng;
+use std::sync::Mutex;
 
+/// One step of `batch` rows: from input gates `x` and hidden gates `g` (both `[B, 3H]`,
+/// biases included, order r, z, n) updates the states `h` (`[B, H]`) in place and writes
+/// the activations r, z, n and the hidden candidate gate h_n (each `[B, H]`) into `keep`
+/// for the backward pass. Each pass is a plain loop over one row, which the compiler
+/// vectorises.
+fn step_rows(x: &[f32], g: &[f32], h: &mut [f32], hidden: usize, keep: [&mut [f32]; 4]) {
+    let [kr, kz, kn, khn] = keep;
+    let h3 = 3 * hidden;
+    for (b, hb) in h.chunks_exact_mut(hidden).enumerate() {
+        let (xb, gb) = (&x[h3 * b..h3 * (b + 1)], &g[h3 * b..h3 * (b + 1)]);
+        let span = b * hidden..(b + 1) * hidden;
+        let (r, z, n, hn) = (
+            &mut kr[span.clone()],
+            &mut kz[span.clone()],
+            &mut kn[span.clone()],
+            &mut khn[span],
+        );
+        for ((r, x), g) in r.iter_mut().zip(&xb[..hidden]).zip(&gb[..hidden]) {
+            *r = sigmoid(x + g);
+        }
+        for ((z, x), g) in z.iter_mut().zip(&xb[hidden..2 * hidden]).zip(&gb[hidden..2 * hidden]) {
+            *z = sigmoid(x + g);
+        }
+        hn.copy_from_slice(&gb[2 * hidden..]);
+        for (((n, x), g), r) in n.iter_mut().zip(&xb[2 * hidden..]).zip(&*hn).zip(&*r) {
+            *n = tanh(x + r * g);
+        }
+        for ((h, z), n) in hb.iter_mut().zip(&*z).zip(&*n) {
+            *h = (1.0 - z) * n + z * *h;
+        }
+    }
+}
+
+/// Backward of one step for upstream gradients `d` (`[B, H]`, replaced by the direct part
+/// of the gradient into h_{t−1}, z ⊙ d): writes the pre-activation gradients of the input
+/// gates (`dx`) and of the hidden gates (`dg`), both `[B, 3H]`.
+fn step_rows_backward(acts: [&[f32]; 4], h_prev: &[f32], d: &mut [f32], dx: &mut [f32], dg: &mut [f32], hidden: usize) {
+    let [r, z, n, hn] = acts;
+    let h3 = 3 * hidden;
+    for (b, db) in d.chunks_exact_mut(hidden).enumerate() {
+        let o = b * hidden;
+        let (dxr, rest) = dx[h3 * b..h3 * (b + 1)].split_at_mut(hidden);
+        let (dxz, dxn) = rest.split_at_mut(hidden);
+        let (dgr, rest) = dg[h3 * b..h3 * (b + 1)].split_at_mut(hidden);
+        let (dgz, dgn) = rest.split_at_mut(hidden);
+        for j in 0..hidden {
+            let (rj, zj, nj, i) = (r[o + j], z[o + j], n[o + j], o + j);
+            let dj = db[j];
+            let d_pre_n = dj * (1.0 - zj) * (1.0 - nj * nj);
+            let d_pre_z = dj * (h_prev[i] - nj) * zj * (1.0 - zj);
+            let d_pre_r = d_pre_n * hn[i] * rj * (1.0 - rj);
+            (dxr[j], dxz[j], dxn[j]) = (d_pre_r, d_pre_z, d_pre_n);
+            (dgr[j], dgz[j], dgn[j]) = (d_pre_r, d_pre_z, d_pre_n * rj);
+            db[j] = dj * zj;
+        }
+    }
+}
+
+/// `v` split into four equal parts.
+fn quarters(v: &mut [f32]) -> [&mut [f32]; 4] {
+    let q = v.len() / 4;
+    let (a, rest) = v.split_at_mut(q);
+    let (b, rest) = rest.split_at_mut(q);
+    let (c, d) = rest.split_at_mut(q);
+    [a, b, c, d]
+}
+
+/// A single GRU update from precomputed input gates and hidden gates (biases included),
+/// for stepping; the gradient is the same arithmetic as the sequence's.
 struct GruCell;
-
-#[inline]
-fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
-}
-
-/// One unit of the update from its input gates `x`, hidden gates `g` and hidden-gate
-/// biases `b` (zeros when `g` already includes them), and the previous state: (r, z, n, h').
-#[inline]
-fn unit(x: [f32; 3], g: [f32; 3], b: [f32; 3], h: f32) -> (f32, f32, f32, f32) {
-    let r = sigmoid(x[0] + g[0] + b[0]);
-    let z = sigmoid(x[1] + g[1] + b[1]);
-    let n = (x[2] + r * (g[2] + b[2])).tanh();
-    (r, z, n, (1.0 - z) * n + z * h)
-}
-
-/// Backward of one unit for upstream gradient `d`: writes the pre-activation gradients of
-/// the input gates (`dx`) and hidden gates (`dg`) at `idx` (r, z, n positions) and
-/// returns the direct gradient into the previous state.
-#[inline]
-#[allow(clippy::too_many_arguments)]
-fn unit_backward(
-    x: [f32; 3],
-    g: [f32; 3],
-    b: [f32; 3],
-    h: f32,
-    d: f32,
-    idx: [usize; 3],
-    dx: &mut [f32],
-    dg: &mut [f32],
-) -> f32 {
-    let (r, z, n, _) = unit(x, g, b, h);
-    let d_pre_n = d * (1.0 - z) * (1.0 - n * n);
-    let d_pre_z = d * (h - n) * z * (1.0 - z);
-    let d_pre_r = d_pre_n * (g[2] + b[2]) * r * (1.0 - r);
-    dx[idx[0]] = d_pre_r;
-    dx[idx[1]] = d_pre_z;
-    dx[idx[2]] = d_pre_n;
-    dg[idx[0]] = d_pre_r;
-    dg[idx[1]] = d_pre_z;
-    dg[idx[2]] = d_pre_n * r;
-    d * z
-}
 
 impl CustomOp3 for GruCell {
     fn name(&self) -> &'static str {
@@ -80,14 +111,10 @@ impl CustomOp3 for GruCell {
         if hidden == 0 || xg.len() != 3 * h.len() || hg.len() != xg.len() {
             return Err(candle_core::Error::Msg("gru-cell: shape mismatch".into()));
         }
-        let mut out = vec![0.0f32; h.len()];
-        for (b, o) in out.chunks_exact_mut(hidden).enumerate() {
-            let (x, g, hp) = (&xg[3 * hidden * b..], &hg[3 * hidden * b..], &h[hidden * b..]);
-            for j in 0..hidden {
-                let (k1, k2) = (hidden + j, 2 * hidden + j);
-                o[j] = unit([x[j], x[k1], x[k2]], [g[j], g[k1], g[k2]], [0.0; 3], hp[j]).3;
-            }
-        }
+        let mut out = h.to_vec();
+        let mut acts = vec![0.0f32; 4 * h.len()];
+        let [r, z, n, hn] = quarters(&mut acts);
+        step_rows(xg, hg, &mut out, hidden, [r, z, n, hn]);
         Ok((CpuStorage::F32(out), l3.shape().clone()))
     }
 
@@ -105,32 +132,20 @@ impl CustomOp3 for GruCell {
             hg.flatten_all()?.to_vec1::<f32>()?,
             h.flatten_all()?.to_vec1::<f32>()?,
         );
-        let dy = grad.flatten_all()?.to_vec1::<f32>()?;
+        let mut acts = vec![0.0f32; 4 * hv.len()];
+        let mut scratch = hv.clone();
+        step_rows(&xv, &gv, &mut scratch, hidden, quarters(&mut acts));
+        let mut d = grad.flatten_all()?.to_vec1::<f32>()?;
         let mut dx = vec![0.0f32; xv.len()];
         let mut dg = vec![0.0f32; xv.len()];
-        let mut dh = vec![0.0f32; hv.len()];
-        for b in 0..hv.len() / hidden {
-            let (o3, o1) = (3 * hidden * b, hidden * b);
-            for j in 0..hidden {
-                let (ir, iz, inn) = (o3 + j, o3 + hidden + j, o3 + 2 * hidden + j);
-                let (xs, gs) = ([xv[ir], xv[iz], xv[inn]], [gv[ir], gv[iz], gv[inn]]);
-                dh[o1 + j] = unit_backward(
-                    xs,
-                    gs,
-                    [0.0; 3],
-                    hv[o1 + j],
-                    dy[o1 + j],
-                    [ir, iz, inn],
-                    &mut dx,
-                    &mut dg,
-                );
-            }
-        }
+        let q = hv.len();
+        let parts = [&acts[..q], &acts[q..2 * q], &acts[2 * q..3 * q], &acts[3 * q..]];
+        step_rows_backward(parts, &hv, &mut d, &mut dx, &mut dg, hidden);
         let dev = h.device();
         Ok((
             Some(Tensor::from_vec(dx, xg.shape(), dev)?),
             Some(Tensor::from_vec(dg, hg.shape(), dev)?),
-            Some(Tensor::from_vec(dh, h.shape(), dev)?),
+            Some(Tensor::from_vec(d, h.shape(), dev)?),
         ))
     }
 }
@@ -143,21 +158,43 @@ pub fn gru_cell(xg: &Tensor, hg: &Tensor, h: &Tensor) -> Result<Tensor> {
         .apply_op3(&hg.contiguous()?, &h.contiguous()?, GruCell)?)
 }
 
-/// The whole recurrence over a time-major sequence as one op: inputs are the input gates
-/// `[T, B, 3H]`, `W_hh` `[3H, H]` and `b_hh` `[3H]`; the output is every state `[T, B, H]`
-/// from the zero state.
-///
-/// Built from per-step tensor ops, backpropagation through time pays for every slice of
-/// the sequence with a zero-padded gradient of the whole sequence (quadratic in T). Here
-/// the forward pass is one small matmul per step plus the gate arithmetic, and the backward
-/// pass one small matmul per step plus two large ones for `W_hh`'s gradient and the
-/// recomputed hidden gates.
-struct GruSequence;
+/// The whole recurrence as one op: inputs are the input gates without their bias,
+/// `W_ih x` `[B, T, 3H]`, `W_hh` `[3H, H]` and both biases `[b_ih; b_hh]` `[6H]`; the output
+/// is every state `[B, T, H]` from the zero state. Batch-major in and out, so the layers
+/// around it need no transposes; the forward pass keeps r, z, n and h_n of every step
+/// (time-major) for the backward pass.
+#[derive(Default)]
+struct GruSequence {
+    activations: Mutex<Vec<f32>>,
+}
 
 /// `a [m, k] @ b [k, n]` through candle's matmul (no unsafe here, gemm speed there).
 fn matmul(a: &[f32], m: usize, k: usize, b: &Tensor) -> candle_core::Result<Vec<f32>> {
     let a = Tensor::from_slice(a, (m, k), b.device())?;
     a.matmul(b)?.flatten_all()?.to_vec1::<f32>()
+}
+
+/// Rows `[t]` of a batch-major `[B, T, width]` buffer, gathered into `out` (`[B, width]`),
+/// plus `add` (a row) when given.
+fn gather_step(src: &[f32], t: usize, t_len: usize, width: usize, add: Option<&[f32]>, out: &mut [f32]) {
+    for (b, o) in out.chunks_exact_mut(width).enumerate() {
+        let row = &src[(b * t_len + t) * width..(b * t_len + t + 1) * width];
+        match add {
+            Some(add) => {
+                for ((o, r), a) in o.iter_mut().zip(row).zip(add) {
+                    *o = r + a;
+                }
+            }
+            None => o.copy_from_slice(row),
+        }
+    }
+}
+
+/// The inverse of [`gather_step`]: writes `rows` (`[B, width]`) to step `t` of `dst`.
+fn scatter_step(rows: &[f32], t: usize, t_len: usize, width: usize, dst: &mut [f32]) {
+    for (b, r) in rows.chunks_exact(width).enumerate() {
+        dst[(b * t_len + t) * width..(b * t_len + t + 1) * width].copy_from_slice(r);
+    }
 }
 
 impl CustomOp3 for GruSequence {
@@ -174,92 +211,127 @@ impl CustomOp3 for GruSequence {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let (xg, w, bias) = (
+        let (xw, w, biases) = (
             contiguous_f32(s1, l1, self.name())?,
             contiguous_f32(s2, l2, self.name())?,
             contiguous_f32(s3, l3, self.name())?,
         );
-        let (t_len, batch, g3) = match l1.dims() {
-            [t, b, g] => (*t, *b, *g),
-            _ => return Err(candle_core::Error::Msg("gru-sequence: gates must be [T, B, 3H]".into())),
+        let (batch, t_len, g3) = match l1.dims() {
+            [b, t, g] => (*b, *t, *g),
+            _ => return Err(candle_core::Error::Msg("gru-sequence: gates must be [B, T, 3H]".into())),
         };
         let hidden = g3 / 3;
-        if l2.dims() != [g3, hidden] || bias.len() != g3 {
+        if l2.dims() != [g3, hidden] || biases.len() != 2 * g3 {
             return Err(candle_core::Error::Msg(
                 "gru-sequence: weight shapes do not match".into(),
             ));
         }
+        let (b_ih, b_hh) = biases.split_at(g3);
         // W_hhᵀ once, as a [H, 3H] tensor for the per-step matmuls.
         let w_t = Tensor::from_slice(w, (g3, hidden), &candle_core::Device::Cpu)?
             .t()?
             .contiguous()?;
-        let mut out = vec![0.0f32; t_len * batch * hidden];
-        let mut h = vec![0.0f32; batch * hidden];
+        let step = batch * hidden;
+        let mut out = vec![0.0f32; t_len * step];
+        let mut acts = vec![0.0f32; 4 * t_len * step];
+        let [r_all, z_all, n_all, hn_all] = quarters(&mut acts);
+        let mut h = vec![0.0f32; step];
+        let mut x = vec![0.0f32; batch * g3];
         for t in 0..t_len {
-            let hg = matmul(&h, batch, hidden, &w_t)?;
-            let x = &xg[t * batch * g3..(t + 1) * batch * g3];
-            for b in 0..batch {
-                let (xr, gr, hr) = (&x[b * g3..], &hg[b * g3..], &mut h[b * hidden..(b + 1) * hidden]);
-                for j in 0..hidden {
-                    let (k1, k2) = (hidden + j, 2 * hidden + j);
-                    let (gs, bs) = ([gr[j], gr[k1], gr[k2]], [bias[j], bias[k1], bias[k2]]);
-                    hr[j] = unit([xr[j], xr[k1], xr[k2]], gs, bs, hr[j]).3;
+            let mut hg = matmul(&h, batch, hidden, &w_t)?;
+            for row in hg.chunks_exact_mut(g3) {
+                for (g, b) in row.iter_mut().zip(b_hh) {
+                    *g += b;
                 }
             }
-            out[t * batch * hidden..(t + 1) * batch * hidden].copy_from_slice(&h);
+            gather_step(xw, t, t_len, g3, Some(b_ih), &mut x);
+            let span = t * step..(t + 1) * step;
+            let keep = [
+                &mut r_all[span.clone()],
+                &mut z_all[span.clone()],
+                &mut n_all[span.clone()],
+                &mut hn_all[span],
+            ];
+            step_rows(&x, &hg, &mut h, hidden, keep);
+            scatter_step(&h, t, t_len, hidden, &mut out);
         }
-        Ok((CpuStorage::F32(out), Shape::from((t_len, batch, hidden))))
+        *self.activations.lock().unwrap_or_else(|p| p.into_inner()) = acts;
+        Ok((CpuStorage::F32(out), Shape::from((batch, t_len, hidden))))
     }
 
     fn bwd(
         &self,
-        xg: &Tensor,
+        xw: &Tensor,
         w: &Tensor,
-        bias: &Tensor,
+        _biases: &Tensor,
         hs: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let (t_len, batch, g3) = xg.dims3()?;
+        let (batch, t_len, g3) = xw.dims3()?;
         let hidden = g3 / 3;
-        let dev = xg.device().clone();
-        let xv = xg.flatten_all()?.to_vec1::<f32>()?;
-        let bv = bias.to_vec1::<f32>()?;
+        let dev = xw.device().clone();
+        let acts = self.activations.lock().unwrap_or_else(|p| p.into_inner());
+        let (step, step3) = (batch * hidden, batch * g3);
+        let all = t_len * step;
+        if acts.len() != 4 * all {
+            return Err(candle_core::Error::Msg("gru-sequence: backward before forward".into()));
+        }
         let hv = hs.flatten_all()?.to_vec1::<f32>()?;
         let dy = grad.flatten_all()?.to_vec1::<f32>()?;
-        let (step, step3) = (batch * hidden, batch * g3);
-        // Previous states h_{t−1} for every t (zeros first), and all hidden gates at once.
-        let mut h_prev = vec![0.0f32; t_len * step];
-        h_prev[step..].copy_from_slice(&hv[..(t_len - 1) * step]);
+        // Previous states h_{t−1} of every t, time-major (zeros first).
+        let mut h_prev = vec![0.0f32; all];
+        for t in 1..t_len {
+            gather_step(&hv, t - 1, t_len, hidden, None, &mut h_prev[t * step..(t + 1) * step]);
+        }
         let w_c = w.contiguous()?;
-        let hg = matmul(&h_prev, t_len * batch, hidden, &w_c.t()?.contiguous()?)?;
-        let mut dx = vec![0.0f32; xv.len()];
-        let mut dg = vec![0.0f32; xv.len()];
-        let mut dh_next = vec![0.0f32; step];
+        let mut dx = vec![0.0f32; t_len * step3];
+        let mut dx_t = vec![0.0f32; step3];
+        let mut dg = vec![0.0f32; t_len * step3];
+        let mut dh = vec![0.0f32; step];
+        let mut dy_t = vec![0.0f32; step];
         for t in (0..t_len).rev() {
-            for b in 0..batch {
-                let (o3, o1) = (t * step3 + b * g3, t * step + b * hidden);
-                for j in 0..hidden {
-                    let (ir, iz, inn) = (o3 + j, o3 + hidden + j, o3 + 2 * hidden + j);
-                    let xs = [xv[ir], xv[iz], xv[inn]];
-                    let gs = [hg[ir], hg[iz], hg[inn]];
-                    let bs = [bv[j], bv[hidden + j], bv[2 * hidden + j]];
-                    let d = dy[o1 + j] + dh_next[b * hidden + j];
-                    dh_next[b * hidden + j] =
-                        unit_backward(xs, gs, bs, h_prev[o1 + j], d, [ir, iz, inn], &mut dx, &mut dg);
-                }
+            let span = t * step..(t + 1) * step;
+            gather_step(&dy, t, t_len, hidden, None, &mut dy_t);
+            for (d, y) in dh.iter_mut().zip(&dy_t) {
+                *d += y;
             }
+            let at = |k: usize| &acts[k * all + span.start..k * all + span.end];
+            step_rows_backward(
+                [at(0), at(1), at(2), at(3)],
+                &h_prev[span.clone()],
+                &mut dh,
+                &mut dx_t,
+                &mut dg[t * step3..(t + 1) * step3],
+                hidden,
+            );
+            scatter_step(&dx_t, t, t_len, g3, &mut dx);
             // Through W_hh into h_{t−1}.
-            let through = matmul(&dg[t * step3..(t + 1) * step3], batch, g3, &w_c)?;
-            for (a, b) in dh_next.iter_mut().zip(through) {
-                *a += b;
+            if t > 0 {
+                let through = matmul(&dg[t * step3..(t + 1) * step3], batch, g3, &w_c)?;
+                for (a, b) in dh.iter_mut().zip(through) {
+                    *a += b;
+                }
             }
         }
         let dg_t = Tensor::from_slice(&dg, (t_len * batch, g3), &dev)?;
         let dw = dg_t
             .t()?
             .matmul(&Tensor::from_slice(&h_prev, (t_len * batch, hidden), &dev)?)?;
-        let db = dg_t.sum(0)?;
-        Ok((Some(Tensor::from_vec(dx, xg.shape(), &dev)?), Some(dw), Some(db)))
+        // The biases' gradients are column sums (candle's strided reduction is slow here).
+        let mut db = vec![0.0f32; 2 * g3];
+        let (db_ih, db_hh) = db.split_at_mut(g3);
+        for (sum, rows) in [(db_ih, &dx), (db_hh, &dg)] {
+            for row in rows.chunks_exact(g3) {
+                for (s, r) in sum.iter_mut().zip(row) {
+                    *s += r;
+                }
+            }
+        }
+        Ok((
+            Some(Tensor::from_vec(dx, (batch, t_len, g3), &dev)?),
+            Some(dw),
+            Some(Tensor::from_vec(db, 2 * g3, &dev)?),
+        ))
     }
 }
 
@@ -304,13 +376,12 @@ impl Gru {
     /// Runs a `[B, T, inputs]` sequence from the zero state; returns `[B, T, H]`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let (b, t, i) = x.dims3()?;
-        let time_major = x.transpose(0, 1)?.contiguous()?.reshape((t * b, i))?;
-        let gates = time_major
+        let xw = x
+            .reshape((b * t, i))?
             .matmul(&self.w_ih.t()?)?
-            .broadcast_add(&self.b_ih)?
-            .reshape((t, b, 3 * self.hidden))?;
-        let hs = gates.apply_op3(&self.w_hh.contiguous()?, &self.b_hh, GruSequence)?;
-        Ok(hs.transpose(0, 1)?.contiguous()?)
+            .reshape((b, t, 3 * self.hidden))?;
+        let biases = Tensor::cat(&[&self.b_ih, &self.b_hh], 0)?;
+        Ok(xw.apply_op3(&self.w_hh.contiguous()?, &biases, GruSequence::default())?)
     }
 }
 

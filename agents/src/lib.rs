@@ -11,6 +11,7 @@ pub mod curve;
 pub mod dagger;
 pub mod deconfounded;
 pub mod eval;
+pub mod fastmath;
 pub mod fused;
 pub mod gail;
 pub mod gru;
@@ -26,6 +27,7 @@ pub mod presets;
 pub mod recurrent;
 #[cfg(test)]
 mod test_util;
+pub mod throughput;
 
 pub use candle_core::{Device, Tensor};
 

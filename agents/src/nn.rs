@@ -1,7 +1,7 @@
 //! Network building blocks. MLP hidden layers are Linear → ELU → LayerNorm (DESIGN.md §4),
 //! the part after the matmul fused into one op ([`crate::fused`]).
 
-use crate::fused::elu_layer_norm;
+use crate::fused::{add_bias, elu_layer_norm};
 use crate::Result;
 use candle_core::{Device, Tensor, Var};
 use candle_nn::VarMap;
@@ -74,7 +74,7 @@ impl Linear {
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        Ok(x.matmul(&self.weight.t()?)?.broadcast_add(&self.bias)?)
+        Ok(add_bias(&x.matmul(&self.weight.t()?)?, &self.bias)?)
     }
 }
 

@@ -397,9 +397,7 @@ pub fn action_log_prob(
             }
             let a = Tensor::from_vec(flat, (actions.len(), d), &dev)?;
             let log_std = log_std.ok_or_else(|| AgentError::Config("Gaussian head without log-std".into()))?;
-            let z = a.broadcast_sub(outputs)?.broadcast_div(&log_std.exp()?)?;
-            let quad = (z.sqr()?.sum(D::Minus1)? * -0.5)?;
-            Ok(quad.broadcast_sub(&(log_std.sum_all()? + 0.5 * d as f64 * LN_2PI)?)?)
+            Ok(crate::fused::gaussian_log_prob(outputs, log_std, &a)?)
         }
     }
 }

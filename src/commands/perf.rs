@@ -60,62 +60,11 @@ fn measure_ppo(kind: EnvKind, budget: Duration) -> anyhow::Result<PpoThroughput>
     })
 }
 
-/// Gradient steps of the recurrent imitator (naive-BC loss, backpropagation through whole
-/// episodes) at a preset's sizes, on halfcheetah-speed-shaped episodes.
-#[derive(Serialize)]
-struct ImitatorThroughput {
-    grad_steps_per_s: f64,
-    grad_steps: u64,
-    batch_episodes: usize,
-    episode_length: usize,
-    gru: usize,
-    embed: usize,
-}
-
-fn measure_imitator(preset: agents::presets::Preset, budget: Duration) -> anyhow::Result<ImitatorThroughput> {
-    use agents::recurrent::{ActionHead, Episode, RecurrentPolicy};
-    use rand::{Rng, SeedableRng};
-    let b = agents::learners::budget(envs::EnvKind::HalfCheetahSpeed, preset);
-    let (rc, bc) = (b.policy, b.bc);
-    let (obs_dim, act_dim, horizon) = (18, 6, b.horizon.unwrap_or(1000));
-    let policy = RecurrentPolicy::new(obs_dim, ActionHead::Gaussian(act_dim), rc.clone(), 0)?;
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-    let episodes: Vec<Episode> = (0..bc.batch_episodes)
-        .map(|_| Episode {
-            obs: (0..horizon)
-                .map(|_| (0..obs_dim).map(|_| rng.random_range(-1.0..1.0)).collect())
-                .collect(),
-            actions: (0..horizon)
-                .map(|_| envs::OwnedAction::Continuous((0..act_dim).map(|_| rng.random_range(-1.0..1.0)).collect()))
-                .collect(),
-            last_obs: vec![0.0; obs_dim],
-            latent: vec![],
-        })
-        .collect();
-    let batch: Vec<&Episode> = episodes.iter().collect();
-    let mut opt = agents::optim::AdamW::new(policy.params.vars(), Default::default());
-    let start = std::time::Instant::now();
-    let mut steps = 0u64;
-    while steps == 0 || start.elapsed() < budget {
-        let loss = policy.bc_loss(&batch)?;
-        opt.step(&loss.backward()?, Some(1.0))?;
-        steps += 1;
-    }
-    Ok(ImitatorThroughput {
-        grad_steps_per_s: steps as f64 / start.elapsed().as_secs_f64(),
-        grad_steps: steps,
-        batch_episodes: bc.batch_episodes,
-        episode_length: horizon,
-        gru: rc.gru,
-        embed: rc.embed,
-    })
-}
-
 #[derive(Serialize)]
 struct PerfOut {
     envs: BTreeMap<&'static str, EnvThroughput>,
     ppo: BTreeMap<&'static str, PpoThroughput>,
-    imitator: BTreeMap<&'static str, ImitatorThroughput>,
+    imitator: BTreeMap<&'static str, agents::throughput::ImitatorThroughput>,
     commit: &'static str,
     threads: usize,
 }
@@ -147,7 +96,7 @@ pub fn run(args: PerfArgs) -> anyhow::Result<()> {
     if !args.skip_imitator {
         for preset in [agents::presets::Preset::Cpu, agents::presets::Preset::Paper] {
             eprintln!("measuring the recurrent imitator at the {preset} sizes (at least one gradient step) ...");
-            imitator.insert(preset.name(), measure_imitator(preset, budget)?);
+            imitator.insert(preset.name(), agents::throughput::imitator_grad_steps(preset, budget)?);
         }
     }
     let out = PerfOut {
