@@ -7,7 +7,7 @@ use crate::eval::EVAL_SEED_BASE;
 use crate::learners::{budget, train, Algo};
 use crate::presets::Preset;
 use crate::Result;
-use envs::{BanditParams, EnvKind};
+use envs::{BanditParams, EnvKind, EnvOptions};
 use std::time::Instant;
 
 /// One (learner, seed) cell: its best-arm curves on the fixed evaluation seeds and the
@@ -15,8 +15,9 @@ use std::time::Instant;
 pub fn run_cell(algo: Algo, preset: Preset, seed: u64) -> Result<(BestArmCurves, f64)> {
     let start = Instant::now();
     let expert = BanditExpert(BanditParams::default());
-    let trained = train(EnvKind::Bandit, algo, preset, seed, &expert)?;
-    let eval = budget(EnvKind::Bandit, preset).eval_episodes as u64;
+    let b = budget(EnvKind::Bandit, preset);
+    let trained = train(EnvKind::Bandit, algo, &b, &EnvOptions::default(), seed, &expert)?;
+    let eval = b.eval_episodes as u64;
     let curves = best_arm_curves(|b| trained.imitator.actor(b), eval, EVAL_SEED_BASE)?;
     Ok((curves, start.elapsed().as_secs_f64()))
 }

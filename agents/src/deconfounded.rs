@@ -1,16 +1,22 @@
-//! The deconfounded imitator.
+//! The deconfounded imitator (the thesis's Algorithms 3 and 4, with its choices for the
+//! control environments, §7.6.2, as defaults).
 //!
 //! 1. An encoder q(θ̂ₜ | τ:ₜ) (the recurrent trunk over observation ⊕ previous action,
-//!    emitting a diagonal Gaussian) and a dynamics decoder p(sₜ₊₁…sₜ₊ₖ | sₜ, aₜ…aₜ₊ₖ₋₁, θ̂ₜ)
-//!    (one MLP emitting all k future observations; steps past the episode's end are
-//!    masked and their actions zero) are trained
-//!    as a sequential VAE on the imitator's *own* rollouts only: the ELBO's prior at step t
-//!    is the posterior at t − 1 (N(0, I) at t = 0). On its own rollouts the imitator's
-//!    actions carry no information about θ, so the encoder can only learn to read θ from
-//!    the transitions — never from the expert's actions, which is the confounding.
-//! 2. The policy π(a | sₜ, μₜ) is cloned from the expert's demonstrations, with μₜ the
-//!    encoder's mean at the current step (no gradient into the encoder).
-//! 3. It acts on the online posterior mean; its rollouts feed the next round of step 1.
+//!    emitting a diagonal Gaussian) and a dynamics decoder are trained as a sequential VAE
+//!    on the imitator's *own* rollouts only: the ELBO's prior at step t is the posterior at
+//!    t − 1 (N(0, I) at t = 0), and its likelihood is that of the k observations after
+//!    step t given θ̂ₜ. On its own rollouts the imitator's actions carry no information
+//!    about θ, so the encoder can only learn to read θ from the transitions — never from
+//!    the expert's actions, which is the confounding.
+//! 2. The policy π(a | sₜ, θ̂) is cloned from the expert's demonstrations, with θ̂ the
+//!    encoder's posterior mean on the demonstration (no gradient into the encoder): at the
+//!    current step (default) or after the whole episode (Alg. 3's hindsight latent).
+//! 3. It acts on the online posterior mean (default) or on a sample of it (Alg. 4); its
+//!    rollouts feed the next round of step 1.
+//!
+//! The reconstruction error is averaged within each observation group (for the Ant: body,
+//! contacts, indicator) before the groups are summed, so that the few dimensions that
+//! carry θ weigh as much as the many that do not.
 
 use crate::curve::CurvePoint;
 use crate::nn::{Mlp, Params};
@@ -28,6 +34,63 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+/// Which belief the policy is cloned on.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PolicyLatent {
+    /// The posterior mean at the current step, as when acting (the thesis's choice, §7.6.2).
+    #[default]
+    Step,
+    /// The posterior mean after the whole demonstration (Algorithm 3's θ̂ʜ).
+    Hindsight,
+}
+
+/// What the policy acts on.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ActOn {
+    /// The online posterior mean.
+    #[default]
+    Mean,
+    /// A sample of the online posterior at every step (Algorithm 4).
+    Sample,
+}
+
+/// How the decoder predicts the k observations after step t from θ̂ₜ.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Decoder {
+    /// One MLP maps (oₜ, aₜ…aₜ₊ₖ₋₁, θ̂ₜ) to all of oₜ₊₁…oₜ₊ₖ.
+    #[default]
+    MultiStep,
+    /// The paper's: a one-step model p(oᵤ₊₁ | oᵤ, aᵤ, θ̂ₜ) applied on the true oᵤ for
+    /// u = t … t + k − 1.
+    Rolled,
+}
+
+macro_rules! cli_names {
+    ($t:ty, $($v:ident = $n:literal),+) => {
+        impl $t {
+            pub fn name(self) -> &'static str {
+                match self { $(Self::$v => $n),+ }
+            }
+        }
+        impl std::str::FromStr for $t {
+            type Err = String;
+            fn from_str(s: &str) -> std::result::Result<Self, String> {
+                match s {
+                    $($n => Ok(Self::$v),)+
+                    _ => Err(format!("unknown value `{s}`; choose one of {}", [$($n),+].join(", "))),
+                }
+            }
+        }
+    };
+}
+cli_names!(PolicyLatent, Step = "step", Hindsight = "hindsight");
+cli_names!(ActOn, Mean = "mean", Sample = "sample");
+cli_names!(Decoder, MultiStep = "multi-step", Rolled = "rolled");
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DeconfoundedConfig {
@@ -50,6 +113,17 @@ pub struct DeconfoundedConfig {
     pub recon_std: f64,
     /// How many future observations the decoder predicts (k ≥ 1).
     pub prediction_steps: usize,
+    /// Steps per episode, drawn afresh at every ELBO step, whose k-step reconstruction
+    /// enters the loss (0: every step). An unbiased estimate of the full reconstruction
+    /// term at a fraction of the decoder's cost; the encoder still reads every step.
+    #[serde(default)]
+    pub anchors: usize,
+    #[serde(default)]
+    pub decoder: Decoder,
+    #[serde(default)]
+    pub policy_latent: PolicyLatent,
+    #[serde(default)]
+    pub act_on: ActOn,
 }
 
 pub struct DeconfoundedImitator {
@@ -62,10 +136,27 @@ pub struct DeconfoundedImitator {
     log_std: Option<Tensor>,
     head: ActionHead,
     obs_dim: usize,
+    /// Per observation dimension, 1 / (size of its group).
+    recon_weights: Vec<f32>,
+}
+
+/// An episode in the form the ELBO reads it: normalised observations o₀ … o_T and the
+/// actions as network inputs, computed once when it enters the replay.
+struct Prepared {
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    len: usize,
 }
 
 impl DeconfoundedImitator {
-    pub fn new(obs_dim: usize, head: ActionHead, config: DeconfoundedConfig, seed: u64) -> Result<Self> {
+    /// `groups`: the sizes of the observation's groups, in order (they sum to `obs_dim`).
+    pub fn new(
+        obs_dim: usize,
+        head: ActionHead,
+        groups: &[usize],
+        config: DeconfoundedConfig,
+        seed: u64,
+    ) -> Result<Self> {
         let l = config.latent;
         let k = config.prediction_steps;
         if k == 0 || l == 0 {
@@ -73,14 +164,28 @@ impl DeconfoundedImitator {
                 "the deconfounded imitator needs a latent and at least one prediction step".into(),
             ));
         }
+        if groups.iter().sum::<usize>() != obs_dim || groups.contains(&0) {
+            return Err(AgentError::Config(format!(
+                "observation groups {groups:?} do not partition {obs_dim} dimensions"
+            )));
+        }
+        let recon_weights = groups
+            .iter()
+            .flat_map(|&g| std::iter::repeat_n(1.0 / g as f32, g))
+            .collect();
         let encoder = RecurrentPolicy::encoder(obs_dim, head, 2 * l, config.encoder.clone(), seed)?;
         let mut model_params = Params::new(seed.wrapping_add(1));
+        let a = head.outputs();
+        let (inputs, outputs) = match config.decoder {
+            Decoder::MultiStep => (obs_dim + k * a + l, k * obs_dim),
+            Decoder::Rolled => (obs_dim + a + l, obs_dim),
+        };
         let decoder = Mlp::new(
             &mut model_params,
             "decoder",
-            obs_dim + k * head.outputs() + l,
+            inputs,
             &config.decoder_hidden,
-            k * obs_dim,
+            outputs,
             1.0,
         )?;
         let mut policy_params = Params::new(seed.wrapping_add(2));
@@ -106,61 +211,97 @@ impl DeconfoundedImitator {
             log_std,
             head,
             obs_dim,
+            recon_weights,
         })
     }
 
+    /// (mean, log σ) of the encoder's output rows.
     fn split(&self, out: &Tensor) -> Result<(Tensor, Tensor)> {
         let l = self.config.latent;
         Ok((out.narrow(1, 0, l)?, out.narrow(1, l, l)?.clamp(-5.0, 2.0)?))
     }
 
-    /// Normalised observations oₜ of every step, `[B·T, obs_dim]`.
-    fn obs_rows(&self, episodes: &[&Episode]) -> Result<Tensor> {
-        let mut rows = Vec::new();
-        let mut n = 0;
-        for e in episodes {
-            for o in &e.obs {
-                self.encoder.obs_norm.normalize_into(o, &mut rows);
-                n += 1;
-            }
+    fn prepare(&self, e: &Episode) -> Result<Prepared> {
+        let mut obs = Vec::with_capacity((e.obs.len() + 1) * self.obs_dim);
+        for o in e.obs.iter().chain(std::iter::once(&e.last_obs)) {
+            self.encoder.obs_norm.normalize_into(o, &mut obs);
         }
-        Ok(Tensor::from_vec(rows, (n, self.obs_dim), &Device::Cpu)?)
+        let mut actions = Vec::with_capacity(e.actions.len() * self.head.outputs());
+        for a in &e.actions {
+            push_action(self.head, Some(a), &mut actions)?;
+        }
+        Ok(Prepared {
+            obs,
+            actions,
+            len: e.actions.len(),
+        })
     }
 
-    /// Decoder inputs without θ̂ (oₜ ⊕ aₜ…aₜ₊ₖ₋₁, zeros past the end), its targets
-    /// (oₜ₊₁…oₜ₊ₖ) and the mask of targets inside the episode, each with `B·T` rows.
-    fn prediction_rows(&self, episodes: &[&Episode]) -> Result<(Tensor, Tensor, Tensor)> {
-        let (k, a) = (self.config.prediction_steps, self.head.outputs());
-        let (mut inputs, mut targets, mut mask) = (Vec::new(), Vec::new(), Vec::new());
-        let mut n = 0;
-        for e in episodes {
-            let len = e.actions.len();
-            for t in 0..len {
-                self.encoder.obs_norm.normalize_into(&e.obs[t], &mut inputs);
-                for j in 0..k {
-                    push_action(self.head, e.actions.get(t + j), &mut inputs)?;
-                    if t + j < len {
-                        self.encoder.obs_norm.normalize_into(e.next_obs(t + j), &mut targets);
-                        mask.extend(std::iter::repeat_n(1.0f32, self.obs_dim));
-                    } else {
-                        targets.extend(std::iter::repeat_n(0.0f32, self.obs_dim));
-                        mask.extend(std::iter::repeat_n(0.0f32, self.obs_dim));
+    /// Decoder inputs without θ̂, targets, the weight of each target entry (its group's
+    /// 1/size; 0 past the episode's end), and for every input row the encoder row
+    /// (b·T + t) whose θ̂ it takes.
+    fn prediction_rows(&self, batch: &[&Prepared], rng: &mut ChaCha8Rng) -> Result<(Tensor, Tensor, Tensor, Vec<u32>)> {
+        let (k, a, o) = (self.config.prediction_steps, self.head.outputs(), self.obs_dim);
+        let (mut inputs, mut targets, mut mask, mut anchors) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let t_len = batch.first().map_or(0, |p| p.len);
+        for (b, p) in batch.iter().enumerate() {
+            let obs = |t: usize| &p.obs[t * o..(t + 1) * o];
+            let act = |t: usize| &p.actions[t * a..(t + 1) * a];
+            let times: Vec<usize> = match self.config.anchors {
+                n if n == 0 || n >= p.len => (0..p.len).collect(),
+                n => {
+                    let mut picked = sample(rng, p.len, n).into_vec();
+                    picked.sort_unstable();
+                    picked
+                }
+            };
+            for t in times {
+                let anchor = (b * t_len + t) as u32;
+                match self.config.decoder {
+                    Decoder::MultiStep => {
+                        inputs.extend_from_slice(obs(t));
+                        for j in 0..k {
+                            if t + j < p.len {
+                                inputs.extend_from_slice(act(t + j));
+                                targets.extend_from_slice(obs(t + j + 1));
+                                mask.extend_from_slice(&self.recon_weights);
+                            } else {
+                                inputs.extend(std::iter::repeat_n(0.0f32, a));
+                                targets.extend(std::iter::repeat_n(0.0f32, o));
+                                mask.extend(std::iter::repeat_n(0.0f32, o));
+                            }
+                        }
+                        anchors.push(anchor);
+                    }
+                    Decoder::Rolled => {
+                        for u in t..(t + k).min(p.len) {
+                            inputs.extend_from_slice(obs(u));
+                            inputs.extend_from_slice(act(u));
+                            targets.extend_from_slice(obs(u + 1));
+                            mask.extend_from_slice(&self.recon_weights);
+                            anchors.push(anchor);
+                        }
                     }
                 }
-                n += 1;
             }
         }
+        let rows = anchors.len();
+        let (width, target_width) = match self.config.decoder {
+            Decoder::MultiStep => (o + k * a, k * o),
+            Decoder::Rolled => (o + a, o),
+        };
         let dev = Device::Cpu;
         Ok((
-            Tensor::from_vec(inputs, (n, self.obs_dim + k * a), &dev)?,
-            Tensor::from_vec(targets, (n, k * self.obs_dim), &dev)?,
-            Tensor::from_vec(mask, (n, k * self.obs_dim), &dev)?,
+            Tensor::from_vec(inputs, (rows, width), &dev)?,
+            Tensor::from_vec(targets, (rows, target_width), &dev)?,
+            Tensor::from_vec(mask, (rows, target_width), &dev)?,
+            anchors,
         ))
     }
 
-    /// The negative ELBO on a batch of the imitator's own episodes: (reconstruction, KL),
-    /// both per step.
-    fn elbo(&self, episodes: &[&Episode], rng: &mut ChaCha8Rng) -> Result<(Tensor, Tensor)> {
+    /// The negative ELBO on a batch of the imitator's own episodes: (reconstruction per
+    /// anchor step, KL per step).
+    fn elbo(&self, episodes: &[&Episode], prepared: &[&Prepared], rng: &mut ChaCha8Rng) -> Result<(Tensor, Tensor)> {
         let (b, t, l) = (episodes.len(), episodes[0].actions.len(), self.config.latent);
         let out = self
             .encoder
@@ -168,10 +309,16 @@ impl DeconfoundedImitator {
         let (mu, log_sigma) = self.split(&out)?;
         let eps: Vec<f32> = (0..b * t * l).map(|_| StandardNormal.sample(rng)).collect();
         let z = (&mu + (log_sigma.exp()? * Tensor::from_vec(eps, (b * t, l), &Device::Cpu)?)?)?;
-        let (inputs, target, mask) = self.prediction_rows(episodes)?;
-        let pred = self.decoder.forward(&Tensor::cat(&[inputs, z], 1)?)?;
-        let sq = ((pred - target)?.sqr()? * mask)?;
-        let recon = (sq.sum(D::Minus1)? / (2.0 * self.config.recon_std.powi(2)))?.mean_all()?;
+        let (inputs, target, weights, anchors) = self.prediction_rows(prepared, rng)?;
+        let anchor_steps = match self.config.decoder {
+            Decoder::MultiStep => anchors.len(),
+            Decoder::Rolled => anchors.windows(2).filter(|w| w[0] != w[1]).count() + 1,
+        };
+        let rows = anchors.len();
+        let z_rows = z.index_select(&Tensor::from_vec(anchors, rows, &Device::Cpu)?, 0)?;
+        let pred = self.decoder.forward(&Tensor::cat(&[inputs, z_rows], 1)?)?;
+        let sq = crate::fused::weighted_squared_error(&pred, &target, &weights)?;
+        let recon = (sq / (2.0 * self.config.recon_std.powi(2) * anchor_steps as f64))?;
         // Prior at t: the posterior at t − 1 (N(0, I) at t = 0).
         let mu3 = mu.reshape((b, t, l))?;
         let ls3 = log_sigma.reshape((b, t, l))?;
@@ -184,13 +331,39 @@ impl DeconfoundedImitator {
         Ok((recon, kl.sum(D::Minus1)?.mean_all()?))
     }
 
-    /// Policy outputs for every step of `episodes`, with θ̂ the encoder's mean (detached).
-    fn policy_outputs(&self, episodes: &[&Episode]) -> Result<Tensor> {
-        let out = self
-            .encoder
-            .sequence_outputs(&self.encoder.sequence_inputs(episodes)?)?;
-        let (mu, _) = self.split(&out.detach())?;
-        self.policy.forward(&Tensor::cat(&[self.obs_rows(episodes)?, mu], 1)?)
+    /// The policy's input rows of every step of each demonstration, normalised observation
+    /// ⊕ the belief it is cloned on (no gradient reaches the encoder).
+    fn policy_rows(&self, demos: &[Episode]) -> Result<Vec<Vec<f32>>> {
+        let (l, o) = (self.config.latent, self.obs_dim);
+        let mut rows = Vec::with_capacity(demos.len());
+        for chunk in demos.chunks(self.config.batch_episodes.max(1)) {
+            let batch: Vec<&Episode> = chunk.iter().collect();
+            let (inputs, steps) = match self.config.policy_latent {
+                PolicyLatent::Step => (self.encoder.sequence_inputs(&batch)?, chunk[0].actions.len()),
+                PolicyLatent::Hindsight => (
+                    self.encoder.sequence_inputs_with_last(&batch)?,
+                    chunk[0].actions.len() + 1,
+                ),
+            };
+            let mu: Vec<f32> = self
+                .split(&self.encoder.sequence_outputs(&inputs)?.detach())?
+                .0
+                .flatten_all()?
+                .to_vec1()?;
+            for (i, e) in chunk.iter().enumerate() {
+                let mut r = Vec::with_capacity(e.obs.len() * (o + l));
+                for (t, obs) in e.obs.iter().enumerate() {
+                    self.encoder.obs_norm.normalize_into(obs, &mut r);
+                    let s = match self.config.policy_latent {
+                        PolicyLatent::Step => i * steps + t,
+                        PolicyLatent::Hindsight => i * steps + steps - 1,
+                    };
+                    r.extend_from_slice(&mu[s * l..(s + 1) * l]);
+                }
+                rows.push(r);
+            }
+        }
+        Ok(rows)
     }
 
     /// Trains for `config.iterations` rounds of (own rollouts in `kind`'s environment →
@@ -211,43 +384,59 @@ impl DeconfoundedImitator {
         model_vars.extend(self.model_params.vars());
         let mut model_opt = AdamW::new(model_vars, adam);
         let mut policy_opt = AdamW::new(self.policy_params.vars(), adam);
-        let mut replay: Vec<Episode> = Vec::new();
+        let mut replay: Vec<(Episode, Prepared)> = Vec::new();
         let mut curve = Vec::with_capacity(c.iterations);
+        let width = self.obs_dim + c.latent;
         for iteration in 0..c.iterations {
             let n = c.episodes_per_iteration;
             let seeds: Vec<u64> = (0..n).map(|i| mix_seed(seed, (iteration * n + i) as u64)).collect();
-            let rollouts = self.rollouts(kind, options, &seeds, &mut rng)?;
+            let clock = Instant::now();
+            let rollouts = self.rollouts(kind, options, &seeds, mix_seed(seed, iteration as u64), &mut rng)?;
             let own_return = rollouts.results.iter().map(|r| r.ret).sum::<f64>() / n as f64;
-            replay.extend(rollouts.episodes);
+            for e in rollouts.episodes {
+                let p = self.prepare(&e)?;
+                replay.push((e, p));
+            }
             let excess = replay.len().saturating_sub(c.replay_episodes);
             replay.drain(..excess);
+            let rollout_s = clock.elapsed().as_secs_f64();
             let (mut recon_sum, mut kl_sum, mut nll_sum) = (0.0, 0.0, 0.0);
             for _ in 0..c.encoder_steps {
-                let batch: Vec<&Episode> = sample(&mut rng, replay.len(), c.batch_episodes.min(replay.len()))
-                    .into_iter()
-                    .map(|i| &replay[i])
-                    .collect();
-                let (recon, kl) = self.elbo(&batch, &mut rng)?;
+                let idx = sample(&mut rng, replay.len(), c.batch_episodes.min(replay.len()));
+                let episodes: Vec<&Episode> = idx.iter().map(|i| &replay[i].0).collect();
+                let prepared: Vec<&Prepared> = idx.iter().map(|i| &replay[i].1).collect();
+                let (recon, kl) = self.elbo(&episodes, &prepared, &mut rng)?;
                 let loss = (&recon + (&kl * c.beta)?)?;
                 model_opt.step(&loss.backward()?, Some(1.0))?;
                 recon_sum += f64::from(recon.to_scalar::<f32>()?);
                 kl_sum += f64::from(kl.to_scalar::<f32>()?);
             }
-            for _ in 0..c.policy_steps {
-                let batch: Vec<&Episode> = sample(&mut rng, demos.len(), c.batch_episodes.min(demos.len()))
-                    .into_iter()
-                    .map(|i| &demos[i])
-                    .collect();
-                let out = self.policy_outputs(&batch)?;
-                let actions: Vec<&OwnedAction> = batch.iter().flat_map(|e| e.actions.iter()).collect();
-                let nll = action_log_prob(self.head, &out, &actions, self.log_std.as_ref())?
-                    .mean_all()?
-                    .neg()?;
-                policy_opt.step(&nll.backward()?, Some(1.0))?;
-                nll_sum += f64::from(nll.to_scalar::<f32>()?);
+            let model_s = clock.elapsed().as_secs_f64() - rollout_s;
+            if c.policy_steps > 0 {
+                // The encoder is fixed for the rest of the round: the beliefs on the
+                // demonstrations are computed once.
+                let rows = self.policy_rows(demos)?;
+                for _ in 0..c.policy_steps {
+                    let idx = sample(&mut rng, demos.len(), c.batch_episodes.min(demos.len()));
+                    let x: Vec<f32> = idx.iter().flat_map(|i| rows[i].iter().copied()).collect();
+                    let n_rows = x.len() / width;
+                    let out = self
+                        .policy
+                        .forward(&Tensor::from_vec(x, (n_rows, width), &Device::Cpu)?)?;
+                    let actions: Vec<&OwnedAction> = idx.iter().flat_map(|i| demos[i].actions.iter()).collect();
+                    let nll = action_log_prob(self.head, &out, &actions, self.log_std.as_ref())?
+                        .mean_all()?
+                        .neg()?;
+                    policy_opt.step(&nll.backward()?, Some(1.0))?;
+                    nll_sum += f64::from(nll.to_scalar::<f32>()?);
+                }
             }
+            let policy_s = clock.elapsed().as_secs_f64() - rollout_s - model_s;
             let mut point = CurvePoint::new(iteration, (iteration + 1) * (c.encoder_steps + c.policy_steps))
-                .with("rollout_return", own_return);
+                .with("rollout_return", own_return)
+                .with("rollout_s", rollout_s)
+                .with("model_s", model_s)
+                .with("policy_s", policy_s);
             if c.encoder_steps > 0 {
                 point = point
                     .with("recon", recon_sum / c.encoder_steps as f64)
@@ -261,17 +450,84 @@ impl DeconfoundedImitator {
         Ok(curve)
     }
 
-    /// Own episodes on `seeds`, in lockstep, acting on the online posterior mean and
-    /// sampling from the policy.
+    /// Own episodes on `seeds`, in lockstep, acting as configured and sampling from the
+    /// policy (`belief_seed` draws the posterior samples when acting on samples).
     fn rollouts(
         &self,
         kind: EnvKind,
         options: &EnvOptions,
         seeds: &[u64],
+        belief_seed: u64,
         rng: &mut ChaCha8Rng,
     ) -> Result<crate::eval::Rollouts> {
-        let mut actor = DeconfoundedActor::batched(self, seeds.len())?;
+        let mut actor = DeconfoundedActor::batched(self, seeds.len())?.with_belief_seed(belief_seed);
         act_lockstep(&mut actor, kind, options, seeds, true, rng)
+    }
+
+    /// Evaluation episodes on `seeds` (acting on the mean action, as [`crate::policy::evaluate`]
+    /// does), with each episode's policy reading the belief of episode
+    /// (i + `belief_shift`) mod n; returns the rollouts and every episode's final belief.
+    pub fn evaluate_beliefs(
+        &self,
+        kind: EnvKind,
+        options: &EnvOptions,
+        seeds: &[u64],
+        belief_shift: usize,
+    ) -> Result<(crate::eval::Rollouts, Vec<Vec<f32>>)> {
+        let mut actor = DeconfoundedActor::batched(self, seeds.len())?.with_belief_shift(belief_shift);
+        let mut last = Vec::new();
+        let mut rng = ChaCha8Rng::seed_from_u64(crate::eval::EVAL_SEED_BASE);
+        let rollouts = crate::eval::rollout_lockstep(kind, options, seeds, |obs, _| {
+            let rows: Vec<&[f64]> = obs.iter().map(|o| o.imitator.as_slice()).collect();
+            let (beliefs, dists) = actor.beliefs_and_distributions(&rows)?;
+            let actions = dists
+                .iter()
+                .map(|d| crate::recurrent::sample_action(self.head, d, None, &mut rng))
+                .collect::<Result<Vec<_>>>()?;
+            actor.taken_all(&actions);
+            // The belief each episode's own encoder holds (undo the shift).
+            let mut own = beliefs;
+            if belief_shift > 0 && !own.is_empty() {
+                let shift = belief_shift % own.len();
+                own.rotate_right(shift);
+            }
+            last = own;
+            Ok(actions)
+        })?;
+        Ok((rollouts, last))
+    }
+
+    /// Does the policy use its belief? The mean return and metric on `seeds` as trained
+    /// and with every episode's policy reading the next episode's belief, and how much of θ
+    /// a linear probe reads off the final belief (out of sample: fitted on even episodes,
+    /// scored on odd ones, and the reverse).
+    pub fn belief_check(&self, kind: EnvKind, options: &EnvOptions, seeds: &[u64]) -> Result<BeliefCheck> {
+        use crate::probe::LinearProbe;
+        let mean = |v: &[envs::EpisodeResult], f: fn(&envs::EpisodeResult) -> f64| {
+            v.iter().map(f).sum::<f64>() / v.len().max(1) as f64
+        };
+        let (normal, beliefs) = self.evaluate_beliefs(kind, options, seeds, 0)?;
+        let (shuffled, _) = self.evaluate_beliefs(kind, options, seeds, 1)?;
+        let x: Vec<Vec<f64>> = beliefs
+            .iter()
+            .map(|b| b.iter().map(|&v| f64::from(v)).collect())
+            .collect();
+        let y: Vec<Vec<f64>> = normal.episodes.iter().map(|e| e.latent.clone()).collect();
+        let half = |parity: usize| -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
+            (0..x.len())
+                .filter(|i| i % 2 == parity)
+                .map(|i| (x[i].clone(), y[i].clone()))
+                .unzip()
+        };
+        let ((xe, ye), (xo, yo)) = (half(0), half(1));
+        let r2 = 0.5 * (LinearProbe::fit(&xe, &ye).r2(&xo, &yo) + LinearProbe::fit(&xo, &yo).r2(&xe, &ye));
+        Ok(BeliefCheck {
+            return_normal: mean(&normal.results, |e| e.ret),
+            return_shuffled: mean(&shuffled.results, |e| e.ret),
+            metric_normal: mean(&normal.results, |e| e.metric),
+            metric_shuffled: mean(&shuffled.results, |e| e.metric),
+            final_belief_probe_r2: r2,
+        })
     }
 
     /// The policy's learned standard deviations (Gaussian heads).
@@ -291,16 +547,32 @@ impl DeconfoundedImitator {
     }
 }
 
-/// Per episode: the posterior mean θ̂ₜ, and the policy's distribution.
+/// The outcome of [`DeconfoundedImitator::belief_check`].
+#[derive(Debug, Clone, Serialize)]
+pub struct BeliefCheck {
+    pub return_normal: f64,
+    pub return_shuffled: f64,
+    pub metric_normal: f64,
+    pub metric_shuffled: f64,
+    /// R² of θ ≈ W·θ̂_T + b from the final belief, out of sample.
+    pub final_belief_probe_r2: f64,
+}
+
+/// Per episode: the belief θ̂ₜ the policy acted on, and the policy's distribution.
 pub type BeliefsAndDistributions = (Vec<Vec<f32>>, Vec<Vec<f32>>);
 
 /// The deconfounded imitator acting step by step in `batch` episodes at once: the encoder
-/// runs online over the history, the policy acts on its posterior mean.
+/// runs online over the history, the policy acts on its posterior (mean or sample).
 pub struct DeconfoundedActor<'a> {
     imitator: &'a DeconfoundedImitator,
     encoder: RecurrentActor<'a>,
     /// θ̂ of the last step, for recordings.
     beliefs: Option<Vec<Vec<f32>>>,
+    /// Draws the posterior samples when the imitator acts on samples.
+    rng: ChaCha8Rng,
+    /// Episode i's policy acts on the belief of episode (i + shift) mod batch (the
+    /// belief-use check); 0 in normal use.
+    belief_shift: usize,
 }
 
 impl<'a> DeconfoundedActor<'a> {
@@ -313,7 +585,22 @@ impl<'a> DeconfoundedActor<'a> {
             imitator,
             encoder: RecurrentActor::batched(&imitator.encoder, batch)?,
             beliefs: None,
+            rng: ChaCha8Rng::seed_from_u64(0),
+            belief_shift: 0,
         })
+    }
+
+    /// Seeds the posterior samples (acting on samples only).
+    pub fn with_belief_seed(mut self, seed: u64) -> Self {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self
+    }
+
+    /// Makes each episode's policy act on another episode's belief: episode i reads the
+    /// belief of episode (i + shift) mod batch, so every belief is used once.
+    pub fn with_belief_shift(mut self, shift: usize) -> Self {
+        self.belief_shift = shift;
+        self
     }
 
     pub fn reset(&mut self) -> Result<()> {
@@ -321,17 +608,43 @@ impl<'a> DeconfoundedActor<'a> {
         self.encoder.reset()
     }
 
-    /// The online posterior means θ̂ₜ after `obs`, and the policy's distributions on them.
+    /// The beliefs θ̂ₜ after `obs` (online posterior means, or samples), and the policy's
+    /// distributions on them.
     pub fn beliefs_and_distributions(&mut self, obs: &[&[f64]]) -> Result<BeliefsAndDistributions> {
         let im = self.imitator;
-        let (mu, _) = im.split(&self.encoder.outputs(obs)?)?;
-        let mut o = Vec::with_capacity(obs.len() * im.obs_dim);
-        for row in obs {
-            im.encoder.obs_norm.normalize_into(row, &mut o);
+        let (mu, log_sigma) = im.split(&self.encoder.outputs(obs)?)?;
+        let mut belief = match im.config.act_on {
+            ActOn::Mean => mu.to_vec2::<f32>()?,
+            ActOn::Sample => {
+                let (mu, sigma) = (mu.to_vec2::<f32>()?, log_sigma.exp()?.to_vec2::<f32>()?);
+                mu.iter()
+                    .zip(&sigma)
+                    .map(|(m, s)| {
+                        m.iter()
+                            .zip(s)
+                            .map(|(m, s)| {
+                                let e: f32 = StandardNormal.sample(&mut self.rng);
+                                m + s * e
+                            })
+                            .collect()
+                    })
+                    .collect()
+            }
+        };
+        if self.belief_shift > 0 && !belief.is_empty() {
+            let shift = self.belief_shift % belief.len();
+            belief.rotate_left(shift);
         }
-        let o = Tensor::from_vec(o, (obs.len(), im.obs_dim), &Device::Cpu)?;
-        let head_out = im.policy.forward(&Tensor::cat(&[o, mu.clone()], 1)?)?;
-        Ok((mu.to_vec2()?, distributions(im.head, &head_out)?))
+        let width = im.obs_dim + im.config.latent;
+        let mut x = Vec::with_capacity(obs.len() * width);
+        for (row, b) in obs.iter().zip(&belief) {
+            im.encoder.obs_norm.normalize_into(row, &mut x);
+            x.extend_from_slice(b);
+        }
+        let head_out = im
+            .policy
+            .forward(&Tensor::from_vec(x, (obs.len(), width), &Device::Cpu)?)?;
+        Ok((belief, distributions(im.head, &head_out)?))
     }
 
     pub fn distribution(&mut self, obs: &[f64]) -> Result<Vec<f32>> {

@@ -315,6 +315,64 @@ pub fn gaussian_log_prob(mean: &Tensor, log_std: &Tensor, actions: &Tensor) -> R
         .apply_op3(&log_std.contiguous()?, &actions.contiguous()?, GaussianLogProb)
 }
 
+struct WeightedSquaredError;
+
+impl CustomOp3 for WeightedSquaredError {
+    fn name(&self) -> &'static str {
+        "weighted-squared-error"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let pred = contiguous_f32(s1, l1, self.name())?;
+        let target = contiguous_f32(s2, l2, self.name())?;
+        let weight = contiguous_f32(s3, l3, self.name())?;
+        if target.len() != pred.len() || weight.len() != pred.len() {
+            return Err(candle_core::Error::Msg("weighted-squared-error: shape mismatch".into()));
+        }
+        let mut acc = [0.0f64; 4];
+        for (((p, t), w), k) in pred.iter().zip(target).zip(weight).zip((0..4).cycle()) {
+            acc[k] += f64::from(w * (p - t) * (p - t));
+        }
+        Ok((CpuStorage::F32(vec![acc.iter().sum::<f64>() as f32]), Shape::from(())))
+    }
+
+    fn bwd(
+        &self,
+        pred: &Tensor,
+        target: &Tensor,
+        weight: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let g = grad.to_scalar::<f32>()?;
+        let p = pred.flatten_all()?.to_vec1::<f32>()?;
+        let t = target.flatten_all()?.to_vec1::<f32>()?;
+        let w = weight.flatten_all()?.to_vec1::<f32>()?;
+        let d: Vec<f32> = p
+            .iter()
+            .zip(&t)
+            .zip(&w)
+            .map(|((p, t), w)| 2.0 * g * w * (p - t))
+            .collect();
+        Ok((Some(Tensor::from_vec(d, pred.shape(), pred.device())?), None, None))
+    }
+}
+
+/// Σ w ⊙ (pred − target)² over every entry, a scalar differentiable in `pred` (one pass
+/// each way instead of a tensor op per arithmetic step over a large reconstruction).
+pub fn weighted_squared_error(pred: &Tensor, target: &Tensor, weight: &Tensor) -> Result<Tensor> {
+    pred.contiguous()?
+        .apply_op3(&target.contiguous()?, &weight.contiguous()?, WeightedSquaredError)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -374,6 +432,25 @@ mod tests {
                 max_diff(a, b)
             );
         }
+    }
+
+    #[test]
+    fn weighted_squared_error_matches_candle_primitives() {
+        let dev = Device::Cpu;
+        let pred = Var::from_tensor(&Tensor::randn(0f32, 1.0, (6, 4), &dev).unwrap()).unwrap();
+        let target = Tensor::randn(0f32, 1.0, (6, 4), &dev).unwrap();
+        let weight = Tensor::rand(0f32, 1.0, (6, 4), &dev).unwrap();
+        let fused = weighted_squared_error(&pred, &target, &weight).unwrap();
+        let plain = ((pred.as_tensor() - &target).unwrap().sqr().unwrap() * &weight)
+            .unwrap()
+            .sum_all()
+            .unwrap();
+        let (f, p) = (fused.to_scalar::<f32>().unwrap(), plain.to_scalar::<f32>().unwrap());
+        assert!((f - p).abs() < 1e-5 * (1.0 + p.abs()), "{f} vs {p}");
+        let gf = (fused * 3.0).unwrap().backward().unwrap();
+        let gp = (plain * 3.0).unwrap().backward().unwrap();
+        let (a, b) = (gf.get(pred.as_tensor()).unwrap(), gp.get(pred.as_tensor()).unwrap());
+        assert!(max_diff(a, b) < 1e-5, "gradient differs by {}", max_diff(a, b));
     }
 
     #[test]

@@ -5,7 +5,7 @@ use crate::bandit_truth::{Evidence, ExactActor};
 use crate::checkpoint::{load_json, load_tensors, restore_vars, save_json, save_tensors};
 use crate::curve::{chunked, CurvePoint};
 use crate::dagger::{self, DaggerConfig};
-use crate::deconfounded::{DeconfoundedActor, DeconfoundedConfig, DeconfoundedImitator};
+use crate::deconfounded::{ActOn, Decoder, DeconfoundedActor, DeconfoundedConfig, DeconfoundedImitator, PolicyLatent};
 use crate::gail::{GailConfig, GailImitator};
 use crate::naive_bc::{self, BcConfig};
 use crate::normalizer::RunningNorm;
@@ -120,11 +120,10 @@ pub struct Budget {
 }
 
 impl Budget {
-    pub fn env_options(&self) -> EnvOptions {
-        EnvOptions {
-            horizon: self.horizon,
-            ..Default::default()
-        }
+    /// The environment a run with these options trains and is evaluated in: `env` with the
+    /// budget's horizon where `env` sets none.
+    pub fn env_options(&self, env: &EnvOptions) -> EnvOptions {
+        env.with_horizon(self.horizon)
     }
 }
 
@@ -186,6 +185,10 @@ pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
                     beta: 0.02,
                     recon_std: 0.5,
                     prediction_steps: 1,
+                    anchors: 0,
+                    decoder: Decoder::MultiStep,
+                    policy_latent: PolicyLatent::Step,
+                    act_on: ActOn::Mean,
                 },
                 gail: gail(8, 2, 400, 3 * 8 * 100, 3e-3, &[16], 5, 8, false),
             }
@@ -216,6 +219,10 @@ pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
                     beta: 0.02,
                     recon_std: 0.5,
                     prediction_steps: 1,
+                    anchors: 0,
+                    decoder: Decoder::MultiStep,
+                    policy_latent: PolicyLatent::Step,
+                    act_on: ActOn::Mean,
                 },
                 gail: gail(64, 4, 800, 150 * 64 * 100, 1e-3, &[32], 20, 16, false),
             }
@@ -246,13 +253,17 @@ pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
                     beta: 1.0,
                     recon_std: 1.0,
                     prediction_steps: 3,
+                    anchors: 0,
+                    decoder: Decoder::MultiStep,
+                    policy_latent: PolicyLatent::Step,
+                    act_on: ActOn::Mean,
                 },
                 gail: gail(4, 2, 60, 2 * 4 * 30, 3e-3, &[16], 3, 4, true),
             }
         }
         (_, Preset::Cpu) => {
             let halfcheetah = kind == EnvKind::HalfCheetahSpeed;
-            let bc = bc(1000, 16, 1e-3);
+            let bc = bc(3000, 16, 1e-3);
             // GAIL: 200 iterations of 16 episodes. On halfcheetah-speed (seed 0, 100 iterations)
             // 20 discriminator steps per iteration drove its accuracy to 98% and the generator
             // nowhere (evaluation −657 against the random policy's −671) in 250 s; with 5
@@ -260,8 +271,10 @@ pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
             let gail_steps = 200 * 16 * if halfcheetah { 400 } else { 200 };
             Budget {
                 horizon: if halfcheetah { Some(400) } else { None },
-                demos: 200,
-                eval_episodes: 24,
+                demos: 400,
+                // Contacts make single episodes chaotic: 100 episodes resolve differences
+                // that 24 did not (the same checkpoint gave 5.39 m and 5.85 m on 24).
+                eval_episodes: 100,
                 policy: rc(64, 64, &[64]),
                 oracle_hidden: vec![64, 64],
                 dagger: dagger_of(&bc, 10, 16),
@@ -283,6 +296,12 @@ pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
                     beta: 1.0,
                     recon_std: 1.0,
                     prediction_steps: 10,
+                    // A quarter of the Ant's steps (an eighth of HalfCheetah's) per episode:
+                    // the reconstruction was 85% of an ELBO step's cost with every step.
+                    anchors: 50,
+                    decoder: Decoder::MultiStep,
+                    policy_latent: PolicyLatent::Step,
+                    act_on: ActOn::Mean,
                 },
                 gail: gail(16, 4, 1600, gail_steps, 3e-4, &[64, 64], 5, 16, true),
             }
@@ -329,6 +348,10 @@ fn paper(kind: EnvKind, demos: usize, eval_episodes: usize) -> Budget {
                 EnvKind::AntGoal => 50,
                 EnvKind::Bandit => 1,
             },
+            anchors: 0,
+            decoder: Decoder::MultiStep,
+            policy_latent: PolicyLatent::Step,
+            act_on: ActOn::Mean,
         },
         gail: GailConfig {
             ppo: PpoConfig {
@@ -386,11 +409,14 @@ pub enum Imitator {
 }
 
 /// The shapes an imitator is built for.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Shapes {
     pub obs_dim: usize,
     pub latent_dim: usize,
     pub head: ActionHead,
+    /// The imitator observation's groups, (name, size) in order (see
+    /// `envs::EnvSpec::obs_groups`).
+    pub obs_groups: Vec<(String, usize)>,
 }
 
 impl Shapes {
@@ -404,13 +430,14 @@ impl Shapes {
                 ActionSpace::Discrete { n } => ActionHead::Categorical(*n),
                 ActionSpace::Box { .. } => ActionHead::Gaussian(spec.action_dim),
             },
+            obs_groups: spec.obs_groups.iter().map(|&(n, s)| (n.to_string(), s)).collect(),
         })
     }
 }
 
 impl Imitator {
     /// An untrained imitator of `algo`'s architecture.
-    pub fn build(algo: Algo, shapes: Shapes, budget: &Budget, seed: u64) -> Result<Imitator> {
+    pub fn build(algo: Algo, shapes: &Shapes, budget: &Budget, seed: u64) -> Result<Imitator> {
         Ok(match algo {
             Algo::TrueConditional => Imitator::Exact(Evidence::Conditional),
             Algo::TrueInterventional => Imitator::Exact(Evidence::Interventional),
@@ -430,6 +457,7 @@ impl Imitator {
             Algo::Deconfounded => Imitator::Deconfounded(DeconfoundedImitator::new(
                 shapes.obs_dim,
                 shapes.head,
+                &shapes.obs_groups.iter().map(|g| g.1).collect::<Vec<_>>(),
                 budget.deconfounded.clone(),
                 seed,
             )?),
@@ -502,10 +530,19 @@ impl Imitator {
     }
 }
 
-/// A frozen normaliser fitted to `rows`.
-fn fitted(dim: usize, rows: &[Vec<f64>]) -> RunningNorm {
-    let mut norm = RunningNorm::new(dim);
+/// A frozen normaliser of the imitator observation fitted to `rows`. The contact forces
+/// share one scale: 55 of the Ant's 84 are nearly constant in the demonstrations, and
+/// each on its own scale would turn a rare contact into an input of ±10.
+fn fitted(shapes: &Shapes, rows: &[Vec<f64>]) -> RunningNorm {
+    let mut norm = RunningNorm::new(shapes.obs_dim);
     norm.update(rows);
+    let mut start = 0;
+    for (name, size) in &shapes.obs_groups {
+        if name == "contacts" {
+            norm.share_scale(start..start + size);
+        }
+        start += size;
+    }
     norm.frozen = true;
     norm
 }
@@ -517,16 +554,23 @@ pub struct Trained {
     pub wall_s: f64,
 }
 
-/// Trains `algo` on `kind` with `preset`'s budget and training seed `seed`, from `expert`.
-pub fn train(kind: EnvKind, algo: Algo, preset: Preset, seed: u64, expert: &dyn ExpertPolicy) -> Result<Trained> {
+/// Trains `algo` on `kind` with `budget`, in the environment `env` (options beside the
+/// budget's horizon), with training seed `seed`, from `expert`.
+pub fn train(
+    kind: EnvKind,
+    algo: Algo,
+    budget: &Budget,
+    env: &EnvOptions,
+    seed: u64,
+    expert: &dyn ExpertPolicy,
+) -> Result<Trained> {
     if !algo.applies_to(kind) {
         return Err(AgentError::Config(format!("`{algo}` does not run on {kind}")));
     }
     let start = Instant::now();
-    let budget = budget(kind, preset);
-    let options = budget.env_options();
+    let options = budget.env_options(env);
     let shapes = Shapes::of(kind, &options)?;
-    let mut imitator = Imitator::build(algo, shapes, &budget, mix_seed(seed, 12))?;
+    let mut imitator = Imitator::build(algo, &shapes, budget, mix_seed(seed, 12))?;
     if let Imitator::Exact(_) = imitator {
         return Ok(Trained {
             imitator,
@@ -534,17 +578,13 @@ pub fn train(kind: EnvKind, algo: Algo, preset: Preset, seed: u64, expert: &dyn 
             wall_s: start.elapsed().as_secs_f64(),
         });
     }
-    // Demonstrations come from seeds that neither evaluation nor the learners' own
-    // rollouts use.
-    let demo_seeds: Vec<u64> = (0..budget.demos as u64)
-        .map(|i| mix_seed(mix_seed(seed, 11), i))
-        .collect();
-    let demos = demonstrations(expert, kind, &options, &demo_seeds, mix_seed(seed, 14))?;
+    let demos = demos_for(kind, budget, env, expert, seed)?;
     let obs_rows: Vec<Vec<f64>> = demos.iter().flat_map(|e| e.obs.iter().cloned()).collect();
+    let norm = fitted(&shapes, &obs_rows);
     if let Imitator::Oracle(p) = &mut imitator {
-        p.fit_normalizer(&demos);
+        p.fit_normalizer(&demos, &norm);
     } else {
-        imitator.set_normalizer(fitted(shapes.obs_dim, &obs_rows));
+        imitator.set_normalizer(norm);
     }
     let train_seed = mix_seed(seed, 13);
     let curve = match &imitator {
@@ -574,12 +614,51 @@ pub fn train(kind: EnvKind, algo: Algo, preset: Preset, seed: u64, expert: &dyn 
     })
 }
 
-/// Demonstrations as `train` collects them (for scoring on expert trajectories).
-pub fn demos_for(kind: EnvKind, budget: &Budget, expert: &dyn ExpertPolicy, seed: u64) -> Result<Vec<Episode>> {
+/// The expert demonstrations a run with training seed `seed` learns from. Their seeds are
+/// ones that neither evaluation nor the learners' own rollouts use.
+pub fn demos_for(
+    kind: EnvKind,
+    budget: &Budget,
+    env: &EnvOptions,
+    expert: &dyn ExpertPolicy,
+    seed: u64,
+) -> Result<Vec<Episode>> {
     let seeds: Vec<u64> = (0..budget.demos as u64)
         .map(|i| mix_seed(mix_seed(seed, 11), i))
         .collect();
-    demonstrations(expert, kind, &budget.env_options(), &seeds, mix_seed(seed, 14))
+    demonstrations(expert, kind, &budget.env_options(env), &seeds, mix_seed(seed, 14))
+}
+
+/// A rough relative cost of training `algo` with `budget` on episodes of `horizon` steps, in
+/// units of one recurrent row (one step of one episode through the GRU, forward and
+/// backward), so that a bench can start its longest cells first. The weights of the other
+/// kinds of work were read off measured cell times on the `cpu` preset.
+pub fn cost_estimate(algo: Algo, budget: &Budget, horizon: usize) -> f64 {
+    const ENV_STEP: f64 = 8.0; // a MuJoCo step with the policy's forward pass
+    const MLP_ROW: f64 = 0.3; // a row through an MLP only, forward and backward
+    let t = horizon as f64;
+    let bc = &budget.bc;
+    let supervised = |steps: usize, batch: usize| steps as f64 * batch as f64 * t;
+    match algo {
+        Algo::TrueConditional | Algo::TrueInterventional => 0.0,
+        Algo::OracleBc => MLP_ROW * supervised(bc.grad_steps, bc.batch_episodes),
+        Algo::NaiveBc => supervised(bc.grad_steps, bc.batch_episodes),
+        Algo::Dagger => {
+            let d = &budget.dagger;
+            d.iterations as f64
+                * (supervised(d.fit.grad_steps, d.fit.batch_episodes) + ENV_STEP * d.episodes_per_iteration as f64 * t)
+        }
+        Algo::Deconfounded => {
+            let d = &budget.deconfounded;
+            let elbo = supervised(d.encoder_steps, d.batch_episodes) * (1.0 + MLP_ROW * d.prediction_steps as f64);
+            let policy = MLP_ROW * supervised(d.policy_steps, d.batch_episodes);
+            d.iterations as f64 * (elbo + policy + ENV_STEP * d.episodes_per_iteration as f64 * t)
+        }
+        Algo::Gail => {
+            let p = &budget.gail.ppo;
+            p.total_steps as f64 * (ENV_STEP + 2.0 * p.epochs as f64)
+        }
+    }
 }
 
 /// What `imitator.json` records beside the weights.
@@ -594,10 +673,49 @@ pub struct ImitatorMeta {
     pub wall_s: f64,
     pub shapes: Shapes,
     pub budget: Budget,
+    /// The environment it was trained in, beside the budget's horizon.
+    #[serde(default)]
+    pub env_options: EnvOptions,
     pub obs_norm: Option<RunningNorm>,
 }
 
-const FORMAT: u32 = 1;
+impl ImitatorMeta {
+    /// The record of a run that trained `algo` on `kind` (`commit`: the code's version).
+    #[allow(clippy::too_many_arguments)] // one record of one run; each field is named here
+    pub fn new(
+        kind: EnvKind,
+        algo: Algo,
+        preset: Preset,
+        seed: u64,
+        commit: &str,
+        wall_s: f64,
+        budget: &Budget,
+        env_options: &EnvOptions,
+    ) -> Result<ImitatorMeta> {
+        Ok(ImitatorMeta {
+            format: FORMAT,
+            env: kind.name().to_string(),
+            algo: algo.name().to_string(),
+            preset: preset.name().to_string(),
+            seed,
+            commit: commit.to_string(),
+            wall_s,
+            shapes: Shapes::of(kind, &budget.env_options(env_options))?,
+            budget: budget.clone(),
+            env_options: env_options.clone(),
+            obs_norm: None,
+        })
+    }
+
+    /// The environment the imitator acts in.
+    pub fn env(&self) -> EnvOptions {
+        self.budget.env_options(&self.env_options)
+    }
+}
+
+/// 2: the recurrent head reads the current features beside the GRU state, and the
+/// environment options are recorded.
+const FORMAT: u32 = 2;
 
 /// Writes `imitator.safetensors` and then `imitator.json` into `dir` (each atomically; the
 /// JSON, written last, marks a complete checkpoint).
@@ -631,7 +749,7 @@ pub fn load(dir: &Path, kind: Option<EnvKind>) -> Result<(Imitator, ImitatorMeta
     let meta: ImitatorMeta = load_json(&json)?;
     if meta.format != FORMAT {
         return Err(bad(format!(
-            "checkpoint format {} is not the supported {FORMAT}",
+            "checkpoint format {} is not the supported {FORMAT}; retrain it with this version",
             meta.format
         )));
     }
@@ -640,14 +758,14 @@ pub fn load(dir: &Path, kind: Option<EnvKind>) -> Result<(Imitator, ImitatorMeta
         return Err(bad(format!("this imitator is for `{env}`, not `{k}`")));
     }
     let algo: Algo = meta.algo.parse().map_err(bad)?;
-    let shapes = Shapes::of(env, &meta.budget.env_options())?;
+    let shapes = Shapes::of(env, &meta.env())?;
     if shapes != meta.shapes {
         return Err(bad(format!(
             "imitator shapes {:?} do not fit {env} ({:?})",
             meta.shapes, shapes
         )));
     }
-    let mut imitator = Imitator::build(algo, shapes, &meta.budget, 0)?;
+    let mut imitator = Imitator::build(algo, &shapes, &meta.budget, 0)?;
     let vars = imitator.vars();
     if !vars.is_empty() {
         let weights = dir.join("imitator.safetensors");

@@ -24,6 +24,7 @@ pub mod oracle_bc;
 pub mod policy;
 pub mod ppo;
 pub mod presets;
+pub mod probe;
 pub mod recurrent;
 #[cfg(test)]
 mod test_util;

@@ -48,6 +48,16 @@ impl RunningNorm {
         self.count += n;
     }
 
+    /// Gives the dimensions `range` one shared scale, the root mean of their variances
+    /// (their means stay their own). For a group of like quantities, such as the Ant's
+    /// contact forces, this keeps a dimension that is nearly constant in the data from
+    /// turning a rare value into a huge input.
+    pub fn share_scale(&mut self, range: std::ops::Range<usize>) {
+        let n = range.len().max(1) as f64;
+        let pooled = self.var[range.clone()].iter().sum::<f64>() / n;
+        self.var[range].fill(pooled);
+    }
+
     /// Normalises one row into `out` as f32.
     pub fn normalize_into(&self, row: &[f64], out: &mut Vec<f32>) {
         for ((x, m), v) in row.iter().zip(&self.mean).zip(&self.var) {
@@ -78,5 +88,25 @@ mod tests {
         let mut out = Vec::new();
         norm.normalize_into(&[1e9, mean0], &mut out);
         assert_eq!(out[0], 10.0, "clipped");
+    }
+
+    #[test]
+    fn a_shared_scale_keeps_a_rare_value_of_a_near_constant_dimension_small() {
+        // Dimension 1 is 0 but for one row in a hundred; dimension 2 varies as much as 0.
+        let rows: Vec<Vec<f64>> = (0..100)
+            .map(|i| vec![i as f64 * 0.01, if i == 7 { 1.0 } else { 0.0 }, (i % 2) as f64])
+            .collect();
+        let mut norm = RunningNorm::new(3);
+        norm.update(&rows);
+        let mut alone = Vec::new();
+        norm.normalize_into(&[0.5, 1.0, 0.5], &mut alone);
+        assert!(alone[1] > 9.0, "per dimension the rare value reads as {}", alone[1]);
+        norm.share_scale(1..3);
+        assert_eq!(norm.var[1], norm.var[2]);
+        assert!((norm.var[1] - (0.0099 + 0.25) / 2.0).abs() < 1e-5, "{}", norm.var[1]);
+        let mut shared = Vec::new();
+        norm.normalize_into(&[0.5, 1.0, 0.5], &mut shared);
+        assert!(shared[1] < 3.0, "with the group's scale it reads as {}", shared[1]);
+        assert_eq!(alone[0], shared[0], "other dimensions are untouched");
     }
 }

@@ -57,19 +57,18 @@ impl OracleBc {
         Ok(Tensor::from_vec(data, (steps.len(), width), &Device::Cpu)?)
     }
 
-    /// Fits the normaliser of observation ⊕ θ to the demonstrations, then freezes it.
-    pub fn fit_normalizer(&mut self, demos: &[Episode]) {
-        let rows: Vec<Vec<f64>> = demos
-            .iter()
-            .flat_map(|e| {
-                e.obs
-                    .iter()
-                    .map(move |o| o.iter().chain(e.latent.iter()).copied().collect())
-            })
-            .collect();
-        self.norm = RunningNorm::new(self.obs_dim + self.latent_dim);
-        self.norm.update(&rows);
-        self.norm.frozen = true;
+    /// Fits the normaliser of observation ⊕ θ to the demonstrations, then freezes it:
+    /// the observation part as `obs_norm` (the other imitators' normaliser), θ by its own
+    /// statistics.
+    pub fn fit_normalizer(&mut self, demos: &[Episode], obs_norm: &RunningNorm) {
+        let latents: Vec<Vec<f64>> = demos.iter().map(|e| e.latent.clone()).collect();
+        let mut theta = RunningNorm::new(self.latent_dim);
+        theta.update(&latents);
+        let mut norm = obs_norm.clone();
+        norm.mean.extend(theta.mean);
+        norm.var.extend(theta.var);
+        norm.frozen = true;
+        self.norm = norm;
     }
 
     /// Fits the policy to the demonstrations (each carrying its θ); returns the losses.

@@ -1,6 +1,9 @@
 //! The recurrent imitator shared by every learner that must infer θ: an MLP embedding
 //! (ELU → LayerNorm) of (imitator observation ⊕ previous action), a GRU over the history,
-//! and an MLP head giving a categorical (bandit) or Gaussian (robots) action distribution.
+//! and an MLP head on (GRU state ⊕ the current step's embedding) giving a categorical
+//! (bandit) or Gaussian (robots) action distribution. The head reads the current features
+//! beside the recurrent state, as the paper's imitators do, so that what the current
+//! observation says need not pass through the GRU first.
 
 use crate::gru::Gru;
 use crate::nn::{Mlp, Params};
@@ -95,7 +98,14 @@ impl RecurrentPolicy {
         let inputs = obs_dim + head_kind.outputs();
         let embed = Mlp::features(&mut params, "embed", inputs, &[config.embed])?;
         let gru = Gru::new(&mut params, "gru", config.embed, config.gru)?;
-        let head = Mlp::new(&mut params, "head", config.gru, &config.head, outputs, 0.1)?;
+        let head = Mlp::new(
+            &mut params,
+            "head",
+            config.gru + config.embed,
+            &config.head,
+            outputs,
+            0.1,
+        )?;
         let log_std = match head_kind {
             ActionHead::Gaussian(d) if outputs == d => Some(params.tensor("log_std", &[d], |_| -0.5)?),
             _ => None,
@@ -167,12 +177,12 @@ impl RecurrentPolicy {
     /// Head outputs for every step of a `[B, T, input_dim]` batch: `[B·T, outputs]`.
     pub fn sequence_outputs(&self, inputs: &Tensor) -> Result<Tensor> {
         let (b, t, i) = inputs.dims3()?;
-        let e = self
-            .embed
-            .forward(&inputs.reshape((b * t, i))?)?
-            .reshape((b, t, self.config.embed))?;
-        let h = self.gru.forward(&e)?.reshape((b * t, self.config.gru))?;
-        self.head.forward(&h)
+        let e = self.embed.forward(&inputs.reshape((b * t, i))?)?;
+        let h = self
+            .gru
+            .forward(&e.reshape((b, t, self.config.embed))?)?
+            .reshape((b * t, self.config.gru))?;
+        self.head.forward(&Tensor::cat(&[&h, &e], 1)?)
     }
 
     /// The zero state for `batch` parallel histories.
@@ -182,8 +192,9 @@ impl RecurrentPolicy {
 
     /// One step for `[B, input_dim]` inputs: head outputs `[B, outputs]` and the new state.
     pub fn step(&self, inputs: &Tensor, state: &Tensor) -> Result<(Tensor, Tensor)> {
-        let h = self.gru.step(&self.embed.forward(inputs)?, state)?;
-        Ok((self.head.forward(&h)?, h))
+        let e = self.embed.forward(inputs)?;
+        let h = self.gru.step(&e, state)?;
+        Ok((self.head.forward(&Tensor::cat(&[&h, &e], 1)?)?, h))
     }
 
     /// Log-likelihood of the taken actions under the head outputs `[N, outputs]`, per row.

@@ -74,7 +74,7 @@ fn deconfounded_imitator_escapes_the_conditional_plateau() {
         ..cpu.deconfounded
     };
     let shapes = Shapes::of(EnvKind::Bandit, &EnvOptions::default()).unwrap();
-    let imitator = agents::deconfounded::DeconfoundedImitator::new(1, shapes.head, config, 1).unwrap();
+    let imitator = agents::deconfounded::DeconfoundedImitator::new(1, shapes.head, &[1], config, 1).unwrap();
     let t = Instant::now();
     let curve = imitator
         .train(&demos, EnvKind::Bandit, &EnvOptions::default(), 3)
@@ -126,20 +126,20 @@ fn every_learner_trains_and_round_trips_on_every_env_at_smoke_size() {
     let dir = std::env::temp_dir().join(format!("deconfound-roundtrip-{}", std::process::id()));
     let expert = BanditExpert(BanditParams::default());
     for algo in Algo::for_env(EnvKind::Bandit) {
-        let trained = agents::learners::train(EnvKind::Bandit, algo, Preset::Smoke, 0, &expert).unwrap();
         let b = budget(EnvKind::Bandit, Preset::Smoke);
-        let meta = agents::learners::ImitatorMeta {
-            format: 0,
-            env: "bandit".into(),
-            algo: algo.name().into(),
-            preset: "smoke".into(),
-            seed: 0,
-            commit: "test".into(),
-            wall_s: trained.wall_s,
-            shapes: Shapes::of(EnvKind::Bandit, &b.env_options()).unwrap(),
-            budget: b,
-            obs_norm: None,
-        };
+        let env = EnvOptions::default();
+        let trained = agents::learners::train(EnvKind::Bandit, algo, &b, &env, 0, &expert).unwrap();
+        let meta = agents::learners::ImitatorMeta::new(
+            EnvKind::Bandit,
+            algo,
+            Preset::Smoke,
+            0,
+            "test",
+            trained.wall_s,
+            &b,
+            &env,
+        )
+        .unwrap();
         let path = dir.join(algo.name());
         agents::learners::save(&path, &trained.imitator, &meta).unwrap();
         let (loaded, _) = agents::learners::load(&path, Some(EnvKind::Bandit)).unwrap();

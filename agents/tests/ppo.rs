@@ -26,6 +26,7 @@ impl Reach {
             frame_skip: 1,
             latent_dim: 1,
             metric_name: "final distance",
+            obs_groups: &[("state", 1)],
         };
         Reach {
             spec,

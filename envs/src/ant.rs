@@ -1,6 +1,10 @@
 //! `ant-goal`: the Ant must walk to a hidden goal θ drawn uniformly on a disk of radius 10.
 //!
-//! The imitator sees a noisy distance and heading to the goal, the expert the goal itself.
+//! The expert sees the goal itself; the imitator a noisy indicator of where the goal lies
+//! relative to the torso, in one of two encodings ([`AntIndicator`]). The default,
+//! `cartesian` with σ = [`CARTESIAN_STD`] m, makes one indicator weak evidence (the goal
+//! must be inferred over many steps), which is what a test of confounding needs; `polar`
+//! with σ = 0.1 is the paper's, which reveals the goal from a single observation.
 
 use crate::sim::{cached_model, Sim};
 use crate::{Action, Data, Env, EnvError, EnvSpec, MjError, Model, Observation, Step};
@@ -19,11 +23,73 @@ const CONTACT_COST: f64 = 0.5e-3;
 /// Where the clipped contact forces sit in the base observation.
 const CONTACT_OBS: std::ops::Range<usize> = 29..BASE_DIM;
 
-/// Parameters of `ant-goal`; the defaults are the paper's.
+/// Default noise of the `cartesian` indicator (metres, per coordinate): one indicator then
+/// explains about a third of the goal's variance; see `results/ant-goal/NOTES.md`.
+pub const CARTESIAN_STD: f64 = 5.0;
+/// The paper's noise on the `polar` indicator's distance (m) and heading (rad).
+pub const POLAR_STD: f64 = 0.1;
+
+/// How the imitator's indicator encodes the goal relative to the torso (world frame).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AntIndicator {
+    /// The xy vector from torso to goal, each coordinate + N(0, σ²).
+    Cartesian,
+    /// [distance, heading] + N(0, σ²) each, the paper's. The heading is a raw atan2 angle
+    /// that jumps between +π and −π, and at σ = 0.1 one observation reveals the goal.
+    Polar,
+}
+
+impl AntIndicator {
+    pub const ALL: [AntIndicator; 2] = [AntIndicator::Cartesian, AntIndicator::Polar];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            AntIndicator::Cartesian => "cartesian",
+            AntIndicator::Polar => "polar",
+        }
+    }
+
+    /// The noise σ this encoding has unless one is given.
+    pub fn default_std(self) -> f64 {
+        match self {
+            AntIndicator::Cartesian => CARTESIAN_STD,
+            AntIndicator::Polar => POLAR_STD,
+        }
+    }
+
+    /// The noise-free indicator of the goal offset (dx, dy).
+    fn encode(self, dx: f64, dy: f64) -> [f64; 2] {
+        match self {
+            AntIndicator::Cartesian => [dx, dy],
+            AntIndicator::Polar => [dx.hypot(dy), dy.atan2(dx)],
+        }
+    }
+}
+
+impl std::fmt::Display for AntIndicator {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for AntIndicator {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        AntIndicator::ALL
+            .into_iter()
+            .find(|i| i.name() == s)
+            .ok_or_else(|| format!("unknown indicator encoding `{s}`; choose cartesian or polar"))
+    }
+}
+
+/// Parameters of `ant-goal`. The defaults measure confounding (`cartesian`, σ =
+/// [`CARTESIAN_STD`]); [`AntParams::paper`] is the paper's environment.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AntParams {
     pub horizon: usize,
-    /// Standard deviation of the Gaussian noise on the indicator's distance and heading.
+    pub indicator: AntIndicator,
+    /// Standard deviation of the Gaussian noise on each of the indicator's two numbers.
     pub indicator_std: f64,
     pub goal_radius: f64,
     pub frame_skip: usize,
@@ -33,9 +99,21 @@ impl Default for AntParams {
     fn default() -> Self {
         AntParams {
             horizon: 200,
-            indicator_std: 0.1,
+            indicator: AntIndicator::Cartesian,
+            indicator_std: CARTESIAN_STD,
             goal_radius: 10.0,
             frame_skip: 5,
+        }
+    }
+}
+
+impl AntParams {
+    /// The paper's environment: the `polar` indicator with σ = 0.1.
+    pub fn paper() -> Self {
+        AntParams {
+            indicator: AntIndicator::Polar,
+            indicator_std: POLAR_STD,
+            ..Default::default()
         }
     }
 }
@@ -90,6 +168,7 @@ impl AntGoal {
             frame_skip: params.frame_skip,
             latent_dim: 2,
             metric_name: "final distance to the goal",
+            obs_groups: &[("body", 29), ("contacts", 84), ("indicator", 2)],
         };
         Ok(AntGoal {
             params,
@@ -170,9 +249,11 @@ impl Env for AntGoal {
         self.t += 1;
         let xy = self.torso_xy();
         let (dx, dy) = (self.goal[0] - xy[0], self.goal[1] - xy[1]);
-        let distance_noise = self.noise.sample(&mut self.rng);
-        let heading_noise = self.noise.sample(&mut self.rng);
-        self.indicator = [dx.hypot(dy) + distance_noise, dy.atan2(dx) + heading_noise];
+        let [a, b] = self.params.indicator.encode(dx, dy);
+        self.indicator = [
+            a + self.noise.sample(&mut self.rng),
+            b + self.noise.sample(&mut self.rng),
+        ];
 
         let obs = self.observe();
         let reward = ant_reward(xy, self.goal, &obs.imitator[CONTACT_OBS]);

@@ -86,6 +86,7 @@ impl Bandit {
             frame_skip: 1,
             latent_dim: params.arms,
             metric_name: "best-arm rate",
+            obs_groups: &[("state", 1)],
         };
         Ok(Bandit {
             params,

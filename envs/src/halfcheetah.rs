@@ -92,6 +92,7 @@ impl HalfCheetahSpeed {
             frame_skip: params.frame_skip,
             latent_dim: 1,
             metric_name: "mean |v - target| after step 50",
+            obs_groups: &[("body", BASE_DIM), ("indicator", 1)],
         };
         Ok(HalfCheetahSpeed {
             params,

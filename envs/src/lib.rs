@@ -12,7 +12,7 @@ mod rollout;
 mod sim;
 mod vec_env;
 
-pub use ant::{ant_reward, AntGoal, AntParams};
+pub use ant::{ant_reward, AntGoal, AntIndicator, AntParams, CARTESIAN_STD, POLAR_STD};
 pub use bandit::{Bandit, BanditParams};
 pub use halfcheetah::{halfcheetah_reward, HalfCheetahParams, HalfCheetahSpeed};
 pub use mujoco_sys::{Data, GeomType, MjError, Model};
@@ -20,7 +20,7 @@ pub use rollout::{run_episode, EpisodeResult};
 pub use vec_env::VecEnv;
 
 use rand::Rng;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
 
@@ -105,6 +105,9 @@ pub struct EnvSpec {
     pub latent_dim: usize,
     /// Name of the episode metric reported by [`Env::metric`].
     pub metric_name: &'static str,
+    /// The imitator observation's parts, in order: (name, size). Learners that reconstruct
+    /// observations weigh each group equally.
+    pub obs_groups: &'static [(&'static str, usize)],
 }
 
 /// The two views of the state after a reset or step.
@@ -213,12 +216,17 @@ impl EnvKind {
                 if let Some(n) = options.indicator_noise {
                     p.indicator_noise = n;
                 }
+                options.no_encoding("halfcheetah-speed")?;
                 Box::new(HalfCheetahSpeed::new(p)?)
             }
             EnvKind::AntGoal => {
                 let mut p = AntParams::default();
                 if let Some(h) = options.horizon {
                     p.horizon = h;
+                }
+                if let Some(encoding) = options.indicator {
+                    p.indicator = encoding;
+                    p.indicator_std = encoding.default_std();
                 }
                 if let Some(n) = options.indicator_noise {
                     p.indicator_std = n;
@@ -236,6 +244,7 @@ impl EnvKind {
                         detail: "the bandit has no indicator noise".into(),
                     });
                 }
+                options.no_encoding("bandit")?;
                 Box::new(Bandit::new(p)?)
             }
         })
@@ -258,14 +267,40 @@ impl FromStr for EnvKind {
     }
 }
 
-/// Overrides of an environment's default parameters.
-#[derive(Debug, Clone, Default, PartialEq)]
+/// Overrides of an environment's default parameters (`None`: the env's default). Saved
+/// with every imitator, cell and summary, so a result says which environment it is from.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct EnvOptions {
     /// Episode length (reduced horizons for tests).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub horizon: Option<usize>,
-    /// HalfCheetah: probability that the indicator is replaced by a random sign;
-    /// Ant: standard deviation of the indicator noise.
+    /// The confounding strength. HalfCheetah: probability that the indicator is replaced
+    /// by a random sign; Ant: standard deviation of the indicator noise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub indicator_noise: Option<f64>,
+    /// Ant: the indicator's encoding (its noise defaults to the encoding's own σ).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub indicator: Option<AntIndicator>,
+}
+
+impl EnvOptions {
+    /// The options of `self` with `horizon` filled in where `self` has none.
+    pub fn with_horizon(&self, horizon: Option<usize>) -> EnvOptions {
+        EnvOptions {
+            horizon: self.horizon.or(horizon),
+            ..self.clone()
+        }
+    }
+
+    fn no_encoding(&self, env: &'static str) -> Result<(), EnvError> {
+        match self.indicator {
+            Some(i) => Err(EnvError::BadParameter {
+                env,
+                detail: format!("the indicator encoding `{i}` exists only for ant-goal"),
+            }),
+            None => Ok(()),
+        }
+    }
 }
 
 /// Checks a continuous action and clips it into `[low, high]`, writing into `out`.

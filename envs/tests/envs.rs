@@ -217,12 +217,8 @@ fn ant_reward_is_minus_l1_distance_minus_contact_cost() {
     assert!((r + 7.000625).abs() < 1e-12, "{r}");
 }
 
-#[test]
-fn ant_in_the_air_earns_exactly_the_distance_term() {
-    let params = AntParams {
-        indicator_std: 0.0,
-        ..Default::default()
-    };
+/// One step of an Ant held in the air with its goal at (3, 4): the step and the torso's xy.
+fn ant_in_the_air(params: AntParams) -> (envs::Step, [f64; 2], AntGoal) {
     let mut env = AntGoal::new(params).unwrap();
     env.reset(0).unwrap();
     let qpos0 = AntGoal::model().unwrap().qpos0().to_vec();
@@ -231,9 +227,19 @@ fn ant_in_the_air_earns_exactly_the_distance_term() {
     // Torso at 0.75 m with legs spread: nothing touches the floor within one step, so the
     // contact cost is zero and the torso does not move sideways.
     let step = env.step(Action::Continuous(&[0.0; 8])).unwrap();
+    let xy = env.torso_xy();
+    (step, xy, env)
+}
+
+#[test]
+fn ant_in_the_air_earns_exactly_the_distance_term() {
+    let (step, xy, env) = ant_in_the_air(AntParams {
+        indicator_std: 0.0,
+        ..AntParams::paper()
+    });
     assert!(step.obs.imitator[29..113].iter().all(|&f| f == 0.0));
     assert!((step.reward + 7.0).abs() < 1e-9, "{}", step.reward);
-    // Noise-free indicator: distance 5 and heading atan2(4, 3).
+    // Noise-free polar indicator: distance 5 and heading atan2(4, 3).
     let ind = &step.obs.imitator[113..];
     assert!(
         (ind[0] - 5.0).abs() < 1e-6 && (ind[1] - 4f64.atan2(3.0)).abs() < 1e-6,
@@ -241,6 +247,74 @@ fn ant_in_the_air_earns_exactly_the_distance_term() {
     );
     assert_eq!(&step.obs.expert[113..], &[3.0, 4.0]);
     assert!((env.metric() - 5.0).abs() < 1e-6);
+    assert!(xy[0].abs() < 1e-6 && xy[1].abs() < 1e-6);
+}
+
+#[test]
+fn the_cartesian_indicator_is_the_goal_offset_plus_noise_of_its_sigma() {
+    // Noise-free: the offset from the torso to the goal in the world frame.
+    let (step, xy, _) = ant_in_the_air(AntParams {
+        indicator_std: 0.0,
+        ..Default::default()
+    });
+    let ind = &step.obs.imitator[113..];
+    assert!((ind[0] - (3.0 - xy[0])).abs() < 1e-12 && (ind[1] - (4.0 - xy[1])).abs() < 1e-12);
+    // With the default σ the errors have that spread in each coordinate, independently.
+    let mut env = AntGoal::new(AntParams::default()).unwrap();
+    let (mut errors, n) = (Vec::new(), 4000);
+    for seed in 0..n / 20 {
+        env.reset(seed).unwrap();
+        for _ in 0..20 {
+            let s = env.step(Action::Continuous(&[0.0; 8])).unwrap();
+            let (goal, xy) = (env.latent(), env.torso_xy());
+            errors.push([
+                s.obs.imitator[113] - (goal[0] - xy[0]),
+                s.obs.imitator[114] - (goal[1] - xy[1]),
+            ]);
+        }
+    }
+    let std = |k: usize| (errors.iter().map(|e| e[k] * e[k]).sum::<f64>() / errors.len() as f64).sqrt();
+    let corr = errors.iter().map(|e| e[0] * e[1]).sum::<f64>() / errors.len() as f64 / (std(0) * std(1));
+    // 4000 draws: the sample std is within 3% of σ with overwhelming probability.
+    for k in 0..2 {
+        assert!(
+            (std(k) / envs::CARTESIAN_STD - 1.0).abs() < 0.03,
+            "coordinate {k}: std {}",
+            std(k)
+        );
+    }
+    assert!(corr.abs() < 0.06, "correlated noise: {corr}");
+}
+
+#[test]
+fn indicator_options_build_the_environment_they_name() {
+    let make = |indicator, noise| {
+        EnvKind::AntGoal.make(&EnvOptions {
+            indicator,
+            indicator_noise: noise,
+            ..Default::default()
+        })
+    };
+    // The paper's env: the polar indicator at its own σ unless one is given.
+    let first_indicator = |env: &mut Box<dyn envs::Env>| {
+        env.reset(3).unwrap();
+        env.step(Action::Continuous(&[0.0; 8])).unwrap().obs.imitator[113..].to_vec()
+    };
+    let polar = first_indicator(&mut make(Some(envs::AntIndicator::Polar), None).unwrap());
+    let mut reference = AntGoal::new(AntParams::paper()).unwrap();
+    reference.reset(3).unwrap();
+    let expected = reference.step(Action::Continuous(&[0.0; 8])).unwrap().obs.imitator[113..].to_vec();
+    assert_eq!(polar, expected);
+    assert!(make(Some(envs::AntIndicator::Cartesian), Some(-1.0)).is_err());
+    for kind in [EnvKind::HalfCheetahSpeed, EnvKind::Bandit] {
+        let err = kind.make(&EnvOptions {
+            indicator: Some(envs::AntIndicator::Polar),
+            ..Default::default()
+        });
+        assert!(err.is_err(), "{kind} took an ant-goal encoding");
+    }
+    assert_eq!("polar".parse(), Ok(envs::AntIndicator::Polar));
+    assert!("spherical".parse::<envs::AntIndicator>().is_err());
 }
 
 #[test]

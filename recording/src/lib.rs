@@ -283,35 +283,19 @@ impl Recording {
     /// Fits θ ≈ W·θ̂ + b by least squares over every (episode, step) and logs the probe's
     /// reading of the first episode's belief against its true θ.
     fn probe(&self, run: &str, beliefs: &[(usize, usize, Vec<f32>)], latents: &[Vec<f64>]) -> Result<()> {
-        let Some(dim) = beliefs.first().map(|b| b.2.len()) else {
+        let x: Vec<Vec<f64>> = beliefs
+            .iter()
+            .map(|b| b.2.iter().map(|&v| f64::from(v)).collect())
+            .collect();
+        let y: Vec<Vec<f64>> = beliefs.iter().map(|b| latents[b.0].clone()).collect();
+        if x.is_empty() {
             return Ok(());
-        };
-        let features =
-            |mu: &[f32]| -> Vec<f64> { mu.iter().map(|&x| f64::from(x)).chain(std::iter::once(1.0)).collect() };
-        let n = dim + 1;
-        for (k, &true_theta) in latents[0].iter().enumerate() {
-            // Normal equations (XᵀX + λI) w = Xᵀy.
-            let mut a = vec![vec![0.0; n]; n];
-            let mut rhs = vec![0.0; n];
-            for (episode, _, mu) in beliefs {
-                let x = features(mu);
-                let y = latents[*episode][k];
-                for i in 0..n {
-                    rhs[i] += x[i] * y;
-                    for j in 0..n {
-                        a[i][j] += x[i] * x[j];
-                    }
-                }
-            }
-            for (i, row) in a.iter_mut().enumerate() {
-                row[i] += 1e-6;
-            }
-            let w = solve(a, rhs);
-            for (_, t, mu) in beliefs.iter().filter(|b| b.0 == 0) {
-                let x = features(mu);
-                let guess: f64 = x.iter().zip(&w).map(|(a, b)| a * b).sum();
+        }
+        let probe = agents::probe::LinearProbe::fit(&x, &y);
+        for ((episode, t, _), xi) in beliefs.iter().zip(&x).filter(|(b, _)| b.0 == 0) {
+            for (k, guess) in probe.predict(xi).into_iter().enumerate() {
                 self.scalar(format!("eval/{run}/belief/theta_{k}_probe"), *t, guess)?;
-                self.scalar(format!("eval/{run}/belief/theta_{k}_true"), *t, true_theta)?;
+                self.scalar(format!("eval/{run}/belief/theta_{k}_true"), *t, latents[*episode][k])?;
             }
         }
         Ok(())
@@ -323,41 +307,6 @@ impl Recording {
         drop(self.stream);
         std::fs::rename(&self.tmp, &self.path).map_err(|e| io_err(&self.path, format!("cannot rename into place: {e}")))
     }
-}
-
-/// Gaussian elimination with partial pivoting (small, well-conditioned systems).
-fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Vec<f64> {
-    let n = b.len();
-    for col in 0..n {
-        let pivot = (col..n)
-            .max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))
-            .unwrap_or(col);
-        a.swap(col, pivot);
-        b.swap(col, pivot);
-        let d = a[col][col];
-        if d.abs() < 1e-12 {
-            continue;
-        }
-        let (top, rest) = a.split_at_mut(col + 1);
-        let pivot_row = &top[col];
-        for (offset, row) in rest.iter_mut().enumerate() {
-            let f = row[col] / d;
-            for (x, p) in row[col..].iter_mut().zip(&pivot_row[col..]) {
-                *x -= f * p;
-            }
-            b[col + 1 + offset] -= f * b[col];
-        }
-    }
-    let mut x = vec![0.0; n];
-    for row in (0..n).rev() {
-        let s: f64 = (row + 1..n).map(|k| a[row][k] * x[k]).sum();
-        x[row] = if a[row][row].abs() < 1e-12 {
-            0.0
-        } else {
-            (b[row] - s) / a[row][row]
-        };
-    }
-    x
 }
 
 /// Unit quaternion `[x, y, z, w]` of a row-major 3×3 rotation matrix.
@@ -473,12 +422,5 @@ mod tests {
         std::fs::write(&path, b"garbage").unwrap();
         assert!(read_back(&path).is_err());
         let _ = std::fs::remove_file(path);
-    }
-
-    #[test]
-    fn the_probe_solver_recovers_a_linear_map() {
-        let a = vec![vec![2.0, 1.0], vec![1.0, 3.0]];
-        let x = solve(a, vec![5.0, 10.0]);
-        assert!((x[0] - 1.0).abs() < 1e-12 && (x[1] - 3.0).abs() < 1e-12, "{x:?}");
     }
 }

@@ -4,15 +4,14 @@ use agents::bandit_truth::best_arm_curves;
 use agents::checkpoint::{load_json, save_json, write_atomic};
 use agents::curve::{write_csv, CurvePoint};
 use agents::eval::{eval_seeds, mean_sem, run_lockstep, EVAL_SEED_BASE};
-use agents::learners::{self, budget, Algo, Budget, ImitatorMeta, Shapes};
+use agents::learners::{self, Algo, Budget, ImitatorMeta};
 use agents::policy::{evaluate, ExpertPolicy};
 use agents::presets::Preset;
 use anyhow::{bail, Context};
 use clap::Args;
-use envs::{BanditParams, EnvKind};
+use envs::{BanditParams, EnvKind, EnvOptions};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -34,6 +33,10 @@ pub struct BenchArgs {
     /// (learner, seed) cells that already finished.
     #[arg(long)]
     out: Option<PathBuf>,
+    #[command(flatten)]
+    env_args: super::EnvArgs,
+    #[command(flatten)]
+    variants: super::DeconfoundedArgs,
     /// Also print summary.json on stdout.
     #[arg(long)]
     json: bool,
@@ -58,6 +61,11 @@ struct Cell {
     curve: Vec<CurvePoint>,
     wall_s: f64,
     commit: String,
+    /// What the cell was trained with (a bench reuses only cells of its own).
+    #[serde(default)]
+    budget: Option<Budget>,
+    #[serde(default)]
+    env_options: EnvOptions,
 }
 
 #[derive(Serialize)]
@@ -99,6 +107,8 @@ struct Summary {
     expert_return: f64,
     expert_metric: f64,
     budget: Budget,
+    /// The environment's options beside the budget's horizon (empty: its defaults).
+    env_options: EnvOptions,
     algos: BTreeMap<String, AlgoSummary>,
     /// Elapsed time of this invocation (a resumed bench does not redo finished cells).
     wall_s: f64,
@@ -120,30 +130,21 @@ fn gap(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y).abs()).sum::<f64>() / a.len().max(1) as f64
 }
 
-/// Trains and scores one (learner, seed) cell; its imitator is saved under `dir`.
-fn run_cell(
+/// What every cell of one bench shares.
+struct Setup<'a> {
     kind: EnvKind,
-    algo: Algo,
     preset: Preset,
-    seed: u64,
-    expert: &dyn ExpertPolicy,
-    dir: &Path,
-) -> anyhow::Result<Cell> {
+    budget: Budget,
+    env_options: EnvOptions,
+    expert: &'a dyn ExpertPolicy,
+}
+
+/// Trains and scores one (learner, seed) cell; its imitator is saved under `dir`.
+fn run_cell(setup: &Setup, algo: Algo, seed: u64, dir: &Path) -> anyhow::Result<Cell> {
     let start = Instant::now();
-    let trained = learners::train(kind, algo, preset, seed, expert)?;
-    let b = budget(kind, preset);
-    let meta = ImitatorMeta {
-        format: 0,
-        env: kind.name().to_string(),
-        algo: algo.name().to_string(),
-        preset: preset.name().to_string(),
-        seed,
-        commit: COMMIT.to_string(),
-        wall_s: trained.wall_s,
-        shapes: Shapes::of(kind, &b.env_options())?,
-        budget: b.clone(),
-        obs_norm: None,
-    };
+    let (kind, preset, b) = (setup.kind, setup.preset, &setup.budget);
+    let trained = learners::train(kind, algo, b, &setup.env_options, seed, setup.expert)?;
+    let meta = ImitatorMeta::new(kind, algo, preset, seed, COMMIT, trained.wall_s, b, &setup.env_options)?;
     learners::save(dir, &trained.imitator, &meta)?;
     let mut cell = Cell {
         algo: algo.name().to_string(),
@@ -156,6 +157,8 @@ fn run_cell(
         curve: trained.curve,
         wall_s: 0.0,
         commit: COMMIT.to_string(),
+        budget: Some(b.clone()),
+        env_options: setup.env_options.clone(),
     };
     if kind == EnvKind::Bandit {
         let curves = best_arm_curves(|n| trained.imitator.actor(n), b.eval_episodes as u64, EVAL_SEED_BASE)?;
@@ -168,7 +171,7 @@ fn run_cell(
         let r = evaluate(
             trained.imitator.actor(seeds.len())?.as_mut(),
             kind,
-            &b.env_options(),
+            &meta.env(),
             &seeds,
             EVAL_SEED_BASE,
         )?;
@@ -180,8 +183,117 @@ fn run_cell(
     Ok(cell)
 }
 
+/// The belief-use check of the deconfounded imitator: every deconfounded cell evaluated
+/// again on the evaluation seeds with each episode's belief replaced by another episode's.
+#[derive(Serialize)]
+struct BeliefAblation {
+    env: String,
+    commit: &'static str,
+    command: String,
+    method: &'static str,
+    /// Normalised score, mean over the cells, as evaluated.
+    normal: f64,
+    /// The same with shuffled beliefs.
+    shuffled_belief: f64,
+    mean_metric_normal: f64,
+    mean_metric_shuffled: f64,
+    cells: Vec<BeliefAblationCell>,
+}
+
+#[derive(Serialize)]
+struct BeliefAblationCell {
+    seed: u64,
+    normal: f64,
+    shuffled_belief: f64,
+    metric_normal: f64,
+    metric_shuffled: f64,
+    /// Out-of-sample R² of a linear probe θ ≈ W·θ̂_T + b from the final belief (two-fold:
+    /// fitted on even episodes, scored on odd, and the reverse).
+    final_belief_probe_r2: f64,
+}
+
+fn belief_ablation(
+    setup: &Setup,
+    cells_dir: &Path,
+    seeds: u64,
+    random: f64,
+    expert: f64,
+) -> anyhow::Result<BeliefAblation> {
+    let normalize = |r: f64| (r - random) / (expert - random);
+    let eval = eval_seeds(setup.budget.eval_episodes);
+    let mut out = Vec::new();
+    for seed in 0..seeds {
+        let (imitator, meta) = learners::load(&cells_dir.join(format!("deconfounded-seed{seed}")), Some(setup.kind))?;
+        let learners::Imitator::Deconfounded(d) = imitator else {
+            bail!("cells/deconfounded-seed{seed} does not hold a deconfounded imitator");
+        };
+        let check = d.belief_check(setup.kind, &meta.env(), &eval)?;
+        out.push(BeliefAblationCell {
+            seed,
+            normal: normalize(check.return_normal),
+            shuffled_belief: normalize(check.return_shuffled),
+            metric_normal: check.metric_normal,
+            metric_shuffled: check.metric_shuffled,
+            final_belief_probe_r2: check.final_belief_probe_r2,
+        });
+    }
+    let avg = |f: fn(&BeliefAblationCell) -> f64| out.iter().map(f).sum::<f64>() / out.len().max(1) as f64;
+    Ok(BeliefAblation {
+        env: setup.kind.name().to_string(),
+        commit: COMMIT,
+        command: std::iter::once("deconfound".to_string())
+            .chain(std::env::args().skip(1))
+            .collect::<Vec<_>>()
+            .join(" "),
+        method: "each deconfounded cell is evaluated on the bench's evaluation seeds twice, in one lockstep batch each: as trained, and with the policy of episode i acting on the online belief of episode i + 1 (mod the number of episodes) while its own encoder keeps reading its own history; scores are normalised like the summary's",
+        normal: avg(|c| c.normal),
+        shuffled_belief: avg(|c| c.shuffled_belief),
+        mean_metric_normal: avg(|c| c.metric_normal),
+        mean_metric_shuffled: avg(|c| c.metric_shuffled),
+        cells: out,
+    })
+}
+
+/// Runs `job` on every item of `jobs` on rayon's workers, the most costly first (by
+/// `cost`), so that no long job starts last and ends alone on one core. Stops taking new
+/// jobs after the first error, which it returns.
+fn longest_first<J, T, C, F>(mut jobs: Vec<J>, cost: C, job: F) -> anyhow::Result<Vec<T>>
+where
+    J: Sync,
+    T: Send,
+    C: Fn(&J) -> f64,
+    F: Fn(&J) -> anyhow::Result<T> + Sync,
+{
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    use std::sync::Mutex;
+    jobs.sort_by(|a, b| cost(b).total_cmp(&cost(a)));
+    let next = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
+    let results: Mutex<Vec<anyhow::Result<T>>> = Mutex::new(Vec::new());
+    rayon::scope(|s| {
+        for _ in 0..rayon::current_num_threads().min(jobs.len()) {
+            s.spawn(|_| {
+                while !failed.load(Ordering::SeqCst) {
+                    let Some(j) = jobs.get(next.fetch_add(1, Ordering::SeqCst)) else {
+                        break;
+                    };
+                    let r = job(j);
+                    failed.fetch_or(r.is_err(), Ordering::SeqCst);
+                    results.lock().unwrap_or_else(|p| p.into_inner()).push(r);
+                }
+            });
+        }
+    });
+    results
+        .into_inner()
+        .unwrap_or_else(|p| p.into_inner())
+        .into_iter()
+        .collect()
+}
+
 /// Mean return and metric of the random policy and of the expert on the evaluation seeds.
-fn references(kind: EnvKind, b: &Budget, expert: &dyn ExpertPolicy) -> anyhow::Result<(f64, f64, f64)> {
+fn references(setup: &Setup) -> anyhow::Result<(f64, f64, f64)> {
+    let (kind, b, expert) = (setup.kind, &setup.budget, setup.expert);
     if kind == EnvKind::Bandit {
         let params = BanditParams::default();
         return Ok((
@@ -190,7 +302,7 @@ fn references(kind: EnvKind, b: &Budget, expert: &dyn ExpertPolicy) -> anyhow::R
             params.expert_p_good,
         ));
     }
-    let options = b.env_options();
+    let options = b.env_options(&setup.env_options);
     let seeds = eval_seeds(b.eval_episodes);
     let space = kind.make(&options)?.spec().action_space.clone();
     let mut rng = ChaCha8Rng::seed_from_u64(EVAL_SEED_BASE);
@@ -221,6 +333,15 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
             .map(|n| Algo::parse_for(n, kind).map_err(anyhow::Error::msg))
             .collect::<anyhow::Result<_>>()?,
     };
+    if let Some(twice) = algos
+        .iter()
+        .enumerate()
+        .find_map(|(i, a)| algos[..i].contains(a).then_some(a))
+    {
+        bail!("--algos names `{twice}` twice; name each learner once");
+    }
+    let env_options = args.env_args.options(kind)?;
+    let b = args.variants.budget(kind, args.preset)?;
     let out = args
         .out
         .clone()
@@ -229,6 +350,13 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     check_writable(&cells_dir)?;
     super::plot::ensure_font()?;
     let expert = expert_for(kind)?;
+    let setup = Setup {
+        kind,
+        preset: args.preset,
+        budget: b.clone(),
+        env_options: env_options.clone(),
+        expert: expert.as_ref(),
+    };
 
     let start = Instant::now();
     let jobs: Vec<(Algo, u64)> = algos
@@ -249,6 +377,12 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
                     "{} belongs to another bench (preset {}); use another --out",
                     path.display(),
                     cell.preset
+                );
+            }
+            if cell.budget.as_ref() != Some(&b) || cell.env_options != env_options {
+                bail!(
+                    "{} was trained with another budget or other environment options; use another --out, or delete the cell to retrain it",
+                    path.display()
                 );
             }
             // Seed 0 is replayed from its checkpoint into the recording at the end: check it
@@ -280,15 +414,16 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         .filter(|&(a, s)| !cell_path(a, s).exists())
         .collect();
     let bar = super::progress_bar(todo.len() as u64, "{elapsed_precise} [{bar:30}] {pos}/{len} cells");
-    let fresh = todo
-        .par_iter()
-        .map(|&(algo, seed)| -> anyhow::Result<Cell> {
+    let horizon = kind.make(&b.env_options(&env_options))?.spec().horizon;
+    let fresh = longest_first(
+        todo,
+        |&(algo, _)| learners::cost_estimate(algo, &b, horizon),
+        |&(algo, seed)| {
             // Printed with the bar suspended: bar.println would drop the line when stderr is
             // not a terminal.
             bar.suspend(|| eprintln!("training {algo} seed {seed} on {kind} ({} preset) ...", args.preset));
             let dir = cells_dir.join(format!("{algo}-seed{seed}"));
-            let cell = run_cell(kind, algo, args.preset, seed, expert.as_ref(), &dir)
-                .with_context(|| format!("{algo} seed {seed}"))?;
+            let cell = run_cell(&setup, algo, seed, &dir).with_context(|| format!("{algo} seed {seed}"))?;
             write_csv(&out.join("curves").join(format!("{algo}-seed{seed}.csv")), &cell.curve)?;
             save_json(&cell_path(algo, seed), &cell)?;
             bar.suspend(|| {
@@ -299,17 +434,16 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
             });
             bar.inc(1);
             Ok(cell)
-        })
-        .collect::<anyhow::Result<Vec<_>>>()?;
+        },
+    )?;
     bar.finish_and_clear();
     let mut cells = done;
     cells.extend(fresh);
     cells.sort_by_key(|c| c.seed);
 
-    let b = budget(kind, args.preset);
-    let (random_return, expert_return, expert_metric) = references(kind, &b, expert.as_ref())?;
+    let (random_return, expert_return, expert_metric) = references(&setup)?;
     let truth = |a: Algo| -> anyhow::Result<(Vec<f64>, Vec<f64>)> {
-        let trained = learners::train(kind, a, args.preset, 0, expert.as_ref())?;
+        let trained = learners::train(kind, a, &b, &env_options, 0, expert.as_ref())?;
         let c = best_arm_curves(|n| trained.imitator.actor(n), b.eval_episodes as u64, EVAL_SEED_BASE)?;
         Ok((c.online, c.expert))
     };
@@ -349,7 +483,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         }
         summary_algos.insert(algo.name().to_string(), summary);
     }
-    let spec = kind.make(&b.env_options())?.spec().clone();
+    let spec = kind.make(&b.env_options(&env_options))?.spec().clone();
     let summary = Summary {
         env: kind.name().to_string(),
         preset: args.preset.name().to_string(),
@@ -365,7 +499,8 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         random_return,
         expert_return,
         expert_metric,
-        budget: b,
+        budget: b.clone(),
+        env_options: env_options.clone(),
         algos: summary_algos,
         wall_s: start.elapsed().as_secs_f64(),
         cells_wall_s: cells.iter().map(|c| c.wall_s).sum(),
@@ -374,6 +509,10 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
             m
         }),
     };
+    if kind.is_mujoco() && algos.contains(&Algo::Deconfounded) {
+        let ablation = belief_ablation(&setup, &cells_dir, args.seeds, random_return, expert_return)?;
+        save_json(&out.join("belief_ablation.json"), &ablation)?;
+    }
     save_json(&out.join("summary.json"), &summary)?;
     write_atomic(&out.join("summary.md"), markdown(&summary).as_bytes())?;
     super::plot::write_png(
@@ -418,13 +557,7 @@ fn record(path: &Path, kind: EnvKind, preset: Preset, cells: &[Cell], cells_dir:
         if cell.seed == 0 {
             let (imitator, meta) = learners::load(&cells_dir.join(format!("{}-seed0", cell.algo)), Some(kind))?;
             let seeds = eval_seeds(RECORDED_EPISODES);
-            rec.policy_episodes(
-                &run,
-                kind,
-                &meta.budget.env_options(),
-                &seeds,
-                imitator.actor(seeds.len())?.as_mut(),
-            )?;
+            rec.policy_episodes(&run, kind, &meta.env(), &seeds, imitator.actor(seeds.len())?.as_mut())?;
         }
     }
     rec.finish()?;

@@ -109,7 +109,80 @@ pub fn check_writable(dir: &std::path::Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Prints one JSON object on stdout.
+/// The environment options of `train`, `bench` and `rollout`.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct EnvArgs {
+    /// The confounding strength. halfcheetah-speed: the probability that the indicator is
+    /// replaced by a random sign (default 0.2); ant-goal: the standard deviation of the
+    /// indicator's noise (default 5 m for `cartesian`, 0.1 for `polar`). The bandit has none.
+    #[arg(long, value_name = "X")]
+    pub indicator_noise: Option<f64>,
+    /// ant-goal only: the indicator's encoding, `cartesian` (the goal's xy offset, the
+    /// default) or `polar` (distance and raw heading, the paper's: one observation
+    /// reveals the goal at its noise of 0.1).
+    #[arg(long, value_name = "ENCODING")]
+    pub indicator: Option<envs::AntIndicator>,
+}
+
+impl EnvArgs {
+    /// The options, checked by building the environment once (a bad value is one line
+    /// before any work).
+    pub fn options(&self, kind: envs::EnvKind) -> anyhow::Result<envs::EnvOptions> {
+        let options = envs::EnvOptions {
+            horizon: None,
+            indicator_noise: self.indicator_noise,
+            indicator: self.indicator,
+        };
+        kind.make(&options)?;
+        Ok(options)
+    }
+}
+
+/// The budget of a run: a preset's, or one read from a file, with the deconfounded
+/// imitator's variants (the thesis's Algorithms 3 and 4) for ablations.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct DeconfoundedArgs {
+    /// A budget to use instead of the preset's: a JSON file of the shape of summary.json's
+    /// "budget" (the preset's name is still recorded beside it).
+    #[arg(long, value_name = "FILE.json")]
+    pub budget: Option<std::path::PathBuf>,
+    /// deconfounded: the belief the policy is cloned on, `step` (the posterior mean at the
+    /// current step, the default) or `hindsight` (after the whole episode, Algorithm 3).
+    #[arg(long, value_name = "LATENT")]
+    pub policy_latent: Option<agents::deconfounded::PolicyLatent>,
+    /// deconfounded: act on the posterior `mean` (the default) or on a `sample` of it
+    /// at every step (Algorithm 4).
+    #[arg(long, value_name = "BELIEF")]
+    pub act_on: Option<agents::deconfounded::ActOn>,
+    /// deconfounded: the decoder, `multi-step` (one MLP predicts the next k observations)
+    /// or `rolled` (the paper's one-step model over the k true steps).
+    #[arg(long, value_name = "DECODER")]
+    pub decoder: Option<agents::deconfounded::Decoder>,
+}
+
+impl DeconfoundedArgs {
+    /// The budget of `kind` under `preset`, or the one in `--budget`, with the chosen
+    /// variants.
+    pub fn budget(
+        &self,
+        kind: envs::EnvKind,
+        preset: agents::presets::Preset,
+    ) -> anyhow::Result<agents::learners::Budget> {
+        use anyhow::Context;
+        let mut budget = match &self.budget {
+            None => agents::learners::budget(kind, preset),
+            Some(path) => {
+                agents::checkpoint::load_json(path).with_context(|| format!("--budget {}", path.display()))?
+            }
+        };
+        let d = &mut budget.deconfounded;
+        d.policy_latent = self.policy_latent.unwrap_or(d.policy_latent);
+        d.act_on = self.act_on.unwrap_or(d.act_on);
+        d.decoder = self.decoder.unwrap_or(d.decoder);
+        Ok(budget)
+    }
+}
+
 /// A progress bar on stderr with `template` (indicatif's syntax), drawn only on a terminal.
 pub fn progress_bar(len: u64, template: &str) -> indicatif::ProgressBar {
     let bar = indicatif::ProgressBar::with_draw_target(Some(len), indicatif::ProgressDrawTarget::stderr());
@@ -119,6 +192,7 @@ pub fn progress_bar(len: u64, template: &str) -> indicatif::ProgressBar {
     bar
 }
 
+/// Prints one JSON object on stdout.
 fn print_json<T: Serialize>(value: &T) -> anyhow::Result<()> {
     println!("{}", serde_json::to_string_pretty(value)?);
     Ok(())

@@ -34,6 +34,8 @@ pub struct RolloutArgs {
     /// Also write the episodes as a rerun recording (3D scenes, speeds, beliefs).
     #[arg(long)]
     record: Option<std::path::PathBuf>,
+    #[command(flatten)]
+    env_args: super::EnvArgs,
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -49,6 +51,11 @@ struct RolloutOut {
     metric_name: String,
     seed: u64,
     horizon: usize,
+    /// A deconfounded imitator on MuJoCo: the same episodes with each episode's policy
+    /// reading another episode's belief, and a linear probe of θ from the final belief.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    belief_check: Option<agents::deconfounded::BeliefCheck>,
+    env_options: EnvOptions,
     commit: &'static str,
     wall_s: f64,
 }
@@ -139,11 +146,13 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
     } else {
         None
     };
+    // An imitator acts in the environment it was trained in, unless told otherwise.
+    let trained_in = imitator.as_ref().map(|(_, meta)| meta.env()).unwrap_or_default();
+    let given = args.env_args.options(args.env)?;
     let options = EnvOptions {
-        horizon: args
-            .horizon
-            .or_else(|| imitator.as_ref().and_then(|(_, meta)| meta.budget.horizon)),
-        ..Default::default()
+        horizon: args.horizon.or(trained_in.horizon),
+        indicator_noise: given.indicator_noise.or(trained_in.indicator_noise),
+        indicator: given.indicator.or(trained_in.indicator),
     };
     let spec = args
         .env
@@ -185,6 +194,12 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
         eprintln!("wrote the recording {}", path.display());
     }
     let n = episodes.len() as f64;
+    let belief_check = match &imitator {
+        Some((agents::learners::Imitator::Deconfounded(d), _)) if args.env.is_mujoco() && seeds.len() > 1 => {
+            Some(d.belief_check(args.env, &options, &seeds)?)
+        }
+        _ => None,
+    };
     let out = RolloutOut {
         env: spec.name.to_string(),
         policy: args.policy,
@@ -194,6 +209,8 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
         metric_name: spec.metric_name.to_string(),
         seed: args.seed,
         horizon: spec.horizon,
+        belief_check,
+        env_options: options.clone(),
         commit: COMMIT,
         wall_s: start.elapsed().as_secs_f64(),
     };

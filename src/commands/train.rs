@@ -1,7 +1,7 @@
 use super::{expert_for, print_json, COMMIT};
 use agents::curve::write_csv;
 use agents::eval::{eval_seeds, mean_sem};
-use agents::learners::{self, budget, Algo, ImitatorMeta};
+use agents::learners::{self, Algo, ImitatorMeta};
 use agents::policy::evaluate;
 use agents::presets::Preset;
 use anyhow::Context;
@@ -25,6 +25,10 @@ pub struct TrainArgs {
     /// Output folder (default: runs/<env>/<algo>-seed<S>).
     #[arg(long)]
     out: Option<PathBuf>,
+    #[command(flatten)]
+    env_args: super::EnvArgs,
+    #[command(flatten)]
+    variants: super::DeconfoundedArgs,
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -43,6 +47,10 @@ struct TrainOut {
     sem_return: f64,
     metric_name: String,
     mean_metric: f64,
+    /// The deconfounded imitator on MuJoCo: its scores with shuffled beliefs.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    belief_check: Option<agents::deconfounded::BeliefCheck>,
+    env_options: envs::EnvOptions,
     commit: &'static str,
 }
 
@@ -53,33 +61,32 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             .join(args.env.name())
             .join(format!("{algo}-seed{}", args.seed))
     });
+    let env_options = args.env_args.options(args.env)?;
     super::check_writable(&out)?;
     let expert = expert_for(args.env)?;
     eprintln!(
         "training {algo} on {} ({} preset, seed {}) ...",
         args.env, args.preset, args.seed
     );
-    let trained = learners::train(args.env, algo, args.preset, args.seed, expert.as_ref())?;
-    let b = budget(args.env, args.preset);
-    let meta = ImitatorMeta {
-        format: 0,
-        env: args.env.name().to_string(),
-        algo: algo.name().to_string(),
-        preset: args.preset.name().to_string(),
-        seed: args.seed,
-        commit: COMMIT.to_string(),
-        wall_s: trained.wall_s,
-        shapes: learners::Shapes::of(args.env, &b.env_options())?,
-        budget: b.clone(),
-        obs_norm: None,
-    };
+    let b = args.variants.budget(args.env, args.preset)?;
+    let trained = learners::train(args.env, algo, &b, &env_options, args.seed, expert.as_ref())?;
+    let meta = ImitatorMeta::new(
+        args.env,
+        algo,
+        args.preset,
+        args.seed,
+        COMMIT,
+        trained.wall_s,
+        &b,
+        &env_options,
+    )?;
     learners::save(&out, &trained.imitator, &meta)?;
     write_csv(&out.join("curve.csv"), &trained.curve)?;
     let seeds = eval_seeds(b.eval_episodes);
     let rollouts = evaluate(
         trained.imitator.actor(seeds.len())?.as_mut(),
         args.env,
-        &b.env_options(),
+        &meta.env(),
         &seeds,
         agents::eval::EVAL_SEED_BASE,
     )
@@ -96,8 +103,15 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         eval_episodes: seeds.len(),
         mean_return,
         sem_return,
-        metric_name: args.env.make(&b.env_options())?.spec().metric_name.to_string(),
+        metric_name: args.env.make(&meta.env())?.spec().metric_name.to_string(),
         mean_metric: rollouts.results.iter().map(|r| r.metric).sum::<f64>() / seeds.len().max(1) as f64,
+        belief_check: match &trained.imitator {
+            learners::Imitator::Deconfounded(d) if args.env.is_mujoco() => {
+                Some(d.belief_check(args.env, &meta.env(), &seeds)?)
+            }
+            _ => None,
+        },
+        env_options: meta.env(),
         commit: COMMIT,
     };
     agents::checkpoint::save_json(&out.join("eval.json"), &result)?;
