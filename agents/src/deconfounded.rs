@@ -466,16 +466,17 @@ impl DeconfoundedImitator {
 
     /// Evaluation episodes on `seeds` (acting on the mean action, as [`crate::policy::evaluate`]
     /// does), with each episode's policy reading the belief of episode
-    /// (i + `belief_shift`) mod n; returns the rollouts and every episode's final belief.
-    pub fn evaluate_beliefs(
+    /// (i + `belief_shift`) mod n; returns the rollouts and, per step, every episode's own
+    /// belief.
+    fn evaluate_beliefs(
         &self,
         kind: EnvKind,
         options: &EnvOptions,
         seeds: &[u64],
         belief_shift: usize,
-    ) -> Result<(crate::eval::Rollouts, Vec<Vec<f32>>)> {
+    ) -> Result<(crate::eval::Rollouts, Vec<Vec<Vec<f32>>>)> {
         let mut actor = DeconfoundedActor::batched(self, seeds.len())?.with_belief_shift(belief_shift);
-        let mut last = Vec::new();
+        let mut by_step = Vec::new();
         let mut rng = ChaCha8Rng::seed_from_u64(crate::eval::EVAL_SEED_BASE);
         let rollouts = crate::eval::rollout_lockstep(kind, options, seeds, |obs, _| {
             let rows: Vec<&[f64]> = obs.iter().map(|o| o.imitator.as_slice()).collect();
@@ -491,16 +492,16 @@ impl DeconfoundedImitator {
                 let shift = belief_shift % own.len();
                 own.rotate_right(shift);
             }
-            last = own;
+            by_step.push(own);
             Ok(actions)
         })?;
-        Ok((rollouts, last))
+        Ok((rollouts, by_step))
     }
 
     /// Does the policy use its belief? The mean return and metric on `seeds` as trained
     /// and with every episode's policy reading the next episode's belief, and how much of θ
-    /// a linear probe reads off the final belief (out of sample: fitted on even episodes,
-    /// scored on odd ones, and the reverse).
+    /// a linear probe reads off the belief after a few steps and at the end (out of sample:
+    /// fitted on even episodes, scored on odd ones, and the reverse).
     pub fn belief_check(&self, kind: EnvKind, options: &EnvOptions, seeds: &[u64]) -> Result<BeliefCheck> {
         use crate::probe::LinearProbe;
         let mean = |v: &[envs::EpisodeResult], f: fn(&envs::EpisodeResult) -> f64| {
@@ -508,25 +509,31 @@ impl DeconfoundedImitator {
         };
         let (normal, beliefs) = self.evaluate_beliefs(kind, options, seeds, 0)?;
         let (shuffled, _) = self.evaluate_beliefs(kind, options, seeds, 1)?;
-        let x: Vec<Vec<f64>> = beliefs
-            .iter()
-            .map(|b| b.iter().map(|&v| f64::from(v)).collect())
-            .collect();
         let y: Vec<Vec<f64>> = normal.episodes.iter().map(|e| e.latent.clone()).collect();
-        let half = |parity: usize| -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
-            (0..x.len())
-                .filter(|i| i % 2 == parity)
-                .map(|i| (x[i].clone(), y[i].clone()))
-                .unzip()
+        let r2_at = |t: usize| -> f64 {
+            let x: Vec<Vec<f64>> = beliefs[t]
+                .iter()
+                .map(|b| b.iter().map(|&v| f64::from(v)).collect())
+                .collect();
+            let half = |parity: usize| -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
+                (0..x.len())
+                    .filter(|i| i % 2 == parity)
+                    .map(|i| (x[i].clone(), y[i].clone()))
+                    .unzip()
+            };
+            let ((xe, ye), (xo, yo)) = (half(0), half(1));
+            0.5 * (LinearProbe::fit(&xe, &ye).r2(&xo, &yo) + LinearProbe::fit(&xo, &yo).r2(&xe, &ye))
         };
-        let ((xe, ye), (xo, yo)) = (half(0), half(1));
-        let r2 = 0.5 * (LinearProbe::fit(&xe, &ye).r2(&xo, &yo) + LinearProbe::fit(&xo, &yo).r2(&xe, &ye));
+        let last = beliefs.len().saturating_sub(1);
+        let mut steps: Vec<usize> = [1, 10, 25, 50, 100].into_iter().filter(|&t| t < last).collect();
+        steps.push(last);
         Ok(BeliefCheck {
             return_normal: mean(&normal.results, |e| e.ret),
             return_shuffled: mean(&shuffled.results, |e| e.ret),
             metric_normal: mean(&normal.results, |e| e.metric),
             metric_shuffled: mean(&shuffled.results, |e| e.metric),
-            final_belief_probe_r2: r2,
+            final_belief_probe_r2: r2_at(last),
+            probe_r2_by_step: steps.into_iter().map(|t| (t, r2_at(t))).collect(),
         })
     }
 
@@ -556,6 +563,8 @@ pub struct BeliefCheck {
     pub metric_shuffled: f64,
     /// R² of θ ≈ W·θ̂_T + b from the final belief, out of sample.
     pub final_belief_probe_r2: f64,
+    /// (t, R² of the probe from the belief held at step t).
+    pub probe_r2_by_step: Vec<(usize, f64)>,
 }
 
 /// Per episode: the belief θ̂ₜ the policy acted on, and the policy's distribution.

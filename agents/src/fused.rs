@@ -227,7 +227,9 @@ pub fn add_bias(z: &Tensor, bias: &Tensor) -> Result<Tensor> {
     z.contiguous()?.apply_op2(&bias.contiguous()?, AddBias)
 }
 
-const HALF_LN_2PI: f32 = 0.918_938_5;
+/// ln 2π.
+pub const LN_2PI: f64 = 1.837_877_066_409_345_3;
+const HALF_LN_2PI: f32 = (LN_2PI / 2.0) as f32;
 
 struct GaussianLogProb;
 
@@ -308,6 +310,11 @@ impl CustomOp3 for GaussianLogProb {
     }
 }
 
+/// The entropy of a diagonal Gaussian with `log_std` (a scalar, differentiable in it).
+pub fn gaussian_entropy(log_std: &Tensor) -> Result<Tensor> {
+    log_std.sum_all()? + 0.5 * log_std.elem_count() as f64 * (1.0 + LN_2PI)
+}
+
 /// log N(a | μ, diag(exp(log_std))²) of every row: `mean` and `actions` `[N, d]`,
 /// `log_std` `[d]`; the result is `[N]`, differentiable in `mean` and `log_std`.
 pub fn gaussian_log_prob(mean: &Tensor, log_std: &Tensor, actions: &Tensor) -> Result<Tensor> {
@@ -371,6 +378,90 @@ impl CustomOp3 for WeightedSquaredError {
 pub fn weighted_squared_error(pred: &Tensor, target: &Tensor, weight: &Tensor) -> Result<Tensor> {
     pred.contiguous()?
         .apply_op3(&target.contiguous()?, &weight.contiguous()?, WeightedSquaredError)
+}
+
+/// PPO's clipped surrogate, −mean(min(r·A, clip(r, lo, hi)·A)) with r = exp(logp − old).
+struct ClippedSurrogate {
+    lo: f32,
+    hi: f32,
+}
+
+impl CustomOp3 for ClippedSurrogate {
+    fn name(&self) -> &'static str {
+        "clipped-surrogate"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let logp = contiguous_f32(s1, l1, self.name())?;
+        let old = contiguous_f32(s2, l2, self.name())?;
+        let adv = contiguous_f32(s3, l3, self.name())?;
+        if old.len() != logp.len() || adv.len() != logp.len() || logp.is_empty() {
+            return Err(candle_core::Error::Msg("clipped-surrogate: shape mismatch".into()));
+        }
+        let sum: f64 = logp
+            .iter()
+            .zip(old)
+            .zip(adv)
+            .map(|((l, o), a)| {
+                let r = (l - o).exp();
+                f64::from((r * a).min(r.clamp(self.lo, self.hi) * a))
+            })
+            .sum();
+        Ok((
+            CpuStorage::F32(vec![-(sum / logp.len() as f64) as f32]),
+            Shape::from(()),
+        ))
+    }
+
+    fn bwd(
+        &self,
+        logp: &Tensor,
+        old: &Tensor,
+        adv: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let g = grad.to_scalar::<f32>()?;
+        let (l, o, a) = (logp.to_vec1::<f32>()?, old.to_vec1::<f32>()?, adv.to_vec1::<f32>()?);
+        let scale = -g / l.len().max(1) as f32;
+        // The minimum takes the unclipped term's gradient, r·A, where that term is the
+        // smaller or the ratio is inside the clip range; otherwise the clipped term is a
+        // constant in logp.
+        let d: Vec<f32> = l
+            .iter()
+            .zip(&o)
+            .zip(&a)
+            .map(|((l, o), a)| {
+                let r = (l - o).exp();
+                let unclipped = r * a <= r.clamp(self.lo, self.hi) * a || (self.lo < r && r < self.hi);
+                if unclipped {
+                    scale * r * a
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        Ok((Some(Tensor::from_vec(d, logp.shape(), logp.device())?), None, None))
+    }
+}
+
+/// PPO's clipped surrogate loss −mean(min(r·A, clip(r, 1 − ε, 1 + ε)·A)), r = exp(logp −
+/// old_logp), as one op (a scalar, differentiable in `logp`).
+pub fn clipped_surrogate(logp: &Tensor, old_logp: &Tensor, advantages: &Tensor, clip: f64) -> Result<Tensor> {
+    let op = ClippedSurrogate {
+        lo: (1.0 - clip) as f32,
+        hi: (1.0 + clip) as f32,
+    };
+    logp.contiguous()?
+        .apply_op3(&old_logp.contiguous()?, &advantages.contiguous()?, op)
 }
 
 #[cfg(test)]
@@ -451,6 +542,36 @@ mod tests {
         let gp = (plain * 3.0).unwrap().backward().unwrap();
         let (a, b) = (gf.get(pred.as_tensor()).unwrap(), gp.get(pred.as_tensor()).unwrap());
         assert!(max_diff(a, b) < 1e-5, "gradient differs by {}", max_diff(a, b));
+    }
+
+    #[test]
+    fn clipped_surrogate_matches_candle_primitives() {
+        let dev = Device::Cpu;
+        // Ratios on both sides of the clip range, advantages of both signs.
+        let logp =
+            Var::from_tensor(&Tensor::new(&[0.5f32, -0.5, 0.1, -0.1, 0.3, -0.4, 0.0, 0.25], &dev).unwrap()).unwrap();
+        let old = Tensor::zeros(8, candle_core::DType::F32, &dev).unwrap();
+        let adv = Tensor::new(&[1.0f32, 1.0, -1.0, 2.0, -0.5, -1.5, 1.0, -2.0], &dev).unwrap();
+        let fused = clipped_surrogate(&logp, &old, &adv, 0.2).unwrap();
+        let ratio = (logp.as_tensor() - &old).unwrap().exp().unwrap();
+        let plain = (&ratio * &adv)
+            .unwrap()
+            .minimum(&(ratio.clamp(0.8, 1.2).unwrap() * &adv).unwrap())
+            .unwrap()
+            .mean_all()
+            .unwrap()
+            .neg()
+            .unwrap();
+        let (f, p) = (fused.to_scalar::<f32>().unwrap(), plain.to_scalar::<f32>().unwrap());
+        assert!((f - p).abs() < 1e-6, "{f} vs {p}");
+        let gf = fused.backward().unwrap();
+        let gp = plain.backward().unwrap();
+        let (a, b) = (gf.get(logp.as_tensor()).unwrap(), gp.get(logp.as_tensor()).unwrap());
+        assert!(
+            max_diff(a, b) < 1e-6,
+            "gradient differs by {}: {a} vs {b}",
+            max_diff(a, b)
+        );
     }
 
     #[test]

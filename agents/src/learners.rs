@@ -263,7 +263,9 @@ pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
         }
         (_, Preset::Cpu) => {
             let halfcheetah = kind == EnvKind::HalfCheetahSpeed;
-            let bc = bc(3000, 16, 1e-3);
+            // Naive BC's loss on ant-goal (seed 0) was still falling at 3000 steps (−7.95,
+            // −8.13 over the last 20%) and flat by 10 000 (−9.9, −10.1); 6000 sits between.
+            let bc = bc(6000, 16, 1e-3);
             // GAIL: 200 iterations of 16 episodes. On halfcheetah-speed (seed 0, 100 iterations)
             // 20 discriminator steps per iteration drove its accuracy to 98% and the generator
             // nowhere (evaluation −657 against the random policy's −671) in 250 s; with 5
@@ -271,13 +273,30 @@ pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
             let gail_steps = 200 * 16 * if halfcheetah { 400 } else { 200 };
             Budget {
                 horizon: if halfcheetah { Some(400) } else { None },
-                demos: 400,
+                // 800 rather than 400 moved the deconfounded imitator on ant-goal from
+                // −867 to −840 (seed 0, with twice the policy steps).
+                demos: 800,
                 // Contacts make single episodes chaotic: 100 episodes resolve differences
                 // that 24 did not (the same checkpoint gave 5.39 m and 5.85 m on 24).
                 eval_episodes: 100,
                 policy: rc(64, 64, &[64]),
                 oracle_hidden: vec![64, 64],
-                dagger: dagger_of(&bc, 10, 16),
+                // DAgger (seed 0). ant-goal improves with rounds: 10 rounds of 300 steps
+                // −784, 20 of 300 −759, 30 of 200 −686. halfcheetah-speed overfits its
+                // 16-episode rounds with more steps: 10 rounds of 100 steps −65, of 300
+                // −71, of 600 −114; 30 of 200 −131.
+                dagger: if halfcheetah {
+                    DaggerConfig {
+                        iterations: 10,
+                        episodes_per_iteration: 16,
+                        fit: BcConfig {
+                            grad_steps: 100,
+                            ..bc.clone()
+                        },
+                    }
+                } else {
+                    dagger_of(&bc, 30, 16)
+                },
                 bc,
                 deconfounded: DeconfoundedConfig {
                     latent: if halfcheetah { 4 } else { 8 },
@@ -290,14 +309,16 @@ pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
                     episodes_per_iteration: 16,
                     replay_episodes: 160,
                     encoder_steps: 50,
-                    policy_steps: 50,
+                    // 50 steps per round left its loss falling at the end (ant-goal); the
+                    // policy's steps are cheap next to the encoder's.
+                    policy_steps: 400,
                     batch_episodes: 16,
                     lr: 1e-3,
                     beta: 1.0,
                     recon_std: 1.0,
                     prediction_steps: 10,
                     // A quarter of the Ant's steps (an eighth of HalfCheetah's) per episode:
-                    // the reconstruction was 85% of an ELBO step's cost with every step.
+                    // an ELBO step on ant-goal took 183 ms with every step, 59 ms with 50.
                     anchors: 50,
                     decoder: Decoder::MultiStep,
                     policy_latent: PolicyLatent::Step,

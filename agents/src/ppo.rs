@@ -11,11 +11,12 @@
 //! Episode seeds and sampling noise derive from (seed, iteration), so a run resumed from a
 //! checkpoint continues exactly as the uninterrupted run would have.
 
+use crate::fused::LN_2PI;
 use crate::nn::{matrix, Mlp, Params};
 use crate::normalizer::RunningNorm;
 use crate::optim::{AdamW, AdamWConfig};
 use crate::{AgentError, Result};
-use candle_core::{Device, Tensor, Var, D};
+use candle_core::{Device, Tensor, Var};
 use envs::{Action, EnvKind, EnvOptions, EnvSpec, Observation, VecEnv};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -24,8 +25,6 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::time::Instant;
-
-const LN_2PI: f64 = 1.837_877_066_409_345_3;
 
 /// Every PPO hyperparameter in one place.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -149,14 +148,11 @@ impl GaussianActorCritic {
 
     /// Log-density of `actions` under N(mean, exp(log_std)²), per row.
     fn log_prob(&self, mean: &Tensor, actions: &Tensor) -> Result<Tensor> {
-        let z = actions.broadcast_sub(mean)?.broadcast_div(&self.log_std.exp()?)?;
-        let quad = (z.sqr()?.sum(D::Minus1)? * -0.5)?;
-        let norm = (self.log_std.sum_all()? + 0.5 * self.act_dim as f64 * LN_2PI)?;
-        Ok(quad.broadcast_sub(&norm)?)
+        Ok(crate::fused::gaussian_log_prob(mean, &self.log_std, actions)?)
     }
 
     fn entropy(&self) -> Result<Tensor> {
-        Ok((self.log_std.sum_all()? + 0.5 * self.act_dim as f64 * (1.0 + LN_2PI))?)
+        Ok(crate::fused::gaussian_entropy(&self.log_std)?)
     }
 }
 
@@ -548,23 +544,33 @@ pub fn update<M: ActorCritic>(
             let (policy, value) = rayon::join(
                 || -> Result<(f64, f64, Vec<f32>, Vec<f32>)> {
                     let (logp, entropy) = model.log_prob_and_entropy(&batch.inputs)?;
-                    let log_ratio = (logp - &batch.old_logp)?;
-                    let ratio = log_ratio.exp()?;
-                    let surr1 = (&ratio * &batch.advantages)?;
-                    let surr2 = (ratio.clamp(lo, hi)? * &batch.advantages)?;
-                    let policy_loss = surr1.minimum(&surr2)?.mean_all()?.neg()?;
-                    let loss = (&policy_loss - (&entropy * config.ent_coef)?)?;
+                    let policy_loss =
+                        crate::fused::clipped_surrogate(&logp, &batch.old_logp, &batch.advantages, config.clip)?;
+                    let loss = if config.ent_coef == 0.0 {
+                        policy_loss.clone()
+                    } else {
+                        (&policy_loss - (&entropy * config.ent_coef)?)?
+                    };
                     actor_opt.step(&loss.backward()?, Some(config.max_grad_norm))?;
+                    let log_ratio: Vec<f32> = logp
+                        .to_vec1::<f32>()?
+                        .iter()
+                        .zip(batch.old_logp.to_vec1::<f32>()?)
+                        .map(|(l, o)| l - o)
+                        .collect();
                     Ok((
                         f64::from(policy_loss.to_scalar::<f32>()?),
                         f64::from(entropy.to_scalar::<f32>()?),
-                        ratio.to_vec1()?,
-                        log_ratio.to_vec1()?,
+                        log_ratio.iter().map(|l| l.exp()).collect(),
+                        log_ratio,
                     ))
                 },
                 || -> Result<f64> {
                     let value = model.values(&batch.inputs)?;
-                    let value_loss = ((value - &batch.returns)?.sqr()?.mean_all()? * 0.5)?;
+                    let n = value.elem_count().max(1) as f64;
+                    let value_loss =
+                        (crate::fused::weighted_squared_error(&value, &batch.returns, &value.ones_like()?)?
+                            * (0.5 / n))?;
                     critic_opt.step(&(&value_loss * config.vf_coef)?.backward()?, Some(config.max_grad_norm))?;
                     Ok(f64::from(value_loss.to_scalar::<f32>()?))
                 },

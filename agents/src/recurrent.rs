@@ -13,8 +13,6 @@ use candle_core::{DType, Device, Tensor, D};
 use envs::OwnedAction;
 use serde::{Deserialize, Serialize};
 
-const LN_2PI: f64 = 1.837_877_066_409_345_3;
-
 /// The action distribution a head parameterises.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum ActionHead {
@@ -209,7 +207,7 @@ impl RecurrentPolicy {
                 let logp = candle_nn::ops::log_softmax(outputs, D::Minus1)?;
                 Ok((logp.exp()? * &logp)?.sum(D::Minus1)?.mean_all()?.neg()?)
             }
-            (ActionHead::Gaussian(d), Some(log_std)) => Ok((log_std.sum_all()? + 0.5 * d as f64 * (1.0 + LN_2PI))?),
+            (ActionHead::Gaussian(_), Some(log_std)) => Ok(crate::fused::gaussian_entropy(log_std)?),
             (ActionHead::Gaussian(_), None) => Err(AgentError::Config("Gaussian head without log-std".into())),
         }
     }

@@ -21,6 +21,9 @@ pub struct PerfArgs {
     /// Skip the recurrent imitator measurement.
     #[arg(long)]
     skip_imitator: bool,
+    /// Skip the environment step measurement.
+    #[arg(long)]
+    skip_env: bool,
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -36,6 +39,9 @@ struct PpoThroughput {
     physics_share: f64,
     inference_share: f64,
     update_share: f64,
+    /// The training rate over the all-cores env step rate of the same run (when measured).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    fraction_of_all_cores_env_rate: Option<f64>,
 }
 
 fn measure_ppo(kind: EnvKind, budget: Duration) -> anyhow::Result<PpoThroughput> {
@@ -57,6 +63,7 @@ fn measure_ppo(kind: EnvKind, budget: Duration) -> anyhow::Result<PpoThroughput>
         physics_share: physics / wall,
         inference_share: inference / wall,
         update_share: update / wall,
+        fraction_of_all_cores_env_rate: None,
     })
 }
 
@@ -82,14 +89,25 @@ pub fn run(args: PerfArgs) -> anyhow::Result<()> {
     let mut envs = BTreeMap::new();
     let mut ppo = BTreeMap::new();
     for kind in kinds {
-        eprintln!("measuring {kind} for {:.1} s ...", args.seconds);
-        envs.insert(kind.name(), measure_env(kind, budget)?);
+        let env = if args.skip_env {
+            None
+        } else {
+            eprintln!("measuring {kind} for {:.1} s ...", args.seconds);
+            Some(measure_env(kind, budget)?)
+        };
         if !args.skip_ppo {
             eprintln!(
                 "measuring PPO training on {kind} for {:.1} s (at least one iteration) ...",
                 args.seconds
             );
-            ppo.insert(kind.name(), measure_ppo(kind, budget)?);
+            let mut p = measure_ppo(kind, budget)?;
+            p.fraction_of_all_cores_env_rate = env
+                .as_ref()
+                .map(|e| p.train_env_steps_per_s / e.env_steps_per_s_all_cores);
+            ppo.insert(kind.name(), p);
+        }
+        if let Some(e) = env {
+            envs.insert(kind.name(), e);
         }
     }
     let mut imitator = BTreeMap::new();
@@ -134,17 +152,21 @@ pub fn run(args: PerfArgs) -> anyhow::Result<()> {
     }
     println!();
     println!(
-        "{:<18} {:>20} {:>9} {:>10} {:>8}",
-        "PPO training", "env steps/s", "physics", "inference", "update"
+        "{:<18} {:>20} {:>9} {:>10} {:>8} {:>22}",
+        "PPO training", "env steps/s", "physics", "inference", "update", "of all-cores env rate"
     );
     for (name, p) in &out.ppo {
+        let fraction = p
+            .fraction_of_all_cores_env_rate
+            .map_or("-".to_string(), |f| format!("{:.0}%", 100.0 * f));
         println!(
-            "{:<18} {:>20.0} {:>8.0}% {:>9.0}% {:>7.0}%",
+            "{:<18} {:>20.0} {:>8.0}% {:>9.0}% {:>7.0}% {:>22}",
             name,
             p.train_env_steps_per_s,
             100.0 * p.physics_share,
             100.0 * p.inference_share,
-            100.0 * p.update_share
+            100.0 * p.update_share,
+            fraction
         );
     }
     Ok(())
