@@ -120,6 +120,22 @@ pub struct Budget {
 }
 
 impl Budget {
+    /// The parts of the budget that shape `algo`'s training and evaluation: what a finished
+    /// cell of `algo` must share with a bench that reuses it.
+    pub fn of_learner(&self, algo: Algo) -> serde_json::Value {
+        use serde_json::json;
+        let shared = json!({"horizon": self.horizon, "demos": self.demos, "eval_episodes": self.eval_episodes});
+        let own = match algo {
+            Algo::TrueConditional | Algo::TrueInterventional => json!({}),
+            Algo::OracleBc => json!({"oracle_hidden": self.oracle_hidden, "bc": self.bc}),
+            Algo::NaiveBc => json!({"policy": self.policy, "bc": self.bc}),
+            Algo::Dagger => json!({"policy": self.policy, "dagger": self.dagger}),
+            Algo::Deconfounded => json!({"deconfounded": self.deconfounded}),
+            Algo::Gail => json!({"policy": self.policy, "gail": self.gail}),
+        };
+        json!({"shared": shared, "own": own})
+    }
+
     /// The environment a run with these options trains and is evaluated in: `env` with the
     /// budget's horizon where `env` sets none.
     pub fn env_options(&self, env: &EnvOptions) -> EnvOptions {
@@ -142,6 +158,14 @@ fn bc(grad_steps: usize, batch_episodes: usize, lr: f64) -> BcConfig {
         lr,
         weight_decay: 0.0,
         max_grad_norm: 1.0,
+    }
+}
+
+impl DaggerConfig {
+    /// The same rounds with `steps` gradient steps after each.
+    fn with_steps(mut self, steps: usize) -> DaggerConfig {
+        self.fit.grad_steps = steps;
+        self
     }
 }
 
@@ -228,6 +252,9 @@ pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
             }
         }
         (EnvKind::Bandit, Preset::Paper) => paper(kind, 4000, 1000),
+        // The bandit's regression checks are its exact answers (agents/tests/bandit_learners.rs).
+        (EnvKind::Bandit, Preset::Regress) => budget(kind, Preset::Smoke),
+        (_, Preset::Regress) => regress(kind),
         (_, Preset::Smoke) => {
             let bc = bc(20, 4, 3e-3);
             Budget {
@@ -286,14 +313,7 @@ pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
                 // 16-episode rounds with more steps: 10 rounds of 100 steps −65, of 300
                 // −71, of 600 −114; 30 of 200 −131.
                 dagger: if halfcheetah {
-                    DaggerConfig {
-                        iterations: 10,
-                        episodes_per_iteration: 16,
-                        fit: BcConfig {
-                            grad_steps: 100,
-                            ..bc.clone()
-                        },
-                    }
+                    dagger_of(&bc, 10, 16).with_steps(100)
                 } else {
                     dagger_of(&bc, 30, 16)
                 },
@@ -328,6 +348,35 @@ pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
             }
         }
         (_, Preset::Paper) => paper(kind, 400, 50),
+    }
+}
+
+/// The regression suite's budget: the `cpu` networks on episodes of 100 (ant-goal) or 150
+/// (halfcheetah-speed) steps, with schedules cut so that every learner trains in about a
+/// minute of one core.
+fn regress(kind: EnvKind) -> Budget {
+    let halfcheetah = kind == EnvKind::HalfCheetahSpeed;
+    let horizon = if halfcheetah { 150 } else { 100 };
+    let cpu = budget(kind, Preset::Cpu);
+    let bc = bc(1500, 16, 1e-3);
+    Budget {
+        horizon: Some(horizon),
+        demos: 300,
+        eval_episodes: 50,
+        dagger: if halfcheetah {
+            dagger_of(&bc, 10, 16).with_steps(100)
+        } else {
+            dagger_of(&bc, 15, 16)
+        },
+        bc,
+        deconfounded: DeconfoundedConfig {
+            iterations: 20,
+            policy_steps: 200,
+            anchors: 25,
+            ..cpu.deconfounded
+        },
+        gail: gail(16, 4, 1600, (60 * 16 * horizon) as u64, 3e-4, &[64, 64], 5, 16, true),
+        ..cpu
     }
 }
 

@@ -1,5 +1,6 @@
 //! Budgets for the learners (DESIGN.md §5): `paper` is the paper's table, `cpu` the
-//! project's choice for a 2-core machine, `smoke` seconds per learner for the tests.
+//! project's choice for a 2-core machine, `regress` reduced horizons on which the paper's
+//! ordering still shows (the regression suite), `smoke` seconds per learner for the tests.
 
 use std::fmt;
 use std::str::FromStr;
@@ -9,16 +10,18 @@ use std::str::FromStr;
 pub enum Preset {
     Paper,
     Cpu,
+    Regress,
     Smoke,
 }
 
 impl Preset {
-    pub const ALL: [Preset; 3] = [Preset::Paper, Preset::Cpu, Preset::Smoke];
+    pub const ALL: [Preset; 4] = [Preset::Paper, Preset::Cpu, Preset::Regress, Preset::Smoke];
 
     pub fn name(self) -> &'static str {
         match self {
             Preset::Paper => "paper",
             Preset::Cpu => "cpu",
+            Preset::Regress => "regress",
             Preset::Smoke => "smoke",
         }
     }
@@ -36,6 +39,6 @@ impl FromStr for Preset {
         Preset::ALL
             .into_iter()
             .find(|p| p.name() == s)
-            .ok_or_else(|| format!("unknown preset `{s}`; choose one of paper, cpu, smoke"))
+            .ok_or_else(|| format!("unknown preset `{s}`; choose one of paper, cpu, regress, smoke"))
     }
 }

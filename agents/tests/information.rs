@@ -120,3 +120,108 @@ fn the_deconfounded_imitator_never_reads_theta() {
     assert_eq!(a, b2);
     assert!(matches!(told.head(), ActionHead::Gaussian(8)));
 }
+
+#[test]
+fn the_deconfounded_encoder_never_trains_on_expert_data() {
+    // With no policy steps the demonstrations could reach the encoder only through the ELBO:
+    // two very different demonstration sets must leave identical encoders and decoders.
+    agents::configure_threads(0);
+    let kind = EnvKind::AntGoal;
+    let b = budget(kind, Preset::Smoke);
+    let env = b.env_options(&EnvOptions::default());
+    let shapes = Shapes::of(kind, &env).unwrap();
+    let expert = CountingExpert {
+        calls: AtomicUsize::new(0),
+    };
+    let demos = agents::learners::demos_for(kind, &b, &EnvOptions::default(), &expert, 0).unwrap();
+    let other: Vec<Episode> = demos
+        .iter()
+        .map(|e| Episode {
+            obs: e
+                .obs
+                .iter()
+                .map(|o| o.iter().map(|x| -3.0 * x + 1.0).collect())
+                .collect(),
+            actions: e
+                .actions
+                .iter()
+                .map(|_| OwnedAction::Continuous(vec![-0.9; 8]))
+                .collect(),
+            ..e.clone()
+        })
+        .collect();
+    let config = agents::deconfounded::DeconfoundedConfig {
+        policy_steps: 0,
+        ..b.deconfounded.clone()
+    };
+    let groups: Vec<usize> = shapes.obs_groups.iter().map(|g| g.1).collect();
+    let make = || DeconfoundedImitator::new(shapes.obs_dim, shapes.head, &groups, config.clone(), 3).unwrap();
+    let (a, c) = (make(), make());
+    a.train(&demos, kind, &env, 5).unwrap();
+    c.train(&other, kind, &env, 5).unwrap();
+    let model = |d: &DeconfoundedImitator| -> Vec<Vec<f32>> {
+        let mut all = d.encoder.params.vars();
+        all.extend(d.model_params.vars());
+        all.iter()
+            .map(|(_, v)| v.flatten_all().unwrap().to_vec1().unwrap())
+            .collect()
+    };
+    assert_eq!(
+        model(&a),
+        model(&c),
+        "the demonstrations reached the encoder or decoder"
+    );
+    let before = make();
+    assert_ne!(model(&a), model(&before), "the encoder did not train at all");
+}
+
+#[test]
+fn dagger_learns_the_experts_labels_on_its_own_states() {
+    // An expert that answers 0.5 on every joint, whatever it sees: a DAgger imitator fitted
+    // to its labels must end up acting so, on the states it visits itself.
+    agents::configure_threads(0);
+    struct Constant;
+    impl ExpertPolicy for Constant {
+        fn act(&self, obs: &[Observation], _rng: &mut ChaCha8Rng) -> agents::Result<Vec<OwnedAction>> {
+            Ok(obs.iter().map(|_| OwnedAction::Continuous(vec![0.5; 8])).collect())
+        }
+    }
+    let kind = EnvKind::AntGoal;
+    let b = budget(kind, Preset::Smoke);
+    let env = b.env_options(&EnvOptions::default());
+    let shapes = Shapes::of(kind, &env).unwrap();
+    let policy = agents::recurrent::RecurrentPolicy::new(shapes.obs_dim, shapes.head, b.policy.clone(), 1).unwrap();
+    let config = agents::dagger::DaggerConfig {
+        iterations: 3,
+        episodes_per_iteration: 4,
+        fit: agents::naive_bc::BcConfig {
+            grad_steps: 150,
+            ..b.bc.clone()
+        },
+    };
+    let expert = Constant;
+    agents::dagger::train(&policy, &config, kind, &env, |obs, rng| expert.act(obs, rng), 2).unwrap();
+    let rollouts = agents::policy::evaluate(
+        &mut agents::recurrent::RecurrentActor::batched(&policy, 2).unwrap(),
+        kind,
+        &env,
+        &[7, 8],
+        0,
+    )
+    .unwrap();
+    let actions: Vec<f64> = rollouts
+        .episodes
+        .iter()
+        .flat_map(|e| e.actions.iter())
+        .flat_map(|a| match a {
+            OwnedAction::Continuous(v) => v.clone(),
+            OwnedAction::Discrete(_) => Vec::new(),
+        })
+        .collect();
+    let mean = actions.iter().sum::<f64>() / actions.len() as f64;
+    let worst = actions.iter().map(|a| (a - 0.5).abs()).fold(0.0, f64::max);
+    assert!(
+        (mean - 0.5).abs() < 0.05 && worst < 0.3,
+        "mean action {mean}, worst {worst}"
+    );
+}

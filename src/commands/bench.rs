@@ -379,7 +379,8 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
                     cell.preset
                 );
             }
-            if cell.budget.as_ref() != Some(&b) || cell.env_options != env_options {
+            let same_budget = cell.budget.as_ref().map(|cb| cb.of_learner(algo)) == Some(b.of_learner(algo));
+            if !same_budget || cell.env_options != env_options {
                 bail!(
                     "{} was trained with another budget or other environment options; use another --out, or delete the cell to retrain it",
                     path.display()
