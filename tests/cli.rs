@@ -1,36 +1,10 @@
 //! The command-line contract of DESIGN.md §7: JSON shapes, determinism, one-line errors.
 
+mod common;
+
+use common::{deconfound, json, one_line_error};
 use serde_json::Value;
-use std::process::{Command, Output};
-
-fn deconfound(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_deconfound"))
-        .args(args)
-        .output()
-        .expect("binary runs")
-}
-
-fn json(args: &[&str]) -> Value {
-    let out = deconfound(args);
-    assert!(
-        out.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{args:?}: stdout is not one JSON object: {e}"))
-}
-
-/// A failing command exits non-zero, prints nothing on stdout and one line on stderr.
-fn one_line_error(args: &[&str]) -> String {
-    let out = deconfound(args);
-    assert!(!out.status.success(), "{args:?} should fail");
-    assert!(out.stdout.is_empty(), "{args:?} printed on stdout");
-    let err = String::from_utf8_lossy(&out.stderr).to_string();
-    assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: not one line: {err}");
-    assert!(err.starts_with("error: "), "{err}");
-    assert!(!err.contains("panicked") && !err.contains("RUST_BACKTRACE"), "{err}");
-    err
-}
+use std::process::Command;
 
 #[test]
 fn envs_json_lists_the_three_environments_with_their_sizes() {
@@ -304,6 +278,8 @@ fn bad_bench_input_gives_one_line_errors() {
     assert!(e.contains("output folder"), "{e}");
     let e = one_line_error(&["bench", "--env", "ant-goal", "--algos", "true-conditional"]);
     assert!(e.contains("only for the bandit"), "{e}");
+    let e = one_line_error(&["bench", "--env", "bandit", "--algos", "naive-bc,dagger,naive-bc"]);
+    assert!(e.contains("twice"), "{e}");
 }
 
 #[test]

@@ -22,17 +22,32 @@ fn temp_path(path: &Path) -> PathBuf {
     path.with_file_name(name)
 }
 
-/// Writes `bytes` to `path` atomically (temporary file in the same folder, then rename).
+/// Refuses a `path` that exists and is not a regular file: the atomic rename would replace
+/// a device, a symbolic link or a folder with a file.
+pub fn check_replaceable(path: &Path) -> Result<()> {
+    match fs::symlink_metadata(path) {
+        Ok(m) if !m.file_type().is_file() => Err(err(
+            path,
+            "exists and is not a regular file (a device, a link or a folder); refusing to replace it",
+        )),
+        _ => Ok(()),
+    }
+}
+
+/// Writes `bytes` to `path` atomically (temporary file in the same folder, then rename);
+/// on any failure the temporary file is removed and `path` is left as it was.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    check_replaceable(path)?;
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         fs::create_dir_all(dir).map_err(|e| err(dir, format!("cannot create folder: {e}")))?;
     }
     let tmp = temp_path(path);
-    fs::write(&tmp, bytes).map_err(|e| err(path, format!("cannot write: {e}")))?;
-    fs::rename(&tmp, path).map_err(|e| {
-        let _ = fs::remove_file(&tmp);
-        err(path, format!("cannot rename into place: {e}"))
-    })
+    fs::write(&tmp, bytes)
+        .and_then(|()| fs::rename(&tmp, path))
+        .map_err(|e| {
+            let _ = fs::remove_file(&tmp);
+            err(path, format!("cannot write: {e}"))
+        })
 }
 
 pub fn save_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
@@ -46,15 +61,18 @@ pub fn load_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
 }
 
 pub fn save_tensors(path: &Path, tensors: &HashMap<String, Tensor>) -> Result<()> {
+    check_replaceable(path)?;
     let tmp = temp_path(path);
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         fs::create_dir_all(dir).map_err(|e| err(dir, format!("cannot create folder: {e}")))?;
     }
-    candle_core::safetensors::save(tensors, &tmp).map_err(|e| err(path, format!("cannot write: {e}")))?;
-    fs::rename(&tmp, path).map_err(|e| {
-        let _ = fs::remove_file(&tmp);
-        err(path, format!("cannot rename into place: {e}"))
-    })
+    candle_core::safetensors::save(tensors, &tmp)
+        .map_err(|e| e.to_string())
+        .and_then(|()| fs::rename(&tmp, path).map_err(|e| e.to_string()))
+        .map_err(|e| {
+            let _ = fs::remove_file(&tmp);
+            err(path, format!("cannot write: {e}"))
+        })
 }
 
 pub fn load_tensors(path: &Path) -> Result<HashMap<String, Tensor>> {
@@ -80,7 +98,22 @@ pub fn restore_vars(path: &Path, vars: &[(String, candle_core::Var)], saved: &Ha
                 ),
             ));
         }
-        var.set(&t.to_dtype(var.dtype())?)?;
+        let t = t.to_dtype(var.dtype())?;
+        // A NaN or infinite weight would surface much later as a NaN action, naming
+        // neither file nor learner.
+        let finite = t
+            .flatten_all()?
+            .to_dtype(candle_core::DType::F64)?
+            .to_vec1::<f64>()?
+            .iter()
+            .all(|x| x.is_finite());
+        if !finite {
+            return Err(err(
+                path,
+                format!("`{name}` holds NaN or infinite values; the file is damaged"),
+            ));
+        }
+        var.set(&t)?;
     }
     Ok(())
 }

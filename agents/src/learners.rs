@@ -846,6 +846,7 @@ pub fn load(dir: &Path, kind: Option<EnvKind>) -> Result<(Imitator, ImitatorMeta
         if Some(norm.dim()) != expected {
             return Err(bad("observation normaliser has the wrong size".into()));
         }
+        norm.check().map_err(&bad)?;
         let mut norm = norm.clone();
         norm.frozen = true;
         imitator.set_normalizer(norm);

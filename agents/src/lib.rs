@@ -16,6 +16,7 @@ pub mod fused;
 pub mod gail;
 pub mod gru;
 pub mod learners;
+pub mod lock;
 pub mod naive_bc;
 pub mod nn;
 pub mod normalizer;
@@ -41,7 +42,7 @@ pub enum AgentError {
     Candle(#[from] candle_core::Error),
     #[error(transparent)]
     Env(#[from] envs::EnvError),
-    #[error("checkpoint {path}: {detail}")]
+    #[error("{path}: {detail}")]
     Checkpoint { path: String, detail: String },
     #[error("{0}")]
     Config(String),

@@ -29,6 +29,37 @@ impl RunningNorm {
         self.mean.len()
     }
 
+    /// Why these statistics cannot have come from data, if they cannot: a mean or variance
+    /// that is not finite, a negative variance, a clip or count that is not positive.
+    pub fn check(&self) -> std::result::Result<(), String> {
+        if self.var.len() != self.mean.len() {
+            return Err(format!(
+                "the normaliser has {} means but {} variances",
+                self.mean.len(),
+                self.var.len()
+            ));
+        }
+        if let Some(i) = self.mean.iter().position(|m| !m.is_finite()) {
+            return Err(format!("the normaliser's mean {i} is {}", self.mean[i]));
+        }
+        if let Some(i) = self.var.iter().position(|v| !v.is_finite() || *v < 0.0) {
+            return Err(format!(
+                "the normaliser's variance {i} is {} (a variance is finite and not negative)",
+                self.var[i]
+            ));
+        }
+        if self.clip.is_nan() || self.clip <= 0.0 {
+            return Err(format!("the normaliser's clip is {} (it must be positive)", self.clip));
+        }
+        if !self.count.is_finite() || self.count <= 0.0 {
+            return Err(format!(
+                "the normaliser's count is {} (it must be positive)",
+                self.count
+            ));
+        }
+        Ok(())
+    }
+
     /// Folds a batch of rows (each of length `dim`) into the statistics.
     pub fn update(&mut self, rows: &[Vec<f64>]) {
         if self.frozen || rows.is_empty() {

@@ -207,6 +207,12 @@ impl EnvKind {
 
     /// Builds the environment with its default parameters, with optional overrides.
     pub fn make(self, options: &EnvOptions) -> Result<Box<dyn Env>, EnvError> {
+        if let Some(h) = options.horizon.filter(|&h| h > MAX_HORIZON) {
+            return Err(EnvError::BadParameter {
+                env: self.name(),
+                detail: format!("a horizon of {h} steps is above the limit of {MAX_HORIZON}"),
+            });
+        }
         Ok(match self {
             EnvKind::HalfCheetahSpeed => {
                 let mut p = HalfCheetahParams::default();
@@ -250,6 +256,10 @@ impl EnvKind {
         })
     }
 }
+
+/// The longest episode any environment runs: learners keep whole episodes in memory (the
+/// paper's longest is 1000 steps), so a typo such as 10⁸ must be an error, not 100 GB.
+pub const MAX_HORIZON: usize = 100_000;
 
 impl fmt::Display for EnvKind {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {

@@ -1,6 +1,7 @@
 //! PPO experts for the robot environments: the config used for each env, training with
-//! periodic checkpoints and exact resume, the shipped weights in `experts/<env>/`, and
-//! loading them for every later learner.
+//! periodic checkpoints and exact resume, the shipped weights (kept in `experts/<env>/` and
+//! embedded in the binary, so that they travel with it), and loading them for every later
+//! learner.
 
 use agents::checkpoint::{load_json, load_tensors, restore_vars, save_json, save_tensors, write_atomic};
 use agents::eval::{eval_seeds, mean_sem, run_lockstep};
@@ -47,9 +48,25 @@ pub fn ppo_config(kind: EnvKind) -> Result<PpoConfig> {
     }
 }
 
-/// Where the shipped expert of an env lives.
-pub fn shipped_dir(kind: EnvKind) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(kind.name())
+/// The shipped expert of an env as built into the binary: (`expert.json`,
+/// `expert.safetensors`).
+fn embedded(kind: EnvKind) -> Option<(&'static str, &'static [u8])> {
+    match kind {
+        EnvKind::HalfCheetahSpeed => Some((
+            include_str!("../halfcheetah-speed/expert.json"),
+            include_bytes!("../halfcheetah-speed/expert.safetensors"),
+        )),
+        EnvKind::AntGoal => Some((
+            include_str!("../ant-goal/expert.json"),
+            include_bytes!("../ant-goal/expert.safetensors"),
+        )),
+        EnvKind::Bandit => None,
+    }
+}
+
+/// Where `expert train` writes unless told otherwise: never over a shipped expert.
+pub fn default_train_dir(kind: EnvKind) -> PathBuf {
+    Path::new("runs").join("experts").join(kind.name())
 }
 
 /// Evaluation of an expert on the fixed evaluation seeds.
@@ -118,6 +135,19 @@ impl Expert {
             });
         }
         let meta: ExpertMeta = load_json(&json)?;
+        let weights = dir.join("expert.safetensors");
+        Expert::from_parts(meta, &json, &weights, &load_tensors(&weights)?, kind)
+    }
+
+    /// An expert from its metadata and weights (`json` and `weights` name where they came
+    /// from, in errors).
+    fn from_parts(
+        meta: ExpertMeta,
+        json: &Path,
+        weights: &Path,
+        tensors: &HashMap<String, Tensor>,
+        kind: EnvKind,
+    ) -> Result<Expert> {
         let spec = kind.make(&EnvOptions::default())?.spec().clone();
         let bad = |detail: String| AgentError::Checkpoint {
             path: json.display().to_string(),
@@ -135,6 +165,7 @@ impl Expert {
         if meta.obs_norm.dim() != spec.expert_obs_dim {
             return Err(bad("observation normaliser has the wrong size".into()));
         }
+        meta.obs_norm.check().map_err(bad)?;
         let mut model = GaussianActorCritic::new(
             meta.expert_obs_dim,
             meta.action_dim,
@@ -142,16 +173,29 @@ impl Expert {
             meta.config.init_log_std,
             0,
         )?;
-        let weights = dir.join("expert.safetensors");
-        restore_vars(&weights, &model.params.vars(), &load_tensors(&weights)?)?;
+        restore_vars(weights, &model.params.vars(), tensors)?;
         model.obs_norm = meta.obs_norm.clone();
         model.obs_norm.frozen = true;
         Ok(Expert { model, meta })
     }
 
-    /// Loads the expert shipped with the repository.
+    /// The expert shipped with the project (built into the binary).
     pub fn shipped(kind: EnvKind) -> Result<Expert> {
-        Expert::load(&shipped_dir(kind), kind)
+        let origin = Path::new("<built in>").join(kind.name());
+        let (json, bytes) =
+            embedded(kind).ok_or_else(|| AgentError::Config(format!("{kind} has no trained expert")))?;
+        let json_path = origin.join("expert.json");
+        let meta: ExpertMeta = serde_json::from_str(json).map_err(|e| AgentError::Checkpoint {
+            path: json_path.display().to_string(),
+            detail: format!("corrupt metadata: {e}"),
+        })?;
+        let weights = origin.join("expert.safetensors");
+        let tensors =
+            candle_core::safetensors::load_buffer(bytes, &Device::Cpu).map_err(|e| AgentError::Checkpoint {
+                path: weights.display().to_string(),
+                detail: format!("corrupt weights: {e}"),
+            })?;
+        Expert::from_parts(meta, &json_path, &weights, &tensors, kind)
     }
 
     /// Deterministic actions for a batch of observations.
@@ -166,8 +210,14 @@ impl Expert {
     }
 
     /// Scores the expert on the fixed evaluation seeds.
+    /// The expert on `episodes` evaluation seeds, 256 episodes at a time (it acts on each
+    /// observation alone, so the batches change nothing but the memory used).
     pub fn evaluate(&self, kind: EnvKind, options: &EnvOptions, episodes: usize) -> Result<Vec<EpisodeResult>> {
-        run_lockstep(kind, options, &eval_seeds(episodes), |obs, _| self.act(obs))
+        let mut results = Vec::with_capacity(episodes);
+        for chunk in eval_seeds(episodes).chunks(256) {
+            results.extend(run_lockstep(kind, options, chunk, |obs, _| self.act(obs))?);
+        }
+        Ok(results)
     }
 }
 
@@ -193,6 +243,9 @@ struct TrainState {
     curve: Vec<IterationStats>,
     #[serde(default)]
     extended_from: Vec<u64>,
+    /// The environment's options (the horizon); absent in checkpoints of the defaults.
+    #[serde(default)]
+    env_options: EnvOptions,
 }
 
 /// Options of one training run.
@@ -296,6 +349,14 @@ pub fn train(
                 "belongs to another run (env, seed or config differ); remove it or choose another --out".into(),
             ));
         }
+        if state.env_options != opts.env_options {
+            let horizon = |o: &EnvOptions| o.horizon.map_or("the env's own".to_string(), |h| h.to_string());
+            return Err(refuse(format!(
+                "was trained with horizon {}, not {}; resume it with the same --horizon, or choose another --out",
+                horizon(&state.env_options),
+                horizon(&opts.env_options)
+            )));
+        }
         extended_from = state.extended_from;
         if state.config.total_steps != opts.config.total_steps {
             if !opts.extend {
@@ -333,6 +394,7 @@ pub fn train(
         return_norm: trainer.return_norm.clone(),
         curve: curve.clone(),
         extended_from: extended_from.clone(),
+        env_options: opts.env_options.clone(),
     };
     let mut this_call = 0u64;
     while !trainer.done() {

@@ -142,6 +142,11 @@ fn an_interrupted_run_resumes_from_its_checkpoint_and_matches_the_uninterrupted_
     let _ = std::fs::remove_file(a.join("expert.json"));
     let err = experts::train(EnvKind::HalfCheetahSpeed, &other, |_, _| {}).unwrap_err();
     assert!(err.to_string().contains("another run"), "{err}");
+    // So is one of another horizon.
+    let mut other = options(&a);
+    other.env_options.horizon = Some(25);
+    let err = experts::train(EnvKind::HalfCheetahSpeed, &other, |_, _| {}).unwrap_err();
+    assert!(err.to_string().contains("horizon 20, not 25"), "{err}");
     let _ = std::fs::remove_dir_all(&a);
     let _ = std::fs::remove_dir_all(&b);
 }

@@ -5,7 +5,9 @@
 //!
 //! Entity paths: `train/<run>/<value>` on the `iteration` timeline; `eval/<run>/scene/…`,
 //! `eval/<run>/speed`, `eval/<run>/target_speed`, `eval/<run>/belief/…` on the `step`
-//! timeline. The file is written under a temporary name and renamed when complete.
+//! timeline. The recording is kept in memory and written at [`Recording::finish`], under a
+//! temporary name and renamed when complete (the SDK's file sink blocks forever when the
+//! disk is full; this way a full disk is an error like any other write's).
 
 use agents::curve::CurvePoint;
 use agents::policy::BatchPolicy;
@@ -33,8 +35,8 @@ pub const RERUN_VERSION: &str = "0.36.3";
 /// An open recording; [`Recording::finish`] makes the file appear at its path.
 pub struct Recording {
     stream: RecordingStream,
+    storage: rerun::sink::MemorySinkStorage,
     path: PathBuf,
-    tmp: PathBuf,
 }
 
 fn io_err(path: &Path, detail: impl std::fmt::Display) -> RecordingError {
@@ -47,22 +49,18 @@ fn io_err(path: &Path, detail: impl std::fmt::Display) -> RecordingError {
 impl Recording {
     /// Starts a recording that will be saved at `path`, named `app` in the viewer.
     pub fn create(path: &Path, app: &str) -> Result<Recording> {
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(|e| io_err(dir, format!("cannot create folder: {e}")))?;
-        }
-        let mut name = path.file_name().map(|n| n.to_os_string()).unwrap_or_default();
-        name.push(format!(".tmp{}", std::process::id()));
-        let tmp = path.with_file_name(name);
+        // Before any work: the target must be one this process may replace.
+        agents::checkpoint::check_replaceable(path)?;
         // A fixed recording id keeps the file's contents a function of the run alone.
-        let stream = RecordingStreamBuilder::new("deconfound")
+        let (stream, storage) = RecordingStreamBuilder::new("deconfound")
             .recording_name(app)
             .recording_id(app.to_string())
-            .save(&tmp)
+            .memory()
             .map_err(|e| io_err(path, format!("cannot start: {e}")))?;
         Ok(Recording {
             stream,
+            storage,
             path: path.to_path_buf(),
-            tmp,
         })
     }
 
@@ -163,6 +161,15 @@ impl Recording {
                 previous_x = Some(x);
             }
             let (actions, b) = act(obs, envs)?;
+            // The bandit has no scene: its record is the arm pulled beside the best arm.
+            if let (Some(OwnedAction::Discrete(arm)), None) = (actions.first(), first.physics()) {
+                self.scalar(format!("eval/{run}/arm"), t, *arm as f64)
+                    .map_err(as_agent)?;
+                // θ is the best arm, one-hot.
+                let best = theta[0].iter().position(|&x| x == 1.0).unwrap_or(0);
+                self.scalar(format!("eval/{run}/best_arm"), t, best as f64)
+                    .map_err(as_agent)?;
+            }
             if let Some(b) = b {
                 beliefs.extend(b.into_iter().enumerate().map(|(i, mu)| (i, t, mu)));
             }
@@ -303,9 +310,9 @@ impl Recording {
 
     /// Flushes the recording and moves it to its final path.
     pub fn finish(self) -> Result<()> {
-        self.stream.flush_blocking().map_err(|e| self.err(e))?;
+        let bytes = self.storage.drain_as_bytes().map_err(|e| self.err(e))?;
         drop(self.stream);
-        std::fs::rename(&self.tmp, &self.path).map_err(|e| io_err(&self.path, format!("cannot rename into place: {e}")))
+        Ok(agents::checkpoint::write_atomic(&self.path, &bytes)?)
     }
 }
 
@@ -338,17 +345,39 @@ pub struct Contents {
 
 /// Reads an `.rrd` file back and lists its entity paths (a check that it is readable).
 pub fn read_back(path: &Path) -> Result<Contents> {
+    let bytes = std::fs::read(path).map_err(|e| io_err(path, format!("cannot open: {e}")))?;
+    if !bytes.starts_with(b"RRF") {
+        return Err(io_err(path, "is not a rerun recording (.rrd)"));
+    }
+    // A whole recording ends with the stream footer the encoder writes last; without it
+    // the file was cut short (the decoder would read the part that is there as if whole).
+    use re_log_encoding::{Decodable, StreamFooter};
+    let footer = bytes.len().checked_sub(StreamFooter::ENCODED_SIZE_BYTES);
+    if footer.is_none_or(|start| StreamFooter::from_rrd_bytes(&bytes[start..]).is_err()) {
+        return Err(io_err(
+            path,
+            "is damaged: it ends before the recording's footer (a truncated or partly copied file?)",
+        ));
+    }
+    // The decoder panics on some damaged bytes: that is a damaged file, not a bug here.
+    let hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(|_| {}));
+    let decoded = std::panic::catch_unwind(|| decode(path, &bytes));
+    std::panic::set_hook(hook);
+    decoded.unwrap_or_else(|_| Err(io_err(path, "is damaged: its contents do not decode")))
+}
+
+fn decode(path: &Path, bytes: &[u8]) -> Result<Contents> {
     use rerun::log::LogMsg;
-    let file = std::fs::File::open(path).map_err(|e| io_err(path, format!("cannot open: {e}")))?;
-    let decoder = re_log_encoding::DecoderApp::decode_eager(std::io::BufReader::new(file))
+    let decoder = re_log_encoding::DecoderApp::decode_eager(bytes)
         .map_err(|e| io_err(path, format!("not a readable recording: {e}")))?;
     let mut contents = Contents::default();
     for msg in decoder {
-        let msg = msg.map_err(|e| io_err(path, format!("corrupt recording: {e}")))?;
+        let msg = msg.map_err(|e| io_err(path, format!("is damaged: {e}")))?;
         contents.messages += 1;
         if let LogMsg::ArrowMsg(_, arrow) = &msg {
             let chunk =
-                rerun::log::Chunk::from_arrow_msg(arrow).map_err(|e| io_err(path, format!("corrupt chunk: {e}")))?;
+                rerun::log::Chunk::from_arrow_msg(arrow).map_err(|e| io_err(path, format!("is damaged: {e}")))?;
             contents.entities.insert(chunk.entity_path().to_string());
         }
     }

@@ -1,4 +1,4 @@
-use super::{check_writable, expert_for, print_json, COMMIT};
+use super::{expert_for, print_json, take_output_folder, COMMIT};
 use agents::bandit_bench::return_at_best_arm_rate;
 use agents::bandit_truth::best_arm_curves;
 use agents::checkpoint::{load_json, save_json, write_atomic};
@@ -25,7 +25,7 @@ pub struct BenchArgs {
     #[arg(long, value_delimiter = ',')]
     algos: Option<Vec<String>>,
     /// Training seeds per learner.
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=1000))]
     seeds: u64,
     #[arg(long, default_value = "cpu")]
     preset: Preset,
@@ -36,15 +36,49 @@ pub struct BenchArgs {
     #[command(flatten)]
     env_args: super::EnvArgs,
     #[command(flatten)]
-    variants: super::DeconfoundedArgs,
+    learner: super::LearnerArgs,
+    /// Write the summary of only the learners and seeds asked for, though --out holds other
+    /// finished cells (without it such a bench is refused: its summary would replace the
+    /// fuller one).
+    #[arg(long)]
+    subset: bool,
     /// Also print summary.json on stdout.
     #[arg(long)]
     json: bool,
 }
 
+/// The command as typed (arguments that are not UTF-8 written lossily).
+fn command_line() -> String {
+    std::iter::once("deconfound".to_string())
+        .chain(std::env::args_os().skip(1).map(|a| a.to_string_lossy().into_owned()))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// The finished cells in `cells_dir` (`<algo>-seed<S>.json`) that are not among `jobs`.
+fn cells_outside(cells_dir: &Path, jobs: &[(Algo, u64)]) -> Vec<String> {
+    let Ok(entries) = std::fs::read_dir(cells_dir) else {
+        return Vec::new();
+    };
+    let mut outside: Vec<String> = entries
+        .flatten()
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let (algo, seed) = name.strip_suffix(".json")?.rsplit_once("-seed")?;
+            let asked = jobs.iter().any(|(a, s)| a.name() == algo && s.to_string() == seed);
+            (!asked).then(|| format!("{algo}/{seed}"))
+        })
+        .collect();
+    outside.sort();
+    outside
+}
+
 /// One finished (learner, seed) cell, saved as soon as it is done.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 struct Cell {
+    /// Empty in cells written before the env was recorded (their checkpoint names it).
+    #[serde(default)]
+    env: String,
     algo: String,
     seed: u64,
     preset: String,
@@ -66,6 +100,9 @@ struct Cell {
     budget: Option<Budget>,
     #[serde(default)]
     env_options: EnvOptions,
+    /// The expert's folder given with `--expert` (none: the shipped expert).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    expert: Option<PathBuf>,
 }
 
 #[derive(Serialize)]
@@ -137,6 +174,7 @@ struct Setup<'a> {
     budget: Budget,
     env_options: EnvOptions,
     expert: &'a dyn ExpertPolicy,
+    expert_dir: Option<PathBuf>,
 }
 
 /// Trains and scores one (learner, seed) cell; its imitator is saved under `dir`.
@@ -147,6 +185,7 @@ fn run_cell(setup: &Setup, algo: Algo, seed: u64, dir: &Path) -> anyhow::Result<
     let meta = ImitatorMeta::new(kind, algo, preset, seed, COMMIT, trained.wall_s, b, &setup.env_options)?;
     learners::save(dir, &trained.imitator, &meta)?;
     let mut cell = Cell {
+        env: kind.name().to_string(),
         algo: algo.name().to_string(),
         seed,
         preset: preset.name().to_string(),
@@ -159,6 +198,7 @@ fn run_cell(setup: &Setup, algo: Algo, seed: u64, dir: &Path) -> anyhow::Result<
         commit: COMMIT.to_string(),
         budget: Some(b.clone()),
         env_options: setup.env_options.clone(),
+        expert: setup.expert_dir.clone(),
     };
     if kind == EnvKind::Bandit {
         let curves = best_arm_curves(|n| trained.imitator.actor(n), b.eval_episodes as u64, EVAL_SEED_BASE)?;
@@ -241,10 +281,7 @@ fn belief_ablation(
     Ok(BeliefAblation {
         env: setup.kind.name().to_string(),
         commit: COMMIT,
-        command: std::iter::once("deconfound".to_string())
-            .chain(std::env::args().skip(1))
-            .collect::<Vec<_>>()
-            .join(" "),
+        command: command_line(),
         method: "each deconfounded cell is evaluated on the bench's evaluation seeds twice, in one lockstep batch each: as trained, and with the policy of episode i acting on the online belief of episode i + 1 (mod the number of episodes) while its own encoder keeps reading its own history; scores are normalised like the summary's",
         normal: avg(|c| c.normal),
         shuffled_belief: avg(|c| c.shuffled_belief),
@@ -322,9 +359,6 @@ fn references(setup: &Setup) -> anyhow::Result<(f64, f64, f64)> {
 }
 
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
-    if args.seeds == 0 {
-        bail!("--seeds must be at least 1");
-    }
     let kind = args.env;
     let algos: Vec<Algo> = match &args.algos {
         None => Algo::for_env(kind),
@@ -341,21 +375,23 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         bail!("--algos names `{twice}` twice; name each learner once");
     }
     let env_options = args.env_args.options(kind)?;
-    let b = args.variants.budget(kind, args.preset)?;
+    let b = args.learner.budget(kind, args.preset)?;
     let out = args
         .out
         .clone()
         .unwrap_or_else(|| Path::new("results").join(kind.name()));
     let cells_dir = out.join("cells");
-    check_writable(&cells_dir)?;
+    let _lock = take_output_folder(&out)?;
+    std::fs::create_dir_all(&cells_dir).with_context(|| format!("cannot create {}", cells_dir.display()))?;
     super::plot::ensure_font()?;
-    let expert = expert_for(kind)?;
+    let expert = expert_for(kind, args.learner.expert.as_deref())?;
     let setup = Setup {
         kind,
         preset: args.preset,
         budget: b.clone(),
         env_options: env_options.clone(),
         expert: expert.as_ref(),
+        expert_dir: args.learner.expert.clone(),
     };
 
     let start = Instant::now();
@@ -366,36 +402,62 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     // Finished cells are read (and checked) before any work starts, so a corrupt or
     // foreign output folder fails at once with one line.
     let cell_path = |algo: Algo, seed: u64| cells_dir.join(format!("{algo}-seed{seed}.json"));
+    let left_out = cells_outside(&cells_dir, &jobs);
+    if !left_out.is_empty() && !args.subset {
+        bail!(
+            "{} holds finished cells this bench leaves out ({}); name the same --algos and --seeds, pass --subset to summarise only these, or use another --out",
+            cells_dir.display(),
+            left_out.join(", ")
+        );
+    }
     let mut done = Vec::new();
     for &(algo, seed) in &jobs {
         let path = cell_path(algo, seed);
         if path.exists() {
             let cell: Cell = load_json(&path)
                 .with_context(|| format!("cannot reuse the finished cell {}; delete it to rerun", path.display()))?;
+            let foreign = |what: String| {
+                anyhow::anyhow!(
+                    "{} belongs to another bench ({what}); use another --out, or delete the cell to retrain it",
+                    path.display()
+                )
+            };
+            if !cell.env.is_empty() && cell.env != kind.name() {
+                return Err(foreign(format!("env {}", cell.env)));
+            }
             if cell.preset != args.preset.name() || cell.algo != algo.name() || cell.seed != seed {
-                bail!(
-                    "{} belongs to another bench (preset {}); use another --out",
-                    path.display(),
-                    cell.preset
-                );
+                return Err(foreign(format!(
+                    "{} seed {}, preset {}",
+                    cell.algo, cell.seed, cell.preset
+                )));
             }
             let same_budget = cell.budget.as_ref().map(|cb| cb.of_learner(algo)) == Some(b.of_learner(algo));
             if !same_budget || cell.env_options != env_options {
-                bail!(
-                    "{} was trained with another budget or other environment options; use another --out, or delete the cell to retrain it",
-                    path.display()
-                );
+                return Err(foreign("another budget or other environment options".into()));
             }
-            // Seed 0 is replayed from its checkpoint into the recording at the end: check it
-            // now rather than after hours of training.
-            if seed == 0 {
-                let dir = cells_dir.join(format!("{algo}-seed0"));
-                learners::load(&dir, Some(kind)).with_context(|| {
-                    format!(
-                        "{} is finished but its checkpoint is unusable; delete the cell to retrain it",
-                        path.display()
-                    )
-                })?;
+            if cell.expert != args.learner.expert {
+                return Err(foreign(match &cell.expert {
+                    Some(dir) => format!("the expert in {}", dir.display()),
+                    None => "the shipped expert".into(),
+                }));
+            }
+            // Every checkpoint is checked now rather than after hours of training: it must
+            // load, and say the same env, learner, seed and preset as its cell.
+            let dir = cells_dir.join(format!("{algo}-seed{seed}"));
+            let (_, meta) = learners::load(&dir, Some(kind)).with_context(|| {
+                format!(
+                    "{} is finished but its checkpoint is unusable; delete the cell to retrain it",
+                    path.display()
+                )
+            })?;
+            if meta.algo != cell.algo || meta.seed != cell.seed || meta.preset != cell.preset {
+                bail!(
+                    "{} and its checkpoint disagree (the checkpoint is {} seed {}, preset {}); delete both to retrain the cell",
+                    path.display(),
+                    meta.algo,
+                    meta.seed,
+                    meta.preset
+                );
             }
             done.push(cell);
         }
@@ -490,10 +552,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         preset: args.preset.name().to_string(),
         seeds: args.seeds,
         commit: COMMIT,
-        command: std::iter::once("deconfound".to_string())
-            .chain(std::env::args().skip(1))
-            .collect::<Vec<_>>()
-            .join(" "),
+        command: command_line(),
         eval_episodes: b.eval_episodes,
         horizon: spec.horizon,
         metric_name: spec.metric_name.to_string(),

@@ -2,7 +2,7 @@ use super::{print_json, COMMIT};
 use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
 use envs::{EnvKind, EnvOptions};
-use experts::{shipped_dir, EvalSummary, Expert, TrainOptions};
+use experts::{default_train_dir, EvalSummary, Expert, TrainOptions};
 use serde::Serialize;
 use std::path::PathBuf;
 
@@ -30,14 +30,15 @@ struct TrainArgs {
     steps: Option<u64>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Output folder (default: the shipped expert's folder, experts/<env>).
+    /// Output folder (default: runs/experts/<env>; the shipped experts are built into the
+    /// binary and never overwritten).
     #[arg(long)]
     out: Option<PathBuf>,
     /// Checkpoint every N iterations.
     #[arg(long, default_value_t = 5)]
     checkpoint_every: u64,
     /// Evaluation episodes at the end.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = 50, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(0..=100_000))]
     eval_episodes: usize,
     /// Episode length (reduced horizons for tests; default: the env's).
     #[arg(long)]
@@ -55,7 +56,7 @@ struct TrainArgs {
 struct EvalArgs {
     #[arg(long)]
     env: EnvKind,
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = 50, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=100_000))]
     episodes: usize,
     /// Folder of the expert (default: the shipped one).
     #[arg(long)]
@@ -79,15 +80,18 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         }
         config.total_steps = steps;
     }
-    let out = a.out.unwrap_or_else(|| shipped_dir(a.env));
+    let env_options = EnvOptions {
+        horizon: a.horizon,
+        ..Default::default()
+    };
+    a.env.make(&env_options)?;
+    let out = a.out.unwrap_or_else(|| default_train_dir(a.env));
+    let _lock = super::take_output_folder(&out)?;
     let opts = TrainOptions {
         config: config.clone(),
         seed: a.seed,
         out: out.clone(),
-        env_options: EnvOptions {
-            horizon: a.horizon,
-            ..Default::default()
-        },
+        env_options,
         checkpoint_every: a.checkpoint_every,
         eval_episodes: a.eval_episodes,
         max_iterations: a.max_iterations,
@@ -141,11 +145,10 @@ struct EvalOut {
 }
 
 fn eval(a: EvalArgs) -> anyhow::Result<()> {
-    if a.episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
-    let dir = a.dir.unwrap_or_else(|| shipped_dir(a.env));
-    let expert = Expert::load(&dir, a.env)?;
+    let (expert, origin) = match &a.dir {
+        Some(dir) => (Expert::load(dir, a.env)?, dir.display().to_string()),
+        None => (Expert::shipped(a.env)?, "shipped".to_string()),
+    };
     let episodes = expert.evaluate(a.env, &EnvOptions::default(), a.episodes)?;
     let s = EvalSummary::from_episodes(a.env, &episodes)?;
     let out = EvalOut {
@@ -156,7 +159,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         metric_name: s.metric_name,
         mean_metric: s.mean_metric,
         sem_metric: s.sem_metric,
-        expert_dir: dir.display().to_string(),
+        expert_dir: origin,
         commit: COMMIT,
     };
     if a.json {

@@ -72,10 +72,18 @@ pub fn report_usage_error(e: clap::Error) -> ExitCode {
             ExitCode::from(2)
         }
         _ => {
+            // The message is every line before the usage (a missing argument's name is on
+            // the line after "were not provided:").
             let rendered = e.render().to_string();
-            let first = rendered.lines().next().unwrap_or("invalid arguments");
-            let first = first.strip_prefix("error: ").unwrap_or(first);
-            eprintln!("error: {first} (run `deconfound --help` for usage)");
+            let message: Vec<&str> = rendered
+                .lines()
+                .map(str::trim)
+                .take_while(|l| !l.starts_with("Usage:") && !l.starts_with("For more information"))
+                .filter(|l| !l.is_empty())
+                .collect();
+            let message = message.join(" ");
+            let message = message.strip_prefix("error: ").unwrap_or(&message);
+            eprintln!("error: {message} (run `deconfound --help` for usage)");
             ExitCode::from(2)
         }
     }
@@ -90,23 +98,33 @@ pub fn one_line(text: &str) -> String {
         .join("; ")
 }
 
-/// The expert every learner imitates: the shipped PPO expert, or the bandit's known one.
-pub fn expert_for(kind: envs::EnvKind) -> anyhow::Result<Box<dyn agents::policy::ExpertPolicy>> {
-    Ok(match kind {
-        envs::EnvKind::Bandit => Box::new(agents::bandit_truth::BanditExpert(envs::BanditParams::default())),
-        _ => Box::new(experts::Expert::shipped(kind)?),
+/// The expert every learner imitates: the shipped PPO expert (or the one in `dir`), or the
+/// bandit's known one.
+pub fn expert_for(
+    kind: envs::EnvKind,
+    dir: Option<&std::path::Path>,
+) -> anyhow::Result<Box<dyn agents::policy::ExpertPolicy>> {
+    Ok(match (kind, dir) {
+        (envs::EnvKind::Bandit, None) => Box::new(agents::bandit_truth::BanditExpert(envs::BanditParams::default())),
+        (envs::EnvKind::Bandit, Some(_)) => {
+            anyhow::bail!("--expert: the bandit's expert is known exactly; it takes no folder")
+        }
+        (_, Some(dir)) => Box::new(experts::Expert::load(dir, kind)?),
+        (_, None) => Box::new(experts::Expert::shipped(kind)?),
     })
 }
 
-/// Creates `dir` and checks that files can be written into it, before any work starts.
-pub fn check_writable(dir: &std::path::Path) -> anyhow::Result<()> {
+/// Takes the output folder `dir` for this process before any work starts: creates it,
+/// checks that files can be written into it and locks it against a second run (removing
+/// the temporary files of runs that were killed).
+pub fn take_output_folder(dir: &std::path::Path) -> anyhow::Result<agents::lock::FolderLock> {
     use anyhow::Context;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create the output folder {}", dir.display()))?;
     let probe = dir.join(".write-test");
     agents::checkpoint::write_atomic(&probe, b"ok")
         .with_context(|| format!("the output folder {} is not writable", dir.display()))?;
     let _ = std::fs::remove_file(probe);
-    Ok(())
+    Ok(agents::lock::FolderLock::take(dir)?)
 }
 
 /// The environment options of `train`, `bench` and `rollout`.
@@ -138,10 +156,14 @@ impl EnvArgs {
     }
 }
 
-/// The budget of a run: a preset's, or one read from a file, with the deconfounded
-/// imitator's variants (the thesis's Algorithms 3 and 4) for ablations.
+/// What a training run learns from and with: the expert, the budget (a preset's, or one
+/// read from a file) and the deconfounded imitator's variants (the thesis's Algorithms 3
+/// and 4) for ablations.
 #[derive(clap::Args, Debug, Clone, Default)]
-pub struct DeconfoundedArgs {
+pub struct LearnerArgs {
+    /// The expert to imitate: a folder written by `expert train` (default: the shipped one).
+    #[arg(long, value_name = "DIR")]
+    pub expert: Option<std::path::PathBuf>,
     /// A budget to use instead of the preset's: a JSON file of the shape of summary.json's
     /// "budget" (the preset's name is still recorded beside it).
     #[arg(long, value_name = "FILE.json")]
@@ -160,7 +182,7 @@ pub struct DeconfoundedArgs {
     pub decoder: Option<agents::deconfounded::Decoder>,
 }
 
-impl DeconfoundedArgs {
+impl LearnerArgs {
     /// The budget of `kind` under `preset`, or the one in `--budget`, with the chosen
     /// variants.
     pub fn budget(

@@ -22,7 +22,7 @@ pub struct RolloutArgs {
     #[arg(long, default_value = "random")]
     policy: String,
     /// Number of episodes; episode i uses seed S + i.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=MAX_EPISODES))]
     episodes: u64,
     /// First episode seed.
     #[arg(long, default_value_t = 0)]
@@ -59,6 +59,13 @@ struct RolloutOut {
     commit: &'static str,
     wall_s: f64,
 }
+
+/// The most episodes one rollout runs (their results are kept; the episodes themselves
+/// are run [`CHUNK`] at a time).
+const MAX_EPISODES: u64 = 1_000_000;
+
+/// Episodes stepped at once: beyond this, memory would grow with `--episodes`.
+const CHUNK: usize = 256;
 
 /// Seed of the random policy's own stream, distinct from the environment's stream.
 fn policy_seed(episode_seed: u64) -> u64 {
@@ -113,7 +120,7 @@ fn record(
     let rec = recording::Recording::create(path, &format!("deconfound rollout {kind} {}", args.policy))?;
     let expert: Option<Box<dyn agents::policy::ExpertPolicy>> = match (imitator, args.policy.as_str()) {
         (Some(_), _) | (None, "random") => None,
-        (None, "expert") => Some(super::expert_for(kind)?),
+        (None, "expert") => Some(super::expert_for(kind, None)?),
         (None, dir) => Some(Box::new(Expert::load(Path::new(dir), kind)?)),
     };
     for &seed in seeds {
@@ -137,8 +144,8 @@ fn record(
 }
 
 pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
-    if args.episodes == 0 {
-        bail!("--episodes must be at least 1");
+    if let Some(path) = &args.record {
+        agents::checkpoint::check_replaceable(path)?;
     }
     let imitator_dir = Path::new(&args.policy);
     let imitator = if imitator_dir.join("imitator.json").exists() {
@@ -165,14 +172,18 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
     let episodes = match (args.policy.as_str(), args.env) {
         _ if imitator.is_some() => {
             let (imitator, _) = imitator.as_ref().context("imitator")?;
-            agents::policy::evaluate(
-                imitator.actor(seeds.len())?.as_mut(),
-                args.env,
-                &options,
-                &seeds,
-                policy_seed(args.seed),
-            )?
-            .results
+            let mut results = Vec::with_capacity(seeds.len());
+            for chunk in seeds.chunks(CHUNK) {
+                let r = agents::policy::evaluate(
+                    imitator.actor(chunk.len())?.as_mut(),
+                    args.env,
+                    &options,
+                    chunk,
+                    policy_seed(chunk[0]),
+                )?;
+                results.extend(r.results);
+            }
+            results
         }
         ("random", _) => random_episodes(args.env, &options, &seeds)?,
         ("expert", EnvKind::Bandit) => bandit_expert_episodes(&options, &seeds)?,
@@ -186,7 +197,12 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
                 }
                 Expert::load(dir, kind)?
             };
-            run_lockstep(kind, &options, &seeds, |obs, _| expert.act(obs))?
+            // The expert acts on each observation alone: chunks change nothing.
+            let mut results = Vec::with_capacity(seeds.len());
+            for chunk in seeds.chunks(CHUNK) {
+                results.extend(run_lockstep(kind, &options, chunk, |obs, _| expert.act(obs))?);
+            }
+            results
         }
     };
     if let Some(path) = &args.record {

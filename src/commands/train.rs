@@ -28,7 +28,10 @@ pub struct TrainArgs {
     #[command(flatten)]
     env_args: super::EnvArgs,
     #[command(flatten)]
-    variants: super::DeconfoundedArgs,
+    learner: super::LearnerArgs,
+    /// Replace the imitator already in --out (without it, an existing one is kept).
+    #[arg(long)]
+    overwrite: bool,
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -62,13 +65,19 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             .join(format!("{algo}-seed{}", args.seed))
     });
     let env_options = args.env_args.options(args.env)?;
-    super::check_writable(&out)?;
-    let expert = expert_for(args.env)?;
+    let _lock = super::take_output_folder(&out)?;
+    if out.join("imitator.json").exists() && !args.overwrite {
+        anyhow::bail!(
+            "{} already holds a trained imitator; pass --overwrite to replace it, or choose another --out",
+            out.display()
+        );
+    }
+    let expert = expert_for(args.env, args.learner.expert.as_deref())?;
     eprintln!(
         "training {algo} on {} ({} preset, seed {}) ...",
         args.env, args.preset, args.seed
     );
-    let b = args.variants.budget(args.env, args.preset)?;
+    let b = args.learner.budget(args.env, args.preset)?;
     let trained = learners::train(args.env, algo, &b, &env_options, args.seed, expert.as_ref())?;
     let meta = ImitatorMeta::new(
         args.env,

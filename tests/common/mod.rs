@@ -1,0 +1,34 @@
+//! What the CLI test targets share: running the binary and reading its answers.
+#![allow(dead_code)]
+
+use serde_json::Value;
+use std::process::{Command, Output};
+
+pub fn deconfound(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_deconfound"))
+        .args(args)
+        .output()
+        .expect("binary runs")
+}
+
+pub fn json(args: &[&str]) -> Value {
+    let out = deconfound(args);
+    assert!(
+        out.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{args:?}: stdout is not one JSON object: {e}"))
+}
+
+/// A failing command exits non-zero, prints nothing on stdout and one line on stderr.
+pub fn one_line_error(args: &[&str]) -> String {
+    let out = deconfound(args);
+    assert!(!out.status.success(), "{args:?} should fail");
+    assert!(out.stdout.is_empty(), "{args:?} printed on stdout");
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: not one line: {err}");
+    assert!(err.starts_with("error: "), "{err}");
+    assert!(!err.contains("panicked") && !err.contains("RUST_BACKTRACE"), "{err}");
+    err
+}
