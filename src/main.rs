@@ -1,4 +1,4 @@
-//! `deconfound`: the command-line interface of the benchmark harness (DESIGN.md §7).
+//! `deconfound`: the command-line interface of the benchmark harness (docs/design.md §7).
 //! Parsing and error reporting live here; each subcommand is a module of `commands`.
 
 mod commands;

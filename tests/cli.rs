@@ -1,4 +1,4 @@
-//! The command-line contract of DESIGN.md §7: JSON shapes, determinism, one-line errors.
+//! The command-line contract of docs/design.md §7: JSON shapes, determinism, one-line errors.
 
 mod common;
 

@@ -13,10 +13,9 @@ const SEEDS: &str = "2";
 
 /// Runs the `regress` bench of `env` and returns its summary.
 fn bench(env: &str) -> Value {
-    assert!(
-        !cfg!(debug_assertions),
-        "the regression suite trains for minutes in an optimised build: run it with `cargo test --release`"
-    );
+    if cfg!(debug_assertions) {
+        panic!("the regression suite trains for minutes in an optimised build: run it with `cargo test --release`");
+    }
     let dir = std::env::temp_dir().join(format!("deconfound-regress-{env}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let out = Command::new(env!("CARGO_BIN_EXE_deconfound"))

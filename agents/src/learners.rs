@@ -181,7 +181,7 @@ fn dagger_of(bc: &BcConfig, iterations: usize, episodes_per_iteration: usize) ->
     }
 }
 
-/// The budget of `kind` under `preset` (DESIGN.md §5; `cpu` is documented in the README).
+/// The budget of `kind` under `preset` (docs/design.md §5; `cpu` is documented in docs/learners.md).
 pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
     match (kind, preset) {
         (EnvKind::Bandit, Preset::Smoke) => {

@@ -47,14 +47,17 @@ fn io_err(path: &Path, detail: impl std::fmt::Display) -> RecordingError {
 }
 
 impl Recording {
-    /// Starts a recording that will be saved at `path`, named `app` in the viewer.
-    pub fn create(path: &Path, app: &str) -> Result<Recording> {
+    /// Starts a recording of `kind` that will be saved at `path`, named `name` in the
+    /// viewer. Each env has its own application id, so the viewer keeps a layout per env.
+    pub fn create(path: &Path, kind: EnvKind, name: &str) -> Result<Recording> {
         // Before any work: the target must be one this process may replace.
         agents::checkpoint::check_replaceable(path)?;
         // A fixed recording id keeps the file's contents a function of the run alone.
-        let (stream, storage) = RecordingStreamBuilder::new("deconfound")
-            .recording_name(app)
-            .recording_id(app.to_string())
+        let app_id = rerun::ApplicationId::try_new(format!("deconfound-{kind}"))
+            .map_err(|e| io_err(path, format!("cannot start: {e}")))?;
+        let (stream, storage) = RecordingStreamBuilder::new(app_id)
+            .recording_name(name)
+            .recording_id(name.to_string())
             .memory()
             .map_err(|e| io_err(path, format!("cannot start: {e}")))?;
         Ok(Recording {
@@ -64,6 +67,13 @@ impl Recording {
         })
     }
 
+    /// Sets the time to `t` on `timeline` alone: a curve never carries an episode's step,
+    /// nor an episode a curve's iteration.
+    fn at(&self, timeline: &'static str, t: usize) {
+        self.stream.reset_time();
+        self.stream.set_time_sequence(timeline, t as i64);
+    }
+
     fn err(&self, e: impl std::fmt::Display) -> RecordingError {
         io_err(&self.path, e)
     }
@@ -71,7 +81,7 @@ impl Recording {
     /// Logs a learning curve: every named value on the `iteration` timeline.
     pub fn curve(&self, run: &str, curve: &[CurvePoint]) -> Result<()> {
         for p in curve {
-            self.stream.set_time_sequence("iteration", p.iteration as i64);
+            self.at("iteration", p.iteration);
             for (name, value) in &p.values {
                 self.stream
                     .log(format!("train/{run}/{name}"), &rerun::Scalars::single(*value))
@@ -83,7 +93,7 @@ impl Recording {
 
     /// Logs one scalar at `step` on the `step` timeline.
     fn scalar(&self, entity: String, step: usize, value: f64) -> Result<()> {
-        self.stream.set_time_sequence("step", step as i64);
+        self.at("step", step);
         self.stream
             .log(entity, &rerun::Scalars::single(value))
             .map_err(|e| self.err(e))
@@ -253,7 +263,7 @@ impl Recording {
                 GeomType::Other => {}
             }
         }
-        self.stream.set_time_sequence("step", t as i64);
+        self.at("step", t);
         let base = format!("eval/{run}/scene");
         let log =
             |entity: String, value: &dyn rerun::AsComponents| self.stream.log(entity, value).map_err(|e| self.err(e));
@@ -341,6 +351,8 @@ fn quat_from_mat(m: &[f64; 9]) -> [f32; 4] {
 pub struct Contents {
     pub messages: usize,
     pub entities: std::collections::BTreeSet<String>,
+    /// The timelines each entity was logged on (none for static data).
+    pub timelines: std::collections::BTreeMap<String, std::collections::BTreeSet<String>>,
 }
 
 /// Reads an `.rrd` file back and lists its entity paths (a check that it is readable).
@@ -378,7 +390,13 @@ fn decode(path: &Path, bytes: &[u8]) -> Result<Contents> {
         if let LogMsg::ArrowMsg(_, arrow) = &msg {
             let chunk =
                 rerun::log::Chunk::from_arrow_msg(arrow).map_err(|e| io_err(path, format!("is damaged: {e}")))?;
-            contents.entities.insert(chunk.entity_path().to_string());
+            let entity = chunk.entity_path().to_string();
+            contents
+                .timelines
+                .entry(entity.clone())
+                .or_default()
+                .extend(chunk.timelines().keys().map(|t| t.to_string()));
+            contents.entities.insert(entity);
         }
     }
     if contents.entities.is_empty() {
@@ -410,7 +428,7 @@ mod tests {
     #[test]
     fn a_recorded_episode_reads_back_with_its_scene_and_speeds() {
         let path = std::env::temp_dir().join(format!("deconfound-rec-{}.rrd", std::process::id()));
-        let rec = Recording::create(&path, "test").unwrap();
+        let rec = Recording::create(&path, EnvKind::HalfCheetahSpeed, "test").unwrap();
         let options = EnvOptions {
             horizon: Some(5),
             ..Default::default()
@@ -432,6 +450,9 @@ mod tests {
             })
             .unwrap();
         assert_eq!(returns.len(), 2);
+        // A curve logged after an episode must not carry the episode's step.
+        rec.curve("b/seed0", &[CurvePoint::new(0, 1).with("loss", 2.0)])
+            .unwrap();
         assert!(!path.exists(), "the file appears only when finished");
         rec.finish().unwrap();
         let contents = read_back(&path).unwrap();
@@ -447,6 +468,22 @@ mod tests {
                 "{entity} missing: {:?}",
                 contents.entities
             );
+        }
+        for (entity, timelines) in &contents.timelines {
+            let expected: &[&str] = if entity.starts_with("/train/") {
+                &["iteration"]
+            } else if entity.contains("/scene/") && timelines.is_empty() {
+                &[] // the static floor
+            } else {
+                &["step"]
+            };
+            // rerun's own wall-clock timeline aside.
+            let names: Vec<&str> = timelines
+                .iter()
+                .map(String::as_str)
+                .filter(|t| *t != "log_time")
+                .collect();
+            assert_eq!(names, expected, "{entity}");
         }
         std::fs::write(&path, b"garbage").unwrap();
         assert!(read_back(&path).is_err());

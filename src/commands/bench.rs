@@ -597,7 +597,7 @@ const RECORDED_EPISODES: usize = 4;
 /// The bench's rerun recording: every cell's learning curve, and seed 0 of every learner
 /// replayed from its checkpoint on the first evaluation seeds (3D scenes, speeds, beliefs).
 fn record(path: &Path, kind: EnvKind, preset: Preset, cells: &[Cell], cells_dir: &Path) -> anyhow::Result<()> {
-    let rec = recording::Recording::create(path, &format!("deconfound bench {kind} {preset}"))?;
+    let rec = recording::Recording::create(path, kind, &format!("deconfound bench {kind} {preset}"))?;
     for cell in cells {
         let run = format!("{}/seed{}", cell.algo, cell.seed);
         rec.curve(&run, &cell.curve)?;

@@ -20,6 +20,26 @@ pub fn run(args: ReviewArgs) -> anyhow::Result<()> {
     );
     // The viewer must match the SDK version that wrote the file.
     let install = format!("pip install rerun-sdk=={}", recording::RERUN_VERSION);
+    let not_found = |e: &std::io::Error| e.kind() == std::io::ErrorKind::NotFound;
+    match std::process::Command::new("rerun").arg("--version").output() {
+        Ok(out) => {
+            let version = String::from_utf8_lossy(&out.stdout).trim().to_string();
+            let matches = version.split_whitespace().any(|word| word == recording::RERUN_VERSION);
+            if !matches {
+                bail!(
+                    "the rerun viewer on the PATH is `{version}`, but this recording needs {}; install it with `{install}`",
+                    recording::RERUN_VERSION
+                );
+            }
+        }
+        Err(e) if not_found(&e) => {
+            bail!(
+                "the rerun viewer is not on the PATH; install it with `{install}`, then run `rerun {}`",
+                args.file.display()
+            )
+        }
+        Err(e) => return Err(e).context("cannot start the rerun viewer"),
+    }
     match std::process::Command::new("rerun").arg(&args.file).status() {
         Ok(status) if status.success() => Ok(()),
         Ok(status) => bail!("the rerun viewer exited with {status}"),

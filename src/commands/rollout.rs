@@ -117,7 +117,7 @@ fn record(
     imitator: Option<&agents::learners::Imitator>,
 ) -> anyhow::Result<()> {
     let kind = args.env;
-    let rec = recording::Recording::create(path, &format!("deconfound rollout {kind} {}", args.policy))?;
+    let rec = recording::Recording::create(path, kind, &format!("deconfound rollout {kind} {}", args.policy))?;
     let expert: Option<Box<dyn agents::policy::ExpertPolicy>> = match (imitator, args.policy.as_str()) {
         (Some(_), _) | (None, "random") => None,
         (None, "expert") => Some(super::expert_for(kind, None)?),
