@@ -1,4 +1,4 @@
-//! The exact imitators of the confounded bandit (DESIGN.md §3.3), the regression suite's
+//! The exact imitators of the confounded bandit (docs/design.md §3.3), the regression suite's
 //! ground truth.
 //!
 //! Both keep the posterior over the good arm θ in closed form and act with the expert's

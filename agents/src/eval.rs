@@ -1,5 +1,5 @@
 //! Evaluation on a fixed set of seeds: every learner is scored on the same latents and
-//! initial states (DESIGN.md §6). Episodes run in lockstep so that a policy acts on the
+//! initial states (docs/design.md §6). Episodes run in lockstep so that a policy acts on the
 //! whole batch at once.
 
 use crate::recurrent::Episode;

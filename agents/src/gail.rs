@@ -46,7 +46,7 @@ pub struct GailConfig {
 }
 
 impl Default for GailConfig {
-    /// The paper's GAIL (DESIGN.md §5); checkpoints from before GAIL existed read this.
+    /// The paper's GAIL (docs/design.md §5); checkpoints from before GAIL existed read this.
     fn default() -> GailConfig {
         GailConfig {
             ppo: PpoConfig::standard(64, Vec::new(), 10, 400, 300 * 64 * 1000),

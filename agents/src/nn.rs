@@ -1,4 +1,4 @@
-//! Network building blocks. MLP hidden layers are Linear → ELU → LayerNorm (DESIGN.md §4),
+//! Network building blocks. MLP hidden layers are Linear → ELU → LayerNorm (docs/design.md §4),
 //! the part after the matmul fused into one op ([`crate::fused`]).
 
 use crate::fused::{add_bias, elu_layer_norm};

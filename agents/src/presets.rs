@@ -1,4 +1,4 @@
-//! Budgets for the learners (DESIGN.md §5): `paper` is the paper's table, `cpu` the
+//! Budgets for the learners (docs/design.md §5): `paper` is the paper's table, `cpu` the
 //! project's choice for a 2-core machine, `regress` reduced horizons on which the paper's
 //! ordering still shows (the regression suite), `smoke` seconds per learner for the tests.
 

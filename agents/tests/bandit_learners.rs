@@ -1,4 +1,4 @@
-//! Learners on the confounded bandit against its exact answers (DESIGN.md §3.3).
+//! Learners on the confounded bandit against its exact answers (docs/design.md §3.3).
 
 use agents::bandit_truth::{best_arm_curves, BanditExpert, Evidence, ExactActor};
 use agents::learners::{budget, Algo, Imitator, Shapes};

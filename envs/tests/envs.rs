@@ -1,4 +1,4 @@
-//! Behaviour of the confounded environments against DESIGN.md §3.
+//! Behaviour of the confounded environments against docs/design.md §3.
 
 use envs::*;
 use rand::{Rng, SeedableRng};

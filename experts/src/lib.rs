@@ -43,7 +43,7 @@ pub fn ppo_config(kind: EnvKind) -> Result<PpoConfig> {
             ..base
         }),
         EnvKind::Bandit => Err(AgentError::Config(
-            "the bandit's expert is known exactly (DESIGN.md §3.3); it is not trained".into(),
+            "the bandit's expert is known exactly (docs/design.md §3.3); it is not trained".into(),
         )),
     }
 }
