@@ -117,6 +117,21 @@ fn a_bench_never_shrinks_or_mixes_a_results_folder() {
     .unwrap();
     let e = one_line_error(&args);
     assert!(e.contains("/elsewhere"), "{e}");
+    // A budget file asking for a billion demonstrations.
+    let mut budget = full["budget"].clone();
+    budget["demos"] = 1_000_000_000u64.into();
+    let file = dir.join("budget.json");
+    std::fs::write(&file, budget.to_string()).unwrap();
+    let e = one_line_error(&[
+        "train",
+        "--env",
+        "bandit",
+        "--algo",
+        "naive-bc",
+        "--budget",
+        file.to_str().unwrap(),
+    ]);
+    assert!(e.contains("at most"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -194,7 +194,19 @@ impl LearnerArgs {
         let mut budget = match &self.budget {
             None => agents::learners::budget(kind, preset),
             Some(path) => {
-                agents::checkpoint::load_json(path).with_context(|| format!("--budget {}", path.display()))?
+                let b: agents::learners::Budget =
+                    agents::checkpoint::load_json(path).with_context(|| format!("--budget {}", path.display()))?;
+                // Episodes are kept in memory: a typo of a few zeros must not become 100 GB.
+                const MAX_EPISODES: usize = 100_000;
+                if b.demos > MAX_EPISODES || b.eval_episodes > MAX_EPISODES {
+                    anyhow::bail!(
+                        "--budget {}: demos {} and eval_episodes {} must be at most {MAX_EPISODES}",
+                        path.display(),
+                        b.demos,
+                        b.eval_episodes
+                    );
+                }
+                b
             }
         };
         let d = &mut budget.deconfounded;

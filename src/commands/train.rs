@@ -65,6 +65,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             .join(format!("{algo}-seed{}", args.seed))
     });
     let env_options = args.env_args.options(args.env)?;
+    let b = args.learner.budget(args.env, args.preset)?;
     let _lock = super::take_output_folder(&out)?;
     if out.join("imitator.json").exists() && !args.overwrite {
         anyhow::bail!(
@@ -77,7 +78,6 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         "training {algo} on {} ({} preset, seed {}) ...",
         args.env, args.preset, args.seed
     );
-    let b = args.learner.budget(args.env, args.preset)?;
     let trained = learners::train(args.env, algo, &b, &env_options, args.seed, expert.as_ref())?;
     let meta = ImitatorMeta::new(
         args.env,
