@@ -16,9 +16,14 @@ fn err(path: &Path, detail: impl std::fmt::Display) -> AgentError {
     }
 }
 
-fn temp_path(path: &Path) -> PathBuf {
+/// `<name>.tmp<PID>` beside `path`, with `.<extension>` after it for writers that choose
+/// the format by the file's extension.
+fn temp_path(path: &Path, extension: Option<&str>) -> PathBuf {
     let mut name = path.file_name().map(|n| n.to_os_string()).unwrap_or_default();
     name.push(format!(".tmp{}", std::process::id()));
+    if let Some(extension) = extension {
+        name.push(format!(".{extension}"));
+    }
     path.with_file_name(name)
 }
 
@@ -34,20 +39,31 @@ pub fn check_replaceable(path: &Path) -> Result<()> {
     }
 }
 
-/// Writes `bytes` to `path` atomically (temporary file in the same folder, then rename);
-/// on any failure the temporary file is removed and `path` is left as it was.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+/// The one way every file is written: `write` fills a temporary file in the same folder
+/// (ending in `.<extension>` when given), which is then renamed to `path`; on any failure
+/// the temporary file is removed and `path` is left as it was.
+pub fn write_via<E: std::fmt::Display>(
+    path: &Path,
+    extension: Option<&str>,
+    write: impl FnOnce(&Path) -> std::result::Result<(), E>,
+) -> Result<()> {
     check_replaceable(path)?;
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         fs::create_dir_all(dir).map_err(|e| err(dir, format!("cannot create folder: {e}")))?;
     }
-    let tmp = temp_path(path);
-    fs::write(&tmp, bytes)
-        .and_then(|()| fs::rename(&tmp, path))
+    let tmp = temp_path(path, extension);
+    write(&tmp)
+        .map_err(|e| e.to_string())
+        .and_then(|()| fs::rename(&tmp, path).map_err(|e| e.to_string()))
         .map_err(|e| {
             let _ = fs::remove_file(&tmp);
             err(path, format!("cannot write: {e}"))
         })
+}
+
+/// Writes `bytes` to `path` atomically ([`write_via`]).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_via(path, None, |tmp| fs::write(tmp, bytes))
 }
 
 pub fn save_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
@@ -61,18 +77,7 @@ pub fn load_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
 }
 
 pub fn save_tensors(path: &Path, tensors: &HashMap<String, Tensor>) -> Result<()> {
-    check_replaceable(path)?;
-    let tmp = temp_path(path);
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        fs::create_dir_all(dir).map_err(|e| err(dir, format!("cannot create folder: {e}")))?;
-    }
-    candle_core::safetensors::save(tensors, &tmp)
-        .map_err(|e| e.to_string())
-        .and_then(|()| fs::rename(&tmp, path).map_err(|e| e.to_string()))
-        .map_err(|e| {
-            let _ = fs::remove_file(&tmp);
-            err(path, format!("cannot write: {e}"))
-        })
+    write_via(path, None, |tmp| candle_core::safetensors::save(tensors, tmp))
 }
 
 pub fn load_tensors(path: &Path) -> Result<HashMap<String, Tensor>> {

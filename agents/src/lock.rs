@@ -94,9 +94,11 @@ impl Drop for FolderLock {
     }
 }
 
-/// The PID in a temporary file's name (`<name>.tmp<PID>`, see `checkpoint::write_atomic`).
+/// The PID in a temporary file's name (`<name>.tmp<PID>`, or `<name>.tmp<PID>.<ext>`; see
+/// `checkpoint::write_via`).
 fn temporary_owner(name: &str) -> Option<u32> {
-    let (_, pid) = name.rsplit_once(".tmp")?;
+    let (_, rest) = name.rsplit_once(".tmp")?;
+    let pid = rest.split_once('.').map_or(rest, |(pid, _)| pid);
     pid.parse().ok()
 }
 
@@ -138,9 +140,11 @@ mod tests {
         fs::create_dir_all(dir.join("cells")).unwrap();
         fs::write(dir.join("cells").join(format!("a.json.tmp{gone}")), b"half").unwrap();
         fs::write(dir.join("cells").join("a.json"), b"whole").unwrap();
+        fs::write(dir.join(format!("curves.png.tmp{gone}.png")), b"half").unwrap();
         let lock = FolderLock::take(&dir).unwrap();
         assert!(!dir.join("cells").join(format!("a.json.tmp{gone}")).exists());
         assert!(dir.join("cells").join("a.json").exists());
+        assert!(!dir.join(format!("curves.png.tmp{gone}.png")).exists());
         drop(lock);
         let _ = fs::remove_dir_all(&dir);
     }

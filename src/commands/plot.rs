@@ -1,6 +1,6 @@
 //! PNG line plots of learning curves (plotters, text drawn with a system TrueType font).
 
-use anyhow::{anyhow, bail, Context};
+use anyhow::{anyhow, bail};
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -74,9 +74,10 @@ pub fn write_png(path: &Path, title: &str, panels: &[Panel]) -> anyhow::Result<(
     if panels.is_empty() {
         bail!("nothing to plot");
     }
-    let tmp = path.with_extension(format!("tmp{}.png", std::process::id()));
-    draw(&tmp, title, panels).map_err(|e| anyhow!("cannot draw {}: {e}", path.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
+    // plotters picks the format by the extension: the temporary file keeps `.png`.
+    Ok(agents::checkpoint::write_via(path, Some("png"), |tmp| {
+        draw(tmp, title, panels)
+    })?)
 }
 
 fn draw(path: &Path, title: &str, panels: &[Panel]) -> Result<(), Box<dyn std::error::Error>> {
