@@ -11,10 +11,10 @@
 
 use agents::curve::CurvePoint;
 use agents::policy::BatchPolicy;
-use agents::recurrent::ActionHead;
 use envs::{EnvKind, EnvOptions, Observation, OwnedAction, VecEnv};
 use mujoco_sys::{Data, GeomType};
 use rerun::{RecordingStream, RecordingStreamBuilder};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, thiserror::Error)]
@@ -32,11 +32,17 @@ pub type Result<T> = std::result::Result<T, RecordingError>;
 /// The rerun viewer version that reads these files (the SDK's own version).
 pub const RERUN_VERSION: &str = "0.36.3";
 
+mod layout;
+
 /// An open recording; [`Recording::finish`] makes the file appear at its path.
 pub struct Recording {
     stream: RecordingStream,
     storage: rerun::sink::MemorySinkStorage,
     path: PathBuf,
+    /// What each run logged, for the layout written at [`Recording::finish`].
+    runs: std::sync::Mutex<BTreeMap<String, layout::RunLog>>,
+    /// Each run's label and colour, in plots and scenes alike.
+    styles: BTreeMap<String, (String, [u8; 3])>,
 }
 
 fn io_err(path: &Path, detail: impl std::fmt::Display) -> RecordingError {
@@ -60,10 +66,15 @@ impl Recording {
             .recording_id(name.to_string())
             .memory()
             .map_err(|e| io_err(path, format!("cannot start: {e}")))?;
+        stream
+            .send_recording_name(name)
+            .map_err(|e| io_err(path, format!("cannot start: {e}")))?;
         Ok(Recording {
             stream,
             storage,
             path: path.to_path_buf(),
+            runs: Default::default(),
+            styles: BTreeMap::new(),
         })
     }
 
@@ -78,9 +89,49 @@ impl Recording {
         io_err(&self.path, e)
     }
 
+    /// Gives `run` a label and a colour, used by its curves, its plots and its robot.
+    pub fn style(&mut self, run: &str, label: &str, color: [u8; 3]) {
+        self.styles.insert(run.to_string(), (label.to_string(), color));
+    }
+
+    /// What `run` has logged so far (a poisoned lock only means a panic elsewhere).
+    fn logged(&self, run: &str, change: impl FnOnce(&mut layout::RunLog) -> bool) -> bool {
+        let mut runs = self.runs.lock().unwrap_or_else(|p| p.into_inner());
+        change(runs.entry(run.to_string()).or_default())
+    }
+
+    /// The first time `entity` of `run` is logged: its line's name and colour.
+    fn series_style(&self, run: &str, entity: &str, name: &str) -> Result<()> {
+        let (label, color) = match self.styles.get(run) {
+            Some((label, color)) => (format!("{label}: {name}"), Some(*color)),
+            None => (format!("{run}: {name}"), None),
+        };
+        let color = color.map(|[r, g, b]| rerun::Color::from_rgb(r, g, b));
+        // A cell's final scores are single values: points, which a line would not show.
+        let logged = if name.starts_with("eval_") {
+            let mut points = rerun::SeriesPoints::new().with_names([label]).with_marker_sizes([6.0]);
+            if let Some(c) = color {
+                points = points.with_colors([c]);
+            }
+            self.stream.log_static(entity, &points)
+        } else {
+            let mut lines = rerun::SeriesLines::new().with_names([label]);
+            if let Some(c) = color {
+                lines = lines.with_colors([c]);
+            }
+            self.stream.log_static(entity, &lines)
+        };
+        logged.map_err(|e| self.err(e))
+    }
+
     /// Logs a learning curve: every named value on the `iteration` timeline.
     pub fn curve(&self, run: &str, curve: &[CurvePoint]) -> Result<()> {
         for p in curve {
+            for name in p.values.keys() {
+                if self.logged(run, |r| r.values.insert(name.clone())) {
+                    self.series_style(run, &format!("train/{run}/{name}"), name)?;
+                }
+            }
             self.at("iteration", p.iteration);
             for (name, value) in &p.values {
                 self.stream
@@ -91,16 +142,21 @@ impl Recording {
         Ok(())
     }
 
-    /// Logs one scalar at `step` on the `step` timeline.
-    fn scalar(&self, entity: String, step: usize, value: f64) -> Result<()> {
+    /// Logs the scalar `eval/<run>/<name>` at `step` on the `step` timeline.
+    fn scalar(&self, run: &str, name: &str, step: usize, value: f64) -> Result<()> {
+        let entity = format!("eval/{run}/{name}");
+        if self.logged(run, |r| r.eval.insert(name.to_string())) {
+            self.series_style(run, &entity, name)?;
+        }
         self.at("step", step);
         self.stream
             .log(entity, &rerun::Scalars::single(value))
             .map_err(|e| self.err(e))
     }
 
-    /// Runs `policy` (acting with its means, or its most likely choice) on one episode per
-    /// seed and records them as [`Recording::episodes`] does.
+    /// Runs `policy` on one episode per seed as evaluation does (Gaussian heads act with
+    /// their means, categorical heads sample, seeded by the first episode's seed) and
+    /// records them as [`Recording::episodes`] does.
     pub fn policy_episodes(
         &self,
         run: &str,
@@ -109,22 +165,16 @@ impl Recording {
         seeds: &[u64],
         policy: &mut dyn BatchPolicy,
     ) -> Result<Vec<f64>> {
+        use rand::SeedableRng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seeds.first().copied().unwrap_or(0));
         self.episodes(run, kind, options, seeds, |obs, envs| {
             let rows: Vec<&[f64]> = obs.iter().map(|o| o.imitator.as_slice()).collect();
             let latents: Vec<Vec<f64>> = envs.envs().iter().map(|e| e.latent()).collect();
             let dists = policy.distributions(&rows, &latents)?;
-            let actions: Vec<OwnedAction> = dists
+            let actions = dists
                 .iter()
-                .map(|d| match policy.head() {
-                    ActionHead::Categorical(_) => OwnedAction::Discrete(
-                        d.iter()
-                            .enumerate()
-                            .max_by(|a, b| a.1.total_cmp(b.1))
-                            .map_or(0, |(i, _)| i),
-                    ),
-                    ActionHead::Gaussian(_) => OwnedAction::Continuous(d.iter().map(|&x| f64::from(x)).collect()),
-                })
-                .collect();
+                .map(|d| agents::recurrent::sample_action(policy.head(), d, None, &mut rng))
+                .collect::<agents::Result<Vec<OwnedAction>>>()?;
             policy.taken(&actions);
             Ok((actions, policy.beliefs()))
         })
@@ -163,22 +213,18 @@ impl Recording {
                 let x = data.qpos()[0];
                 if let (EnvKind::HalfCheetahSpeed, Some(x0)) = (kind, previous_x) {
                     let dt = first.spec().frame_skip as f64 * data.model().timestep();
-                    self.scalar(format!("eval/{run}/speed"), t - 1, (x - x0) / dt)
-                        .map_err(as_agent)?;
-                    self.scalar(format!("eval/{run}/target_speed"), t - 1, theta[0][0])
-                        .map_err(as_agent)?;
+                    self.scalar(run, "speed", t - 1, (x - x0) / dt).map_err(as_agent)?;
+                    self.scalar(run, "target_speed", t - 1, theta[0][0]).map_err(as_agent)?;
                 }
                 previous_x = Some(x);
             }
             let (actions, b) = act(obs, envs)?;
             // The bandit has no scene: its record is the arm pulled beside the best arm.
             if let (Some(OwnedAction::Discrete(arm)), None) = (actions.first(), first.physics()) {
-                self.scalar(format!("eval/{run}/arm"), t, *arm as f64)
-                    .map_err(as_agent)?;
+                self.scalar(run, "arm", t, *arm as f64).map_err(as_agent)?;
                 // θ is the best arm, one-hot.
                 let best = theta[0].iter().position(|&x| x == 1.0).unwrap_or(0);
-                self.scalar(format!("eval/{run}/best_arm"), t, best as f64)
-                    .map_err(as_agent)?;
+                self.scalar(run, "best_arm", t, best as f64).map_err(as_agent)?;
             }
             if let Some(b) = b {
                 beliefs.extend(b.into_iter().enumerate().map(|(i, mu)| (i, t, mu)));
@@ -217,10 +263,16 @@ impl Recording {
         let mut capsules = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let mut boxes = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let mut balls = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut floor = (Vec::new(), Vec::new(), Vec::new());
+        // A styled run's robot takes its learner's colour, as in the plots.
+        let own = self
+            .styles
+            .get(run)
+            .map(|(_, [r, g, b])| rerun::Color::from_rgb(*r, *g, *b));
         for g in 0..model.ngeom() {
             let q = quat_from_mat(&mat[g]);
             let c = rgba[g].map(|x| (x.clamp(0.0, 1.0) * 255.0) as u8);
-            let color = rerun::Color::from_unmultiplied_rgba(c[0], c[1], c[2], c[3]);
+            let color = own.unwrap_or(rerun::Color::from_unmultiplied_rgba(c[0], c[1], c[2], c[3]));
             let p = pos[g].map(|x| x as f32);
             let s = sizes[g].map(|x| x as f32);
             match model.geom_type(g) {
@@ -255,16 +307,27 @@ impl Recording {
                 GeomType::Plane => {
                     // A plane of size 0 is infinite in MuJoCo: draw 20 m around the origin.
                     let half = |x: f32| if x > 0.0 { x } else { 20.0 };
-                    boxes.0.push([p[0], p[1], p[2] - 0.01]);
-                    boxes.1.push([half(s[0]), half(s[1]), 0.01]);
-                    boxes.2.push(rerun::Quaternion::from_xyzw(q));
-                    boxes.3.push(rerun::Color::from_unmultiplied_rgba(200, 200, 200, 255));
+                    floor.0.push([p[0], p[1], p[2] - 0.01]);
+                    floor.1.push([half(s[0]), half(s[1]), 0.01]);
+                    floor.2.push(rerun::Quaternion::from_xyzw(q));
                 }
                 GeomType::Other => {}
             }
         }
         self.at("step", t);
         let base = format!("eval/{run}/scene");
+        // The floor does not move: logged once, without time.
+        if self.logged(run, |r| !std::mem::replace(&mut r.scene, true)) && !floor.0.is_empty() {
+            self.stream
+                .log_static(
+                    format!("{base}/floor"),
+                    &rerun::Boxes3D::from_centers_and_half_sizes(floor.0, floor.1)
+                        .with_quaternions(floor.2)
+                        .with_colors([rerun::Color::from_rgb(200, 200, 200)])
+                        .with_fill_mode(rerun::FillMode::Solid),
+                )
+                .map_err(|e| self.err(e))?;
+        }
         let log =
             |entity: String, value: &dyn rerun::AsComponents| self.stream.log(entity, value).map_err(|e| self.err(e));
         if !capsules.0.is_empty() {
@@ -311,15 +374,19 @@ impl Recording {
         let probe = agents::probe::LinearProbe::fit(&x, &y);
         for ((episode, t, _), xi) in beliefs.iter().zip(&x).filter(|(b, _)| b.0 == 0) {
             for (k, guess) in probe.predict(xi).into_iter().enumerate() {
-                self.scalar(format!("eval/{run}/belief/theta_{k}_probe"), *t, guess)?;
-                self.scalar(format!("eval/{run}/belief/theta_{k}_true"), *t, latents[*episode][k])?;
+                self.scalar(run, &format!("belief/theta_{k}_probe"), *t, guess)?;
+                self.scalar(run, &format!("belief/theta_{k}_true"), *t, latents[*episode][k])?;
             }
         }
         Ok(())
     }
 
-    /// Flushes the recording and moves it to its final path.
+    /// Writes the viewer layout, flushes the recording and moves it to its final path.
     pub fn finish(self) -> Result<()> {
+        let runs = self.runs.lock().unwrap_or_else(|p| p.into_inner()).clone();
+        layout::blueprint(&runs)
+            .send(&self.stream, rerun::blueprint::BlueprintActivation::default())
+            .map_err(|e| self.err(e))?;
         let bytes = self.storage.drain_as_bytes().map_err(|e| self.err(e))?;
         drop(self.stream);
         Ok(agents::checkpoint::write_atomic(&self.path, &bytes)?)
@@ -351,6 +418,8 @@ fn quat_from_mat(m: &[f64; 9]) -> [f32; 4] {
 pub struct Contents {
     pub messages: usize,
     pub entities: std::collections::BTreeSet<String>,
+    /// The recording carries its viewer layout (a blueprint).
+    pub has_layout: bool,
     /// The timelines each entity was logged on (none for static data).
     pub timelines: std::collections::BTreeMap<String, std::collections::BTreeSet<String>>,
 }
@@ -387,6 +456,13 @@ fn decode(path: &Path, bytes: &[u8]) -> Result<Contents> {
     for msg in decoder {
         let msg = msg.map_err(|e| io_err(path, format!("is damaged: {e}")))?;
         contents.messages += 1;
+        if let LogMsg::ArrowMsg(store, _) = &msg {
+            if store.kind() == rerun::StoreKind::Blueprint {
+                // The viewer layout, not recorded data.
+                contents.has_layout = true;
+                continue;
+            }
+        }
         if let LogMsg::ArrowMsg(_, arrow) = &msg {
             let chunk =
                 rerun::log::Chunk::from_arrow_msg(arrow).map_err(|e| io_err(path, format!("is damaged: {e}")))?;
@@ -469,11 +545,13 @@ mod tests {
                 contents.entities
             );
         }
+        assert!(contents.has_layout, "the recording carries its layout");
+        assert!(contents.entities.contains("/eval/a/seed0/scene/floor"));
         for (entity, timelines) in &contents.timelines {
             let expected: &[&str] = if entity.starts_with("/train/") {
                 &["iteration"]
-            } else if entity.contains("/scene/") && timelines.is_empty() {
-                &[] // the static floor
+            } else if entity.ends_with("/scene/floor") || entity.starts_with("/__properties") {
+                &[] // static: the floor never moves, the recording's name
             } else {
                 &["step"]
             };

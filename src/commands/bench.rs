@@ -597,9 +597,14 @@ const RECORDED_EPISODES: usize = 4;
 /// The bench's rerun recording: every cell's learning curve, and seed 0 of every learner
 /// replayed from its checkpoint on the first evaluation seeds (3D scenes, speeds, beliefs).
 fn record(path: &Path, kind: EnvKind, preset: Preset, cells: &[Cell], cells_dir: &Path) -> anyhow::Result<()> {
-    let rec = recording::Recording::create(path, kind, &format!("deconfound bench {kind} {preset}"))?;
+    let mut rec = recording::Recording::create(path, kind, &format!("deconfound bench {kind} {preset}"))?;
     for cell in cells {
         let run = format!("{}/seed{}", cell.algo, cell.seed);
+        rec.style(
+            &run,
+            &format!("{} seed {}", cell.algo, cell.seed),
+            super::plot::rgb(color_of(&cell.algo)),
+        );
         rec.curve(&run, &cell.curve)?;
         // The cell's score on the evaluation seeds, at the iteration training ended.
         let last = cell.curve.last();

@@ -68,6 +68,12 @@ fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
+/// The RGB of palette slot `slot` (the colours of the figures, for the recordings too).
+pub fn rgb(slot: usize) -> [u8; 3] {
+    let (r, g, b) = Palette99::pick(slot).rgb();
+    [r, g, b]
+}
+
 /// Draws `panels` side by side into a PNG at `path` (written to a temporary file first).
 pub fn write_png(path: &Path, title: &str, panels: &[Panel]) -> anyhow::Result<()> {
     ensure_font()?;
