@@ -1,12 +1,13 @@
 use super::{print_json, COMMIT};
+use agents::bandit_truth::BanditExpert;
 use agents::eval::run_lockstep;
+use agents::policy::ExpertPolicy;
 use anyhow::{bail, Context};
 use clap::Args;
-use envs::{run_episode, Bandit, BanditParams, EnvError, EnvKind, EnvOptions, EpisodeResult, OwnedAction};
+use envs::{run_episode, Bandit, BanditParams, EnvError, EnvKind, EnvOptions, EpisodeResult};
 use experts::Expert;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{weighted::WeightedIndex, Distribution};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::path::Path;
@@ -91,18 +92,17 @@ fn bandit_expert_episodes(options: &EnvOptions, seeds: &[u64]) -> anyhow::Result
         horizon: options.horizon.unwrap_or(BanditParams::default().horizon),
         ..Default::default()
     };
+    let expert = BanditExpert(params.clone());
     seeds
         .par_iter()
         .map(|&seed| {
             let mut env = Bandit::new(params.clone())?;
             let mut rng = ChaCha8Rng::seed_from_u64(policy_seed(seed));
             Ok(run_episode(&mut env, seed, |obs| {
-                let theta = obs.expert[1..].iter().position(|&x| x == 1.0).unwrap_or(0);
-                let probs = params.expert_probs(theta);
-                let arm = WeightedIndex::new(&probs)
-                    .map_err(|e| EnvError::Policy(e.to_string()))?
-                    .sample(&mut rng);
-                Ok(OwnedAction::Discrete(arm))
+                let mut action = expert
+                    .act(std::slice::from_ref(obs), &mut rng)
+                    .map_err(|e| EnvError::Policy(e.to_string()))?;
+                Ok(action.remove(0))
             })?)
         })
         .collect()
