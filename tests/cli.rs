@@ -441,7 +441,19 @@ fn mujoco_smoke_benches_write_summary_plot_and_recording_and_resume() {
         let png = std::fs::read(dir.join("curves.png")).unwrap();
         assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{env}: not a PNG");
         verify_recording(&dir.join("recording.rrd"));
-        let entities = recording::read_back(&dir.join("recording.rrd")).unwrap().entities;
+        let contents = recording::read_back(&dir.join("recording.rrd")).unwrap();
+        assert!(contents.has_layout, "{env}: the recording carries its layout");
+        assert_eq!(contents.application_id, Some(format!("deconfound-{env}")));
+        for (entity, timelines) in &contents.timelines {
+            let leak = if entity.starts_with("/eval/") {
+                "iteration"
+            } else {
+                "step"
+            };
+            let own = entity.starts_with("/eval/") || entity.starts_with("/train/");
+            assert!(!own || !timelines.contains(leak), "{env}: {entity} carries {leak}");
+        }
+        let entities = contents.entities;
         for e in [
             "/train/deconfounded/seed1/kl",
             "/train/naive-bc/seed1/eval_return",

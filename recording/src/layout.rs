@@ -3,7 +3,9 @@
 //! speed, arm against best arm, belief against θ), and a "training" tab with one plot per
 //! learning-curve value comparing every run. It opens on the `step` timeline.
 
-use rerun::blueprint::{Blueprint, ContainerLike, Grid, Spatial3DView, Tabs, TimePanel, TimeSeriesView};
+use rerun::blueprint::{
+    Blueprint, ContainerLike, Grid, Spatial3DView, Tabs, TextDocumentView, TimePanel, TimeSeriesView,
+};
 use std::collections::{BTreeMap, BTreeSet};
 
 /// What was logged for one run (`<algo>/seed<S>` in a bench, `seed<S>` in a rollout).
@@ -28,8 +30,9 @@ fn time_series(name: &str, entities: impl IntoIterator<Item = String>) -> Contai
         .into()
 }
 
-/// The blueprint of a recording whose runs logged `runs`.
-pub fn blueprint(runs: &BTreeMap<String, RunLog>) -> Blueprint {
+/// The blueprint of a recording whose runs logged `runs` (and, with `summary`, a scores
+/// table at `/summary`).
+pub fn blueprint(runs: &BTreeMap<String, RunLog>, summary: bool) -> Blueprint {
     let mut episodes: Vec<ContainerLike> = runs
         .iter()
         .filter(|(_, r)| r.scene)
@@ -69,6 +72,10 @@ pub fn blueprint(runs: &BTreeMap<String, RunLog>) -> Blueprint {
                 [format!("/eval/{run}/belief/**")],
             ));
         }
+    }
+
+    if summary {
+        episodes.push(TextDocumentView::new("scores").with_origin("/summary").into());
     }
 
     let values: BTreeSet<&str> = runs

@@ -43,6 +43,9 @@ pub struct Recording {
     runs: std::sync::Mutex<BTreeMap<String, layout::RunLog>>,
     /// Each run's label and colour, in plots and scenes alike.
     styles: BTreeMap<String, (String, [u8; 3])>,
+    kind: EnvKind,
+    /// A table of scores was logged (`summary`).
+    summary: bool,
 }
 
 fn io_err(path: &Path, detail: impl std::fmt::Display) -> RecordingError {
@@ -75,6 +78,8 @@ impl Recording {
             path: path.to_path_buf(),
             runs: Default::default(),
             styles: BTreeMap::new(),
+            kind,
+            summary: false,
         })
     }
 
@@ -87,6 +92,25 @@ impl Recording {
 
     fn err(&self, e: impl std::fmt::Display) -> RecordingError {
         io_err(&self.path, e)
+    }
+
+    /// Recording properties (shown by the viewer beside the recording's name): what made
+    /// the recording, such as the env, preset, commit and command.
+    pub fn properties(&self, fields: &[(&'static str, String)]) -> Result<()> {
+        let values = fields.iter().fold(rerun::AnyValues::default(), |v, (name, value)| {
+            v.with_component::<rerun::components::Text>(*name, [value.as_str()])
+        });
+        self.stream
+            .send_property("deconfound", &values)
+            .map_err(|e| self.err(e))
+    }
+
+    /// The scores table (Markdown), shown beside the episodes.
+    pub fn summary(&mut self, markdown: &str) -> Result<()> {
+        self.summary = true;
+        self.stream
+            .log_static("summary", &rerun::TextDocument::from_markdown(markdown))
+            .map_err(|e| self.err(e))
     }
 
     /// Gives `run` a label and a colour, used by its curves, its plots and its robot.
@@ -102,9 +126,16 @@ impl Recording {
 
     /// The first time `entity` of `run` is logged: its line's name and colour.
     fn series_style(&self, run: &str, entity: &str, name: &str) -> Result<()> {
+        // Units of the episode quantities: speeds in m/s, the Ant's goal in m.
+        let unit = match (self.kind, name) {
+            (EnvKind::HalfCheetahSpeed, "speed" | "target_speed") => " (m/s)",
+            (EnvKind::HalfCheetahSpeed, n) if n.starts_with("belief/") => " (m/s)",
+            (EnvKind::AntGoal, n) if n.starts_with("belief/") => " (m)",
+            _ => "",
+        };
         let (label, color) = match self.styles.get(run) {
-            Some((label, color)) => (format!("{label}: {name}"), Some(*color)),
-            None => (format!("{run}: {name}"), None),
+            Some((label, color)) => (format!("{label}: {name}{unit}"), Some(*color)),
+            None => (format!("{run}: {name}{unit}"), None),
         };
         let color = color.map(|[r, g, b]| rerun::Color::from_rgb(r, g, b));
         // A cell's final scores are single values: points, which a line would not show.
@@ -384,7 +415,7 @@ impl Recording {
     /// Writes the viewer layout, flushes the recording and moves it to its final path.
     pub fn finish(self) -> Result<()> {
         let runs = self.runs.lock().unwrap_or_else(|p| p.into_inner()).clone();
-        layout::blueprint(&runs)
+        layout::blueprint(&runs, self.summary)
             .send(&self.stream, rerun::blueprint::BlueprintActivation::default())
             .map_err(|e| self.err(e))?;
         let bytes = self.storage.drain_as_bytes().map_err(|e| self.err(e))?;
@@ -420,6 +451,8 @@ pub struct Contents {
     pub entities: std::collections::BTreeSet<String>,
     /// The recording carries its viewer layout (a blueprint).
     pub has_layout: bool,
+    /// The recording's application id.
+    pub application_id: Option<String>,
     /// The timelines each entity was logged on (none for static data).
     pub timelines: std::collections::BTreeMap<String, std::collections::BTreeSet<String>>,
 }
@@ -462,6 +495,7 @@ fn decode(path: &Path, bytes: &[u8]) -> Result<Contents> {
                 contents.has_layout = true;
                 continue;
             }
+            contents.application_id = Some(store.application_id().to_string());
         }
         if let LogMsg::ArrowMsg(_, arrow) = &msg {
             let chunk =
@@ -504,7 +538,9 @@ mod tests {
     #[test]
     fn a_recorded_episode_reads_back_with_its_scene_and_speeds() {
         let path = std::env::temp_dir().join(format!("deconfound-rec-{}.rrd", std::process::id()));
-        let rec = Recording::create(&path, EnvKind::HalfCheetahSpeed, "test").unwrap();
+        let mut rec = Recording::create(&path, EnvKind::HalfCheetahSpeed, "test").unwrap();
+        rec.properties(&[("env", "halfcheetah-speed".into())]).unwrap();
+        rec.summary("| learner | score |\n| --- | --- |\n| a | 1 |").unwrap();
         let options = EnvOptions {
             horizon: Some(5),
             ..Default::default()
@@ -546,12 +582,20 @@ mod tests {
             );
         }
         assert!(contents.has_layout, "the recording carries its layout");
+        assert_eq!(contents.application_id.as_deref(), Some("deconfound-halfcheetah-speed"));
+        for property in ["/__properties/deconfound", "/summary"] {
+            assert!(
+                contents.entities.contains(property),
+                "{property}: {:?}",
+                contents.entities
+            );
+        }
         assert!(contents.entities.contains("/eval/a/seed0/scene/floor"));
         for (entity, timelines) in &contents.timelines {
             let expected: &[&str] = if entity.starts_with("/train/") {
                 &["iteration"]
-            } else if entity.ends_with("/scene/floor") || entity.starts_with("/__properties") {
-                &[] // static: the floor never moves, the recording's name
+            } else if entity.ends_with("/scene/floor") || entity.starts_with("/__properties") || entity == "/summary" {
+                &[] // static: the floor never moves, the properties and scores do not change
             } else {
                 &["step"]
             };

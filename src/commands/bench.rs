@@ -1,4 +1,4 @@
-use super::{expert_for, print_json, take_output_folder, COMMIT};
+use super::{command_line, expert_for, print_json, take_output_folder, COMMIT};
 use agents::bandit_bench::return_at_best_arm_rate;
 use agents::bandit_truth::best_arm_curves;
 use agents::checkpoint::{load_json, save_json, write_atomic};
@@ -45,14 +45,6 @@ pub struct BenchArgs {
     /// Also print summary.json on stdout.
     #[arg(long)]
     json: bool,
-}
-
-/// The command as typed (arguments that are not UTF-8 written lossily).
-fn command_line() -> String {
-    std::iter::once("deconfound".to_string())
-        .chain(std::env::args_os().skip(1).map(|a| a.to_string_lossy().into_owned()))
-        .collect::<Vec<_>>()
-        .join(" ")
 }
 
 /// The finished cells in `cells_dir` (`<algo>-seed<S>.json`) that are not among `jobs`.
@@ -580,7 +572,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         &format!("{} — {} preset, {} seeds", summary.env, summary.preset, summary.seeds),
         &panels(&summary, &cells, &algos),
     )?;
-    record(&out.join("recording.rrd"), kind, args.preset, &cells, &cells_dir)?;
+    record(&out.join("recording.rrd"), &summary, &cells, &cells_dir)?;
     eprintln!(
         "wrote {}/summary.json, summary.md, curves.png and recording.rrd",
         out.display()
@@ -596,8 +588,16 @@ const RECORDED_EPISODES: usize = 4;
 
 /// The bench's rerun recording: every cell's learning curve, and seed 0 of every learner
 /// replayed from its checkpoint on the first evaluation seeds (3D scenes, speeds, beliefs).
-fn record(path: &Path, kind: EnvKind, preset: Preset, cells: &[Cell], cells_dir: &Path) -> anyhow::Result<()> {
-    let mut rec = recording::Recording::create(path, kind, &format!("deconfound bench {kind} {preset}"))?;
+fn record(path: &Path, summary: &Summary, cells: &[Cell], cells_dir: &Path) -> anyhow::Result<()> {
+    let kind: EnvKind = summary.env.parse().map_err(anyhow::Error::msg)?;
+    let mut rec = recording::Recording::create(path, kind, &format!("deconfound bench {kind} {}", summary.preset))?;
+    rec.properties(&[
+        ("env", summary.env.clone()),
+        ("preset", summary.preset.clone()),
+        ("commit", COMMIT.to_string()),
+        ("command", summary.command.clone()),
+    ])?;
+    rec.summary(&markdown(summary))?;
     for cell in cells {
         let run = format!("{}/seed{}", cell.algo, cell.seed);
         rec.style(

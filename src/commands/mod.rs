@@ -89,6 +89,14 @@ pub fn report_usage_error(e: clap::Error) -> ExitCode {
     }
 }
 
+/// The command as typed (arguments that are not UTF-8 written lossily).
+pub fn command_line() -> String {
+    std::iter::once("deconfound".to_string())
+        .chain(std::env::args_os().skip(1).map(|a| a.to_string_lossy().into_owned()))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
 /// Error chains may carry MuJoCo's multi-line messages: keep the report on one line.
 pub fn one_line(text: &str) -> String {
     text.split('\n')

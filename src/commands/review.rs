@@ -26,8 +26,8 @@ pub fn run(args: ReviewArgs) -> anyhow::Result<()> {
             let version = String::from_utf8_lossy(&out.stdout).trim().to_string();
             let matches = version.split_whitespace().any(|word| word == recording::RERUN_VERSION);
             if !matches {
-                bail!(
-                    "the rerun viewer on the PATH is `{version}`, but this recording needs {}; install it with `{install}`",
+                eprintln!(
+                    "warning: the rerun viewer on the PATH is `{version}`, but this recording was written for {}; if it does not open, install the matching one with `{install}`",
                     recording::RERUN_VERSION
                 );
             }

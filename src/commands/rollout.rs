@@ -118,6 +118,12 @@ fn record(
 ) -> anyhow::Result<()> {
     let kind = args.env;
     let rec = recording::Recording::create(path, kind, &format!("deconfound rollout {kind} {}", args.policy))?;
+    rec.properties(&[
+        ("env", kind.to_string()),
+        ("policy", args.policy.clone()),
+        ("commit", COMMIT.to_string()),
+        ("command", super::command_line()),
+    ])?;
     let expert: Option<Box<dyn agents::policy::ExpertPolicy>> = match (imitator, args.policy.as_str()) {
         (Some(_), _) | (None, "random") => None,
         (None, "expert") => Some(super::expert_for(kind, None)?),
