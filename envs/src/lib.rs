@@ -205,6 +205,11 @@ impl EnvKind {
         !matches!(self, EnvKind::Bandit)
     }
 
+    /// The spec (sizes, horizon, action space, metric) of the environment `options` give.
+    pub fn spec(self, options: &EnvOptions) -> Result<EnvSpec, EnvError> {
+        Ok(self.make(options)?.spec().clone())
+    }
+
     /// Builds the environment with its default parameters, with optional overrides.
     pub fn make(self, options: &EnvOptions) -> Result<Box<dyn Env>, EnvError> {
         if let Some(h) = options.horizon.filter(|&h| h > MAX_HORIZON) {

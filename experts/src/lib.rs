@@ -82,7 +82,7 @@ pub struct EvalSummary {
 
 impl EvalSummary {
     pub fn from_episodes(kind: EnvKind, episodes: &[EpisodeResult]) -> Result<EvalSummary> {
-        let spec = kind.make(&EnvOptions::default())?.spec().clone();
+        let spec = kind.spec(&EnvOptions::default())?;
         let (mean_return, sem_return) = mean_sem(&episodes.iter().map(|e| e.ret).collect::<Vec<_>>());
         let (mean_metric, sem_metric) = mean_sem(&episodes.iter().map(|e| e.metric).collect::<Vec<_>>());
         Ok(EvalSummary {
@@ -148,7 +148,7 @@ impl Expert {
         tensors: &HashMap<String, Tensor>,
         kind: EnvKind,
     ) -> Result<Expert> {
-        let spec = kind.make(&EnvOptions::default())?.spec().clone();
+        let spec = kind.spec(&EnvOptions::default())?;
         let bad = |detail: String| AgentError::Checkpoint {
             path: json.display().to_string(),
             detail,

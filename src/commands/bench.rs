@@ -333,7 +333,7 @@ fn references(setup: &Setup) -> anyhow::Result<(f64, f64, f64)> {
     }
     let options = b.env_options(&setup.env_options);
     let seeds = eval_seeds(b.eval_episodes);
-    let space = kind.make(&options)?.spec().action_space.clone();
+    let space = kind.spec(&options)?.action_space.clone();
     let mut rng = ChaCha8Rng::seed_from_u64(EVAL_SEED_BASE);
     let random = run_lockstep(kind, &options, &seeds, |obs, _| {
         Ok(obs.iter().map(|_| space.sample_owned(&mut rng)).collect())
@@ -469,7 +469,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         .filter(|&(a, s)| !cell_path(a, s).exists())
         .collect();
     let bar = super::progress_bar(todo.len() as u64, "{elapsed_precise} [{bar:30}] {pos}/{len} cells");
-    let horizon = kind.make(&b.env_options(&env_options))?.spec().horizon;
+    let horizon = kind.spec(&b.env_options(&env_options))?.horizon;
     let fresh = longest_first(
         todo,
         |&(algo, _)| learners::cost_estimate(algo, &b, horizon),
@@ -538,7 +538,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         }
         summary_algos.insert(algo.name().to_string(), summary);
     }
-    let spec = kind.make(&b.env_options(&env_options))?.spec().clone();
+    let spec = kind.spec(&b.env_options(&env_options))?;
     let summary = Summary {
         env: kind.name().to_string(),
         preset: args.preset.name().to_string(),

@@ -18,7 +18,7 @@ struct EnvsOut {
 pub fn run(args: EnvsArgs) -> anyhow::Result<()> {
     let specs = EnvKind::ALL
         .into_iter()
-        .map(|k| Ok(k.make(&EnvOptions::default())?.spec().clone()))
+        .map(|k| Ok(k.spec(&EnvOptions::default())?))
         .collect::<anyhow::Result<Vec<_>>>()?;
     if args.json {
         return print_json(&EnvsOut { envs: specs });

@@ -167,12 +167,7 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
         indicator_noise: given.indicator_noise.or(trained_in.indicator_noise),
         indicator: given.indicator.or(trained_in.indicator),
     };
-    let spec = args
-        .env
-        .make(&options)
-        .context("cannot build the environment")?
-        .spec()
-        .clone();
+    let spec = args.env.spec(&options).context("cannot build the environment")?;
     let seeds: Vec<u64> = (0..args.episodes).map(|i| args.seed.wrapping_add(i)).collect();
     let start = Instant::now();
     let episodes = match (args.policy.as_str(), args.env) {

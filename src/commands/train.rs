@@ -112,7 +112,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         eval_episodes: seeds.len(),
         mean_return,
         sem_return,
-        metric_name: args.env.make(&meta.env())?.spec().metric_name.to_string(),
+        metric_name: args.env.spec(&meta.env())?.metric_name.to_string(),
         mean_metric: rollouts.results.iter().map(|r| r.metric).sum::<f64>() / seeds.len().max(1) as f64,
         belief_check: match &trained.imitator {
             learners::Imitator::Deconfounded(d) if args.env.is_mujoco() => {
