@@ -1,0 +1,213 @@
+//! What a bench writes from its cells: `summary.md`'s table, `curves.png` and the rerun
+//! recording (every cell's curve, seed 0 of every learner replayed).
+
+use super::{Algo, Cell, Summary, COMMIT};
+use agents::curve::CurvePoint;
+use agents::eval::eval_seeds;
+use agents::learners;
+use envs::EnvKind;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// Evaluation episodes recorded per learner (seed 0) in the bench's recording.
+const RECORDED_EPISODES: usize = 4;
+
+/// The bench's rerun recording: every cell's learning curve, and seed 0 of every learner
+/// replayed from its checkpoint on the first evaluation seeds (3D scenes, speeds, beliefs).
+pub(super) fn record(path: &Path, summary: &Summary, cells: &[Cell], cells_dir: &Path) -> anyhow::Result<()> {
+    let kind: EnvKind = summary.env.parse().map_err(anyhow::Error::msg)?;
+    let mut rec = recording::Recording::create(path, kind, &format!("deconfound bench {kind} {}", summary.preset))?;
+    rec.properties(&[
+        ("env", summary.env.clone()),
+        ("preset", summary.preset.clone()),
+        ("commit", COMMIT.to_string()),
+        ("command", summary.command.clone()),
+    ])?;
+    rec.summary(&markdown(summary))?;
+    for cell in cells {
+        let run = format!("{}/seed{}", cell.algo, cell.seed);
+        rec.style(
+            &run,
+            &format!("{} seed {}", cell.algo, cell.seed),
+            super::super::plot::rgb(color_of(&cell.algo)),
+        );
+        rec.curve(&run, &cell.curve)?;
+        // The cell's score on the evaluation seeds, at the iteration training ended.
+        let last = cell.curve.last();
+        rec.curve(
+            &run,
+            &[CurvePoint {
+                iteration: last.map_or(0, |p| p.iteration),
+                grad_steps: last.map_or(0, |p| p.grad_steps),
+                values: BTreeMap::from([
+                    ("eval_return".to_string(), cell.online_return),
+                    ("eval_metric".to_string(), cell.metric),
+                ]),
+            }],
+        )?;
+        if cell.seed == 0 {
+            let (imitator, meta) = learners::load(&cells_dir.join(format!("{}-seed0", cell.algo)), Some(kind))?;
+            let seeds = eval_seeds(RECORDED_EPISODES);
+            rec.policy_episodes(&run, kind, &meta.env(), &seeds, imitator.actor(seeds.len())?.as_mut())?;
+        }
+    }
+    rec.finish()?;
+    Ok(())
+}
+
+/// The mean over seeds of one named value of the learning curves, against `x`.
+fn mean_series(cells: &[&Cell], value: &str, x: fn(&CurvePoint) -> f64) -> Vec<(f64, f64)> {
+    let len = cells.iter().map(|c| c.curve.len()).min().unwrap_or(0);
+    (0..len)
+        .filter_map(|i| {
+            let ys: Vec<f64> = cells
+                .iter()
+                .filter_map(|c| c.curve[i].values.get(value).copied())
+                .collect();
+            (ys.len() == cells.len() && !ys.is_empty())
+                .then(|| (x(&cells[0].curve[i]), ys.iter().sum::<f64>() / ys.len() as f64))
+        })
+        .collect()
+}
+
+/// A learner's (or reference's) colour, the same in every panel and every env's figure:
+/// its slot in plotters' Palette99, in the order expert, random, then `Algo::ALL`. GAIL
+/// skips slot 8 (lime), too close to true-conditional's yellow, for 12 (brown).
+fn color_of(name: &str) -> usize {
+    const SLOTS: [usize; Algo::ALL.len() + 2] = [0, 1, 2, 3, 4, 5, 6, 7, 12];
+    ["expert", "random"]
+        .into_iter()
+        .chain(Algo::ALL.iter().map(|a| a.name()))
+        .position(|n| n == name)
+        .and_then(|i| SLOTS.get(i).copied())
+        .unwrap_or(SLOTS.len())
+}
+
+/// The figure of a bench: the imitation loss of every learner over training, and either
+/// the bandit's best-arm curves (the paper's Figure 7.4) or the return of the learners'
+/// own rollouts during training against the final evaluation returns.
+pub(super) fn panels(s: &Summary, cells: &[Cell], algos: &[Algo]) -> Vec<super::super::plot::Panel> {
+    use super::super::plot::{Panel, Series};
+    let of = |a: &Algo| -> Vec<&Cell> { cells.iter().filter(|c| c.algo == a.name()).collect() };
+    let loss = Panel {
+        title: "imitation loss (NLL of the expert's or labelled actions)".into(),
+        x_label: "gradient steps".into(),
+        y_label: "mean NLL".into(),
+        series: algos
+            .iter()
+            .filter_map(|a| {
+                let mine = of(a);
+                let name = if *a == Algo::Deconfounded { "policy_nll" } else { "loss" };
+                let points = mean_series(&mine, name, |p| p.grad_steps as f64);
+                (!points.is_empty()).then(|| Series {
+                    name: a.name().to_string(),
+                    points,
+                    color: color_of(a.name()),
+                    thin: false,
+                })
+            })
+            .collect(),
+    };
+    let bandit = s.algos.values().any(|a| a.best_arm_online.is_some());
+    let second = if bandit {
+        Panel {
+            title: "P(best arm) on the learners' own rollouts".into(),
+            x_label: "step t".into(),
+            y_label: "probability".into(),
+            series: s
+                .algos
+                .iter()
+                .filter_map(|(name, a)| {
+                    a.best_arm_online.as_ref().map(|c| Series {
+                        name: name.clone(),
+                        points: c.iter().enumerate().map(|(t, p)| (t as f64, *p)).collect(),
+                        color: color_of(name),
+                        thin: false,
+                    })
+                })
+                .collect(),
+        }
+    } else {
+        let iterations = cells.iter().map(|c| c.curve.len()).max().unwrap_or(1).max(1) as f64;
+        let flat = |name: String, color: usize, y: f64| Series {
+            name,
+            points: vec![(0.0, y), (iterations - 1.0, y)],
+            color,
+            thin: false,
+        };
+        let mut series = vec![
+            flat("expert".into(), color_of("expert"), s.expert_return),
+            flat("random".into(), color_of("random"), s.random_return),
+        ];
+        for (name, a) in &s.algos {
+            series.push(flat(format!("{name} (evaluation)"), color_of(name), a.mean_return));
+        }
+        for a in algos {
+            let points = mean_series(&of(a), "rollout_return", |p| p.iteration as f64);
+            if !points.is_empty() {
+                series.push(Series {
+                    name: format!("{a} (own rollouts in training)"),
+                    points,
+                    color: color_of(a.name()),
+                    thin: true,
+                });
+            }
+        }
+        Panel {
+            title: "episode return".into(),
+            x_label: "training iteration".into(),
+            y_label: "return".into(),
+            series,
+        }
+    };
+    vec![loss, second]
+}
+
+pub(super) fn markdown(s: &Summary) -> String {
+    let mut md = format!(
+        "# {} — {} preset, {} seeds\n\nCommand: `{}`  \nCommit: `{}`  \nEvaluation: {} episodes of {} steps on fixed seeds; random policy return {:.2}, expert return {:.2} ({} {:.3}).\n\n",
+        s.env, s.preset, s.seeds, s.command, s.commit, s.eval_episodes, s.horizon, s.random_return, s.expert_return, s.metric_name, s.expert_metric
+    );
+    let trained_by: Vec<String> = s.cell_commits.iter().map(|(c, n)| format!("`{c}` ({n})")).collect();
+    md.push_str(&format!(
+        "Cells trained by: {}; {:.0} s of cell time in all.\n\n",
+        trained_by.join(", "),
+        s.cells_wall_s
+    ));
+    let bandit = s.algos.values().any(|a| a.gap_to_true_conditional.is_some());
+    if bandit {
+        md.push_str("| learner | return (mean ± sem) | normalised | best arm online, t = 99 | gap to true-conditional (online / expert) | gap to true-interventional (online / expert) | wall s |\n");
+        md.push_str("| --- | --- | --- | --- | --- | --- | --- |\n");
+    } else {
+        md.push_str(&format!(
+            "| learner | return (mean ± sem over seeds) | normalised | {} | wall s (all seeds) |\n",
+            s.metric_name
+        ));
+        md.push_str("| --- | --- | --- | --- | --- |\n");
+    }
+    for (name, a) in &s.algos {
+        match (&a.gap_to_true_conditional, &a.gap_to_true_interventional) {
+            (Some(c), Some(i)) => md.push_str(&format!(
+                "| {name} | {:.2} ± {:.2} | {:.3} | {:.3} | {:.3} / {:.3} | {:.3} / {:.3} | {:.1} |\n",
+                a.mean_return,
+                a.sem_return,
+                a.normalized,
+                a.best_arm_online
+                    .as_ref()
+                    .and_then(|c| c.last())
+                    .copied()
+                    .unwrap_or(f64::NAN),
+                c.online,
+                c.expert,
+                i.online,
+                i.expert,
+                a.wall_s
+            )),
+            _ => md.push_str(&format!(
+                "| {name} | {:.2} ± {:.2} | {:.3} | {:.3} | {:.1} |\n",
+                a.mean_return, a.sem_return, a.normalized, a.mean_metric, a.wall_s
+            )),
+        }
+    }
+    md
+}
