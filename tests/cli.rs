@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::{deconfound, json, one_line_error};
+use common::{deconfound, json, one_line_error, succeeds};
 use serde_json::Value;
 use std::process::Command;
 
@@ -468,8 +468,7 @@ fn mujoco_smoke_benches_write_summary_plot_and_recording_and_resume() {
         std::fs::remove_file(dir.join("cells/naive-bc-seed1.json")).unwrap();
         std::fs::remove_dir_all(dir.join("cells/naive-bc-seed1")).unwrap();
         std::fs::write(dir.join("cells/naive-bc-seed1.json.tmp999"), "{ half").unwrap();
-        let out2 = deconfound(&args);
-        assert!(out2.status.success(), "{}", String::from_utf8_lossy(&out2.stderr));
+        let out2 = succeeds(&args);
         let log = String::from_utf8_lossy(&out2.stderr);
         assert!(log.contains("reusing 9 finished cells"), "{log}");
         let second: Value = serde_json::from_slice(&out2.stdout).unwrap();
@@ -491,7 +490,7 @@ fn rollout_records_scenes_for_any_policy() {
     let _ = std::fs::remove_dir_all(&dir);
     for (env, policy) in [("ant-goal", "random"), ("halfcheetah-speed", "expert")] {
         let path = dir.join(format!("{env}.rrd"));
-        let out = deconfound(&[
+        succeeds(&[
             "rollout",
             "--env",
             env,
@@ -505,7 +504,6 @@ fn rollout_records_scenes_for_any_policy() {
             path.to_str().unwrap(),
             "--json",
         ]);
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         verify_recording(&path);
     }
     let e = one_line_error(&["review", dir.join("missing.rrd").to_str().unwrap()]);

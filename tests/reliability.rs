@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{deconfound, json, one_line_error};
+use common::{deconfound, json, one_line_error, succeeds};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -62,8 +62,7 @@ fn a_second_run_on_one_folder_is_refused_and_a_killed_runs_lock_is_taken_over() 
     first.kill().unwrap();
     first.wait().unwrap();
     assert!(lock.exists());
-    let again = deconfound(&smoke_bench(out, &["--seeds", "1", "--subset"]));
-    assert!(again.status.success(), "{}", String::from_utf8_lossy(&again.stderr));
+    succeeds(&smoke_bench(out, &["--seeds", "1", "--subset"]));
     assert!(!lock.exists(), "the lock is released at the end");
     assert_eq!(temporaries(&dir), Vec::<PathBuf>::new());
     let _ = std::fs::remove_dir_all(&dir);
@@ -179,7 +178,7 @@ fn poison_first_weight(path: &Path) {
 fn nan_weights_and_impossible_normalisers_are_named_at_load() {
     let dir = temp("nan");
     let imitator = dir.join("imitator");
-    let out = deconfound(&[
+    succeeds(&[
         "train",
         "--env",
         "ant-goal",
@@ -190,7 +189,6 @@ fn nan_weights_and_impossible_normalisers_are_named_at_load() {
         "--out",
         imitator.to_str().unwrap(),
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let rollout = [
         "rollout",
         "--env",
@@ -295,7 +293,7 @@ fn review_says_a_truncated_or_damaged_recording_is_damaged() {
     let dir = temp("review");
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("r.rrd");
-    let out = deconfound(&[
+    succeeds(&[
         "rollout",
         "--env",
         "ant-goal",
@@ -306,7 +304,6 @@ fn review_says_a_truncated_or_damaged_recording_is_damaged() {
         "--record",
         path.to_str().unwrap(),
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let whole = std::fs::read(&path).unwrap();
     assert!(recording::read_back(&path).is_ok());
     let damaged = dir.join("damaged.rrd");
@@ -336,7 +333,7 @@ fn review_says_a_truncated_or_damaged_recording_is_damaged() {
     std::fs::write(&damaged, b"not a recording").unwrap();
     assert!(review().contains("not a rerun recording"));
     // The bandit has no scene; its recording holds the arms pulled.
-    let out = deconfound(&[
+    succeeds(&[
         "rollout",
         "--env",
         "bandit",
@@ -345,7 +342,6 @@ fn review_says_a_truncated_or_damaged_recording_is_damaged() {
         "--record",
         path.to_str().unwrap(),
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let entities = recording::read_back(&path).unwrap().entities;
     assert!(
         entities.contains("/eval/seed0/arm") && entities.contains("/eval/seed0/best_arm"),

@@ -2,7 +2,7 @@
 //! the deconfounded imitator never queries the expert after the demonstrations.
 
 use agents::deconfounded::{DeconfoundedActor, DeconfoundedImitator};
-use agents::learners::{budget, train, Algo, Shapes};
+use agents::learners::{budget, train, Algo, Budget, Shapes};
 use agents::policy::{BatchPolicy, ExpertPolicy};
 use agents::presets::Preset;
 use agents::recurrent::{ActionHead, Episode};
@@ -62,9 +62,9 @@ fn poisoned(demos: &[Episode]) -> Vec<Episode> {
         .collect()
 }
 
-#[test]
-fn the_deconfounded_imitator_never_reads_theta() {
-    agents::configure_threads(0);
+/// ant-goal at the smoke budget: its budget, the environment it trains in, its shapes and
+/// demonstrations of the counting expert.
+fn ant_goal_smoke() -> (EnvKind, Budget, EnvOptions, Shapes, Vec<Episode>) {
     let kind = EnvKind::AntGoal;
     let b = budget(kind, Preset::Smoke);
     let env = b.env_options(&EnvOptions::default());
@@ -73,6 +73,13 @@ fn the_deconfounded_imitator_never_reads_theta() {
         calls: AtomicUsize::new(0),
     };
     let demos = agents::learners::demos_for(kind, &b, &EnvOptions::default(), &expert, 0).unwrap();
+    (kind, b, env, shapes, demos)
+}
+
+#[test]
+fn the_deconfounded_imitator_never_reads_theta() {
+    agents::configure_threads(0);
+    let (kind, b, env, shapes, demos) = ant_goal_smoke();
     assert!(demos.iter().all(|e| e.latent.iter().all(|x| x.is_finite())));
     let groups: Vec<usize> = shapes.obs_groups.iter().map(|g| g.1).collect();
     let make = || DeconfoundedImitator::new(shapes.obs_dim, shapes.head, &groups, b.deconfounded.clone(), 3).unwrap();
@@ -126,14 +133,7 @@ fn the_deconfounded_encoder_never_trains_on_expert_data() {
     // With no policy steps the demonstrations could reach the encoder only through the ELBO:
     // two very different demonstration sets must leave identical encoders and decoders.
     agents::configure_threads(0);
-    let kind = EnvKind::AntGoal;
-    let b = budget(kind, Preset::Smoke);
-    let env = b.env_options(&EnvOptions::default());
-    let shapes = Shapes::of(kind, &env).unwrap();
-    let expert = CountingExpert {
-        calls: AtomicUsize::new(0),
-    };
-    let demos = agents::learners::demos_for(kind, &b, &EnvOptions::default(), &expert, 0).unwrap();
+    let (kind, b, env, shapes, demos) = ant_goal_smoke();
     let other: Vec<Episode> = demos
         .iter()
         .map(|e| Episode {

@@ -11,13 +11,19 @@ pub fn deconfound(args: &[&str]) -> Output {
         .expect("binary runs")
 }
 
-pub fn json(args: &[&str]) -> Value {
+/// Runs the binary and asserts that it succeeded (its stderr in the failure message).
+pub fn succeeds(args: &[&str]) -> Output {
     let out = deconfound(args);
     assert!(
         out.status.success(),
         "{args:?}: {}",
         String::from_utf8_lossy(&out.stderr)
     );
+    out
+}
+
+pub fn json(args: &[&str]) -> Value {
+    let out = succeeds(args);
     serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{args:?}: stdout is not one JSON object: {e}"))
 }
 
