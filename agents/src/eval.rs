@@ -14,6 +14,10 @@ pub fn eval_seeds(episodes: usize) -> Vec<u64> {
     (0..episodes as u64).map(|i| EVAL_SEED_BASE + i).collect()
 }
 
+/// Episodes stepped at once where their count is the user's (`rollout`, `expert eval`):
+/// beyond this, memory would grow with the count.
+pub const LOCKSTEP_CHUNK: usize = 256;
+
 /// Runs one episode per seed, all in lockstep. `act` gets the current observation of every
 /// environment (and the environments themselves, for oracle access to θ) and returns one
 /// action per environment.

@@ -210,11 +210,11 @@ impl Expert {
     }
 
     /// Scores the expert on the fixed evaluation seeds.
-    /// The expert on `episodes` evaluation seeds, 256 episodes at a time (it acts on each
+    /// The expert on `episodes` evaluation seeds, a chunk at a time (it acts on each
     /// observation alone, so the batches change nothing but the memory used).
     pub fn evaluate(&self, kind: EnvKind, options: &EnvOptions, episodes: usize) -> Result<Vec<EpisodeResult>> {
         let mut results = Vec::with_capacity(episodes);
-        for chunk in eval_seeds(episodes).chunks(256) {
+        for chunk in eval_seeds(episodes).chunks(agents::eval::LOCKSTEP_CHUNK) {
             results.extend(run_lockstep(kind, options, chunk, |obs, _| self.act(obs))?);
         }
         Ok(results)

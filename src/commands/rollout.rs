@@ -62,11 +62,8 @@ struct RolloutOut {
 }
 
 /// The most episodes one rollout runs (their results are kept; the episodes themselves
-/// are run [`CHUNK`] at a time).
+/// are run `agents::eval::LOCKSTEP_CHUNK` at a time).
 const MAX_EPISODES: u64 = 1_000_000;
-
-/// Episodes stepped at once: beyond this, memory would grow with `--episodes`.
-const CHUNK: usize = 256;
 
 /// Seed of the random policy's own stream, distinct from the environment's stream.
 fn policy_seed(episode_seed: u64) -> u64 {
@@ -174,7 +171,7 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
         _ if imitator.is_some() => {
             let (imitator, _) = imitator.as_ref().context("imitator")?;
             let mut results = Vec::with_capacity(seeds.len());
-            for chunk in seeds.chunks(CHUNK) {
+            for chunk in seeds.chunks(agents::eval::LOCKSTEP_CHUNK) {
                 let r = agents::policy::evaluate(
                     imitator.actor(chunk.len())?.as_mut(),
                     args.env,
@@ -200,7 +197,7 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
             };
             // The expert acts on each observation alone: chunks change nothing.
             let mut results = Vec::with_capacity(seeds.len());
-            for chunk in seeds.chunks(CHUNK) {
+            for chunk in seeds.chunks(agents::eval::LOCKSTEP_CHUNK) {
                 results.extend(run_lockstep(kind, &options, chunk, |obs, _| expert.act(obs))?);
             }
             results
