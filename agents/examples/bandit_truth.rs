@@ -1,7 +1,7 @@
 //! Prints the exact imitators' per-step best-arm probabilities (the paper's Figure 7.4
 //! ground truth): `cargo run --release -p agents --example bandit_truth [episodes]`.
-use agents::bandit_truth::{best_arm_curves, Evidence, ExactActor};
-use agents::policy::BatchPolicy;
+use agents::acting::policy::BatchPolicy;
+use agents::bandit::truth::{best_arm_curves, Evidence, ExactActor};
 use envs::BanditParams;
 
 fn main() {

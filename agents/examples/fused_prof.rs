@@ -4,6 +4,6 @@ fn main() {
     let bias = Tensor::zeros(64, DType::F32, &Device::Cpu).unwrap();
     let aff = Tensor::ones((2, 64), DType::F32, &Device::Cpu).unwrap();
     for _ in 0..20 {
-        let _ = agents::fused::elu_layer_norm(&x, &bias, &aff).unwrap();
+        let _ = agents::numerics::fused::elu_layer_norm(&x, &bias, &aff).unwrap();
     }
 }

@@ -3,7 +3,7 @@
 //! random-policy episodes, for each encoding and noise level.
 //!
 //! `cargo run --release -p agents --example indicator_r2 [episodes]`
-use agents::probe::LinearProbe;
+use agents::numerics::probe::LinearProbe;
 use envs::{AntIndicator, EnvKind, EnvOptions};
 use rand::SeedableRng;
 

@@ -1,5 +1,5 @@
-use agents::nn::{Mlp, Params};
-use agents::optim::{AdamW, AdamWConfig};
+use agents::numerics::nn::{Mlp, Params};
+use agents::numerics::optim::{AdamW, AdamWConfig};
 use candle_core::{Device, Tensor};
 use std::time::Instant;
 fn main() {
@@ -69,6 +69,6 @@ fn parts(b: usize) {
     time("add same", &|| (&x + &x).unwrap());
     let aff = Tensor::ones((2, 64), candle_core::DType::F32, &Device::Cpu).unwrap();
     time("fused elu-ln", &|| {
-        agents::fused::elu_layer_norm(&x, &bias, &aff).unwrap()
+        agents::numerics::fused::elu_layer_norm(&x, &bias, &aff).unwrap()
     });
 }

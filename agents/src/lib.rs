@@ -1,35 +1,23 @@
 //! Networks (candle) and learners.
 //!
+//! - [`numerics`]: layers, fused kernels, the GRU, AdamW, running normalisers, the probe.
+//! - [`acting`]: the policy traits, lock-step rollouts and evaluation, the recurrent policy.
+//! - [`algorithms`]: one file per learner (PPO, naive/oracle BC, DAgger, GAIL, deconfounded).
+//! - [`bandit`]: exact answers on the confounded bandit.
+//! - [`orchestration`]: choosing, building, training, saving and loading learners; budgets,
+//!   checkpoints, learning curves, folder locks.
+//!
 //! Tensors are f32 on the CPU. Networks here are tiny, where candle's per-op cost and
 //! its matmul thread pool dominate: call [`configure_threads`] once at start-up so that
 //! matmuls run single-threaded and rayon's pool is kept for stepping environments.
 
-pub mod bandit_bench;
-pub mod bandit_truth;
-pub mod checkpoint;
-pub mod curve;
-pub mod dagger;
-pub mod deconfounded;
-pub mod eval;
-pub mod fastmath;
-pub mod fused;
-pub mod gail;
-pub mod gru;
-pub mod learners;
-pub mod lock;
-pub mod naive_bc;
-pub mod nn;
-pub mod normalizer;
-pub mod optim;
-pub mod oracle_bc;
-pub mod policy;
-pub mod ppo;
-pub mod presets;
-pub mod probe;
-pub mod recurrent;
+pub mod acting;
+pub mod algorithms;
+pub mod bandit;
+pub mod numerics;
+pub mod orchestration;
 #[cfg(test)]
 mod test_util;
-pub mod throughput;
 
 pub use candle_core::{Device, Tensor};
 

@@ -1,11 +1,11 @@
 //! Learners on the confounded bandit against its exact answers (docs/design.md §3.3).
 
-use agents::bandit_truth::{best_arm_curves, BanditExpert, Evidence, ExactActor};
-use agents::learners::{budget, Algo, Imitator, Shapes};
-use agents::naive_bc::{self, BcConfig};
-use agents::policy::{demonstrations, BatchPolicy};
-use agents::presets::Preset;
-use agents::recurrent::{ActionHead, RecurrentActor, RecurrentPolicy};
+use agents::acting::policy::{demonstrations, BatchPolicy};
+use agents::acting::recurrent::{ActionHead, RecurrentActor, RecurrentPolicy};
+use agents::algorithms::naive_bc::{self, BcConfig};
+use agents::bandit::truth::{best_arm_curves, BanditExpert, Evidence, ExactActor};
+use agents::orchestration::learners::{budget, Algo, Imitator, Shapes};
+use agents::orchestration::presets::Preset;
 use envs::{BanditParams, EnvKind, EnvOptions};
 use std::time::Instant;
 
@@ -17,7 +17,7 @@ fn exact(evidence: Evidence) -> impl FnMut(usize) -> agents::Result<Box<dyn Batc
     move |b| Ok(Box::new(ExactActor::new(evidence, &BanditParams::default(), b)) as Box<dyn BatchPolicy>)
 }
 
-fn demos(n: u64) -> Vec<agents::recurrent::Episode> {
+fn demos(n: u64) -> Vec<agents::acting::recurrent::Episode> {
     let seeds: Vec<u64> = (0..n).collect();
     let expert = BanditExpert(BanditParams::default());
     demonstrations(&expert, EnvKind::Bandit, &EnvOptions::default(), &seeds, 7).unwrap()
@@ -64,7 +64,7 @@ fn naive_bc_converges_to_the_conditional_policy() {
 
 #[test]
 fn deconfounded_imitator_escapes_the_conditional_plateau() {
-    use agents::deconfounded::DeconfoundedConfig;
+    use agents::algorithms::deconfounded::DeconfoundedConfig;
     agents::configure_threads(0);
     let demos = demos(2000);
     // The cpu preset with a quarter of its rounds (the replay never fills at this length).
@@ -74,7 +74,8 @@ fn deconfounded_imitator_escapes_the_conditional_plateau() {
         ..cpu.deconfounded
     };
     let shapes = Shapes::of(EnvKind::Bandit, &EnvOptions::default()).unwrap();
-    let imitator = agents::deconfounded::DeconfoundedImitator::new(1, shapes.head, &[1], config, 1).unwrap();
+    let imitator =
+        agents::algorithms::deconfounded::DeconfoundedImitator::new(1, shapes.head, &[1], config, 1).unwrap();
     let t = Instant::now();
     let curve = imitator
         .train(&demos, EnvKind::Bandit, &EnvOptions::default(), 3)
@@ -128,8 +129,8 @@ fn every_learner_trains_and_round_trips_on_every_env_at_smoke_size() {
     for algo in Algo::for_env(EnvKind::Bandit) {
         let b = budget(EnvKind::Bandit, Preset::Smoke);
         let env = EnvOptions::default();
-        let trained = agents::learners::train(EnvKind::Bandit, algo, &b, &env, 0, &expert).unwrap();
-        let meta = agents::learners::ImitatorMeta::new(
+        let trained = agents::orchestration::learners::train(EnvKind::Bandit, algo, &b, &env, 0, &expert).unwrap();
+        let meta = agents::orchestration::learners::ImitatorMeta::new(
             EnvKind::Bandit,
             algo,
             Preset::Smoke,
@@ -141,13 +142,13 @@ fn every_learner_trains_and_round_trips_on_every_env_at_smoke_size() {
         )
         .unwrap();
         let path = dir.join(algo.name());
-        agents::learners::save(&path, &trained.imitator, &meta).unwrap();
-        let (loaded, _) = agents::learners::load(&path, Some(EnvKind::Bandit)).unwrap();
+        agents::orchestration::learners::save(&path, &trained.imitator, &meta).unwrap();
+        let (loaded, _) = agents::orchestration::learners::load(&path, Some(EnvKind::Bandit)).unwrap();
         let a = best_arm_curves(|n| trained.imitator.actor(n), 20, 5).unwrap();
         let b = best_arm_curves(|n| loaded.actor(n), 20, 5).unwrap();
         assert_eq!(a.online, b.online, "{algo}: the loaded imitator acts differently");
         assert_eq!(a.expert, b.expert, "{algo}");
-        let wrong = agents::learners::load(&path, Some(EnvKind::AntGoal));
+        let wrong = agents::orchestration::learners::load(&path, Some(EnvKind::AntGoal));
         assert!(wrong.is_err(), "{algo}: a bandit checkpoint loads for ant-goal");
     }
     let _ = std::fs::remove_dir_all(dir);

@@ -1,11 +1,11 @@
 //! What each imitator may see: θ never enters an imitator's input (oracle BC aside), and
 //! the deconfounded imitator never queries the expert after the demonstrations.
 
-use agents::deconfounded::{DeconfoundedActor, DeconfoundedImitator};
-use agents::learners::{budget, train, Algo, Budget, Shapes};
-use agents::policy::{BatchPolicy, ExpertPolicy};
-use agents::presets::Preset;
-use agents::recurrent::{ActionHead, Episode};
+use agents::acting::policy::{BatchPolicy, ExpertPolicy};
+use agents::acting::recurrent::{ActionHead, Episode};
+use agents::algorithms::deconfounded::{DeconfoundedActor, DeconfoundedImitator};
+use agents::orchestration::learners::{budget, train, Algo, Budget, Shapes};
+use agents::orchestration::presets::Preset;
 use envs::{EnvKind, EnvOptions, Observation, OwnedAction};
 use rand_chacha::ChaCha8Rng;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -72,7 +72,7 @@ fn ant_goal_smoke() -> (EnvKind, Budget, EnvOptions, Shapes, Vec<Episode>) {
     let expert = CountingExpert {
         calls: AtomicUsize::new(0),
     };
-    let demos = agents::learners::demos_for(kind, &b, &EnvOptions::default(), &expert, 0).unwrap();
+    let demos = agents::orchestration::learners::demos_for(kind, &b, &EnvOptions::default(), &expert, 0).unwrap();
     (kind, b, env, shapes, demos)
 }
 
@@ -99,7 +99,7 @@ fn the_deconfounded_imitator_never_reads_theta() {
         weights(&blind),
         "θ in the demonstrations changed the training"
     );
-    let strip = |c: &[agents::curve::CurvePoint]| -> Vec<Vec<(String, f64)>> {
+    let strip = |c: &[agents::orchestration::curve::CurvePoint]| -> Vec<Vec<(String, f64)>> {
         c.iter()
             .map(|p| {
                 p.values
@@ -150,7 +150,7 @@ fn the_deconfounded_encoder_never_trains_on_expert_data() {
             ..e.clone()
         })
         .collect();
-    let config = agents::deconfounded::DeconfoundedConfig {
+    let config = agents::algorithms::deconfounded::DeconfoundedConfig {
         policy_steps: 0,
         ..b.deconfounded.clone()
     };
@@ -190,19 +190,20 @@ fn dagger_learns_the_experts_labels_on_its_own_states() {
     let b = budget(kind, Preset::Smoke);
     let env = b.env_options(&EnvOptions::default());
     let shapes = Shapes::of(kind, &env).unwrap();
-    let policy = agents::recurrent::RecurrentPolicy::new(shapes.obs_dim, shapes.head, b.policy.clone(), 1).unwrap();
-    let config = agents::dagger::DaggerConfig {
+    let policy =
+        agents::acting::recurrent::RecurrentPolicy::new(shapes.obs_dim, shapes.head, b.policy.clone(), 1).unwrap();
+    let config = agents::algorithms::dagger::DaggerConfig {
         iterations: 3,
         episodes_per_iteration: 4,
-        fit: agents::naive_bc::BcConfig {
+        fit: agents::algorithms::naive_bc::BcConfig {
             grad_steps: 150,
             ..b.bc.clone()
         },
     };
     let expert = Constant;
-    agents::dagger::train(&policy, &config, kind, &env, |obs, rng| expert.act(obs, rng), 2).unwrap();
-    let rollouts = agents::policy::evaluate(
-        &mut agents::recurrent::RecurrentActor::batched(&policy, 2).unwrap(),
+    agents::algorithms::dagger::train(&policy, &config, kind, &env, |obs, rng| expert.act(obs, rng), 2).unwrap();
+    let rollouts = agents::acting::policy::evaluate(
+        &mut agents::acting::recurrent::RecurrentActor::batched(&policy, 2).unwrap(),
         kind,
         &env,
         &[7, 8],

@@ -1,6 +1,6 @@
 //! PPO learns a small continuous-control task past a return bar.
 
-use agents::ppo::{PpoConfig, PpoTrainer};
+use agents::algorithms::ppo::{PpoConfig, PpoTrainer};
 use envs::{Action, ActionSpace, Env, EnvError, EnvSpec, Observation, Step};
 
 /// A point on a line must move to a target: x' = x + 0.2·a, reward −|x' − target|.

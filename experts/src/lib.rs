@@ -3,10 +3,10 @@
 //! embedded in the binary, so that they travel with it), and loading them for every later
 //! learner.
 
-use agents::checkpoint::{load_json, load_tensors, restore_vars, save_json, save_tensors, write_atomic};
-use agents::eval::{eval_seeds, mean_sem, run_lockstep};
-use agents::normalizer::RunningNorm;
-use agents::ppo::{GaussianActorCritic, IterationStats, PpoConfig, PpoTrainer};
+use agents::acting::eval::{eval_seeds, mean_sem, run_lockstep};
+use agents::algorithms::ppo::{GaussianActorCritic, IterationStats, PpoConfig, PpoTrainer};
+use agents::numerics::normalizer::RunningNorm;
+use agents::orchestration::checkpoint::{load_json, load_tensors, restore_vars, save_json, save_tensors, write_atomic};
 use agents::{AgentError, Result};
 use candle_core::{DType, Device, Tensor};
 use envs::{EnvKind, EnvOptions, EpisodeResult, Observation, OwnedAction};
@@ -214,14 +214,14 @@ impl Expert {
     /// observation alone, so the batches change nothing but the memory used).
     pub fn evaluate(&self, kind: EnvKind, options: &EnvOptions, episodes: usize) -> Result<Vec<EpisodeResult>> {
         let mut results = Vec::with_capacity(episodes);
-        for chunk in eval_seeds(episodes).chunks(agents::eval::LOCKSTEP_CHUNK) {
+        for chunk in eval_seeds(episodes).chunks(agents::acting::eval::LOCKSTEP_CHUNK) {
             results.extend(run_lockstep(kind, options, chunk, |obs, _| self.act(obs))?);
         }
         Ok(results)
     }
 }
 
-impl agents::policy::ExpertPolicy for Expert {
+impl agents::acting::policy::ExpertPolicy for Expert {
     /// The expert acts deterministically: demonstrations are its mean actions.
     fn act(&self, obs: &[Observation], _rng: &mut rand_chacha::ChaCha8Rng) -> Result<Vec<OwnedAction>> {
         Expert::act(self, obs)

@@ -1,6 +1,6 @@
 //! Expert training on smoke sizes: checkpoints, exact resume, loading and its errors.
 
-use agents::ppo::PpoConfig;
+use agents::algorithms::ppo::PpoConfig;
 use envs::{EnvKind, EnvOptions, Observation, OwnedAction};
 use experts::{Expert, TrainOptions};
 use std::path::{Path, PathBuf};

@@ -9,8 +9,8 @@
 //! temporary name and renamed when complete (the SDK's file sink blocks forever when the
 //! disk is full; this way a full disk is an error like any other write's).
 
-use agents::curve::CurvePoint;
-use agents::policy::BatchPolicy;
+use agents::acting::policy::BatchPolicy;
+use agents::orchestration::curve::CurvePoint;
 use envs::{EnvKind, EnvOptions, Observation, OwnedAction, VecEnv};
 use mujoco_sys::{Data, GeomType};
 use rerun::{RecordingStream, RecordingStreamBuilder};
@@ -60,7 +60,7 @@ impl Recording {
     /// viewer. Each env has its own application id, so the viewer keeps a layout per env.
     pub fn create(path: &Path, kind: EnvKind, name: &str) -> Result<Recording> {
         // Before any work: the target must be one this process may replace.
-        agents::checkpoint::check_replaceable(path)?;
+        agents::orchestration::checkpoint::check_replaceable(path)?;
         // A fixed recording id keeps the file's contents a function of the run alone.
         let app_id = rerun::ApplicationId::try_new(format!("deconfound-{kind}"))
             .map_err(|e| io_err(path, format!("cannot start: {e}")))?;
@@ -204,7 +204,7 @@ impl Recording {
             let dists = policy.distributions(&rows, &latents)?;
             let actions = dists
                 .iter()
-                .map(|d| agents::recurrent::sample_action(policy.head(), d, None, &mut rng))
+                .map(|d| agents::acting::recurrent::sample_action(policy.head(), d, None, &mut rng))
                 .collect::<agents::Result<Vec<OwnedAction>>>()?;
             policy.taken(&actions);
             Ok((actions, policy.beliefs()))
@@ -232,7 +232,7 @@ impl Recording {
         let mut previous_x: Option<f64> = None;
         let as_agent = |e: RecordingError| agents::AgentError::Config(e.to_string());
         // Each call sees the state before step t: the scene of step t is logged then.
-        let rollouts = agents::eval::rollout_lockstep(kind, options, seeds, |obs, envs| {
+        let rollouts = agents::acting::eval::rollout_lockstep(kind, options, seeds, |obs, envs| {
             let first = &envs.envs()[0];
             let t = first.t();
             let theta = latents.get_or_insert_with(|| envs.envs().iter().map(|e| e.latent()).collect());
@@ -402,7 +402,7 @@ impl Recording {
         if x.is_empty() {
             return Ok(());
         }
-        let probe = agents::probe::LinearProbe::fit(&x, &y);
+        let probe = agents::numerics::probe::LinearProbe::fit(&x, &y);
         for ((episode, t, _), xi) in beliefs.iter().zip(&x).filter(|(b, _)| b.0 == 0) {
             for (k, guess) in probe.predict(xi).into_iter().enumerate() {
                 self.scalar(run, &format!("belief/theta_{k}_probe"), *t, guess)?;
@@ -420,7 +420,7 @@ impl Recording {
             .map_err(|e| self.err(e))?;
         let bytes = self.storage.drain_as_bytes().map_err(|e| self.err(e))?;
         drop(self.stream);
-        Ok(agents::checkpoint::write_atomic(&self.path, &bytes)?)
+        Ok(agents::orchestration::checkpoint::write_atomic(&self.path, &bytes)?)
     }
 }
 

@@ -4,14 +4,14 @@
 mod report;
 
 use super::{command_line, expert_for, print_json, take_output_folder, COMMIT};
-use agents::bandit_bench::return_at_best_arm_rate;
-use agents::bandit_truth::best_arm_curves;
-use agents::checkpoint::{load_json, save_json, write_atomic};
-use agents::curve::{write_csv, CurvePoint};
-use agents::eval::{eval_seeds, mean_sem, run_lockstep, EVAL_SEED_BASE};
-use agents::learners::{self, Algo, Budget, ImitatorMeta};
-use agents::policy::{evaluate, ExpertPolicy};
-use agents::presets::Preset;
+use agents::acting::eval::{eval_seeds, mean_sem, run_lockstep, EVAL_SEED_BASE};
+use agents::acting::policy::{evaluate, ExpertPolicy};
+use agents::bandit::bench::return_at_best_arm_rate;
+use agents::bandit::truth::best_arm_curves;
+use agents::orchestration::checkpoint::{load_json, save_json, write_atomic};
+use agents::orchestration::curve::{write_csv, CurvePoint};
+use agents::orchestration::learners::{self, Algo, Budget, ImitatorMeta};
+use agents::orchestration::presets::Preset;
 use anyhow::{bail, Context};
 use clap::Args;
 use envs::{BanditParams, EnvKind, EnvOptions};

@@ -111,9 +111,9 @@ pub fn one_line(text: &str) -> String {
 pub fn expert_for(
     kind: envs::EnvKind,
     dir: Option<&std::path::Path>,
-) -> anyhow::Result<Box<dyn agents::policy::ExpertPolicy>> {
+) -> anyhow::Result<Box<dyn agents::acting::policy::ExpertPolicy>> {
     Ok(match (kind, dir) {
-        (envs::EnvKind::Bandit, None) => Box::new(agents::bandit_truth::BanditExpert(envs::BanditParams::default())),
+        (envs::EnvKind::Bandit, None) => Box::new(agents::bandit::truth::BanditExpert(envs::BanditParams::default())),
         (envs::EnvKind::Bandit, Some(_)) => {
             anyhow::bail!("--expert: the bandit's expert is known exactly; it takes no folder")
         }
@@ -125,14 +125,14 @@ pub fn expert_for(
 /// Takes the output folder `dir` for this process before any work starts: creates it,
 /// checks that files can be written into it and locks it against a second run (removing
 /// the temporary files of runs that were killed).
-pub fn take_output_folder(dir: &std::path::Path) -> anyhow::Result<agents::lock::FolderLock> {
+pub fn take_output_folder(dir: &std::path::Path) -> anyhow::Result<agents::orchestration::lock::FolderLock> {
     use anyhow::Context;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create the output folder {}", dir.display()))?;
     let probe = dir.join(".write-test");
-    agents::checkpoint::write_atomic(&probe, b"ok")
+    agents::orchestration::checkpoint::write_atomic(&probe, b"ok")
         .with_context(|| format!("the output folder {} is not writable", dir.display()))?;
     let _ = std::fs::remove_file(probe);
-    Ok(agents::lock::FolderLock::take(dir)?)
+    Ok(agents::orchestration::lock::FolderLock::take(dir)?)
 }
 
 /// The environment options of `train`, `bench` and `rollout`.
@@ -179,15 +179,15 @@ pub struct LearnerArgs {
     /// deconfounded: the belief the policy is cloned on, `step` (the posterior mean at the
     /// current step, the default) or `hindsight` (after the whole episode, Algorithm 3).
     #[arg(long, value_name = "LATENT")]
-    pub policy_latent: Option<agents::deconfounded::PolicyLatent>,
+    pub policy_latent: Option<agents::algorithms::deconfounded::PolicyLatent>,
     /// deconfounded: act on the posterior `mean` (the default) or on a `sample` of it
     /// at every step (Algorithm 4).
     #[arg(long, value_name = "BELIEF")]
-    pub act_on: Option<agents::deconfounded::ActOn>,
+    pub act_on: Option<agents::algorithms::deconfounded::ActOn>,
     /// deconfounded: the decoder, `multi-step` (one MLP predicts the next k observations)
     /// or `rolled` (the paper's one-step model over the k true steps).
     #[arg(long, value_name = "DECODER")]
-    pub decoder: Option<agents::deconfounded::Decoder>,
+    pub decoder: Option<agents::algorithms::deconfounded::Decoder>,
 }
 
 impl LearnerArgs {
@@ -196,14 +196,14 @@ impl LearnerArgs {
     pub fn budget(
         &self,
         kind: envs::EnvKind,
-        preset: agents::presets::Preset,
-    ) -> anyhow::Result<agents::learners::Budget> {
+        preset: agents::orchestration::presets::Preset,
+    ) -> anyhow::Result<agents::orchestration::learners::Budget> {
         use anyhow::Context;
         let mut budget = match &self.budget {
-            None => agents::learners::budget(kind, preset),
+            None => agents::orchestration::learners::budget(kind, preset),
             Some(path) => {
-                let b: agents::learners::Budget =
-                    agents::checkpoint::load_json(path).with_context(|| format!("--budget {}", path.display()))?;
+                let b: agents::orchestration::learners::Budget = agents::orchestration::checkpoint::load_json(path)
+                    .with_context(|| format!("--budget {}", path.display()))?;
                 // Episodes are kept in memory: a typo of a few zeros must not become 100 GB.
                 const MAX_EPISODES: usize = 100_000;
                 if b.demos > MAX_EPISODES || b.eval_episodes > MAX_EPISODES {

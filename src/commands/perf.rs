@@ -46,7 +46,7 @@ struct PpoThroughput {
 
 fn measure_ppo(kind: EnvKind, budget: Duration) -> anyhow::Result<PpoThroughput> {
     let config = experts::ppo_config(kind)?;
-    let mut trainer = agents::ppo::PpoTrainer::new(kind, &envs::EnvOptions::default(), config, 0)?;
+    let mut trainer = agents::algorithms::ppo::PpoTrainer::new(kind, &envs::EnvOptions::default(), config, 0)?;
     let start = std::time::Instant::now();
     let (mut physics, mut inference, mut update) = (0.0, 0.0, 0.0);
     while trainer.iteration == 0 || start.elapsed() < budget {
@@ -71,7 +71,7 @@ fn measure_ppo(kind: EnvKind, budget: Duration) -> anyhow::Result<PpoThroughput>
 struct PerfOut {
     envs: BTreeMap<&'static str, EnvThroughput>,
     ppo: BTreeMap<&'static str, PpoThroughput>,
-    imitator: BTreeMap<&'static str, agents::throughput::ImitatorThroughput>,
+    imitator: BTreeMap<&'static str, agents::orchestration::throughput::ImitatorThroughput>,
     commit: &'static str,
     threads: usize,
 }
@@ -112,9 +112,15 @@ pub fn run(args: PerfArgs) -> anyhow::Result<()> {
     }
     let mut imitator = BTreeMap::new();
     if !args.skip_imitator {
-        for preset in [agents::presets::Preset::Cpu, agents::presets::Preset::Paper] {
+        for preset in [
+            agents::orchestration::presets::Preset::Cpu,
+            agents::orchestration::presets::Preset::Paper,
+        ] {
             eprintln!("measuring the recurrent imitator at the {preset} sizes (at least one gradient step) ...");
-            imitator.insert(preset.name(), agents::throughput::imitator_grad_steps(preset, budget)?);
+            imitator.insert(
+                preset.name(),
+                agents::orchestration::throughput::imitator_grad_steps(preset, budget)?,
+            );
         }
     }
     let out = PerfOut {

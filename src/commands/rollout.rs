@@ -1,7 +1,7 @@
 use super::{print_json, COMMIT};
-use agents::bandit_truth::BanditExpert;
-use agents::eval::run_lockstep;
-use agents::policy::ExpertPolicy;
+use agents::acting::eval::run_lockstep;
+use agents::acting::policy::ExpertPolicy;
+use agents::bandit::truth::BanditExpert;
 use anyhow::{bail, Context};
 use clap::Args;
 use envs::{run_episode, Bandit, BanditParams, EnvError, EnvKind, EnvOptions, EpisodeResult};
@@ -55,14 +55,14 @@ struct RolloutOut {
     /// A deconfounded imitator on MuJoCo: the same episodes with each episode's policy
     /// reading another episode's belief, and a linear probe of θ from the final belief.
     #[serde(skip_serializing_if = "Option::is_none")]
-    belief_check: Option<agents::deconfounded::BeliefCheck>,
+    belief_check: Option<agents::algorithms::deconfounded::BeliefCheck>,
     env_options: EnvOptions,
     commit: &'static str,
     wall_s: f64,
 }
 
 /// The most episodes one rollout runs (their results are kept; the episodes themselves
-/// are run `agents::eval::LOCKSTEP_CHUNK` at a time).
+/// are run `agents::acting::eval::LOCKSTEP_CHUNK` at a time).
 const MAX_EPISODES: u64 = 1_000_000;
 
 /// Seed of the random policy's own stream, distinct from the environment's stream.
@@ -111,7 +111,7 @@ fn record(
     args: &RolloutArgs,
     options: &EnvOptions,
     seeds: &[u64],
-    imitator: Option<&agents::learners::Imitator>,
+    imitator: Option<&agents::orchestration::learners::Imitator>,
 ) -> anyhow::Result<()> {
     let kind = args.env;
     let rec = recording::Recording::create(path, kind, &format!("deconfound rollout {kind} {}", args.policy))?;
@@ -121,7 +121,7 @@ fn record(
         ("commit", COMMIT.to_string()),
         ("command", super::command_line()),
     ])?;
-    let expert: Option<Box<dyn agents::policy::ExpertPolicy>> = match (imitator, args.policy.as_str()) {
+    let expert: Option<Box<dyn agents::acting::policy::ExpertPolicy>> = match (imitator, args.policy.as_str()) {
         (Some(_), _) | (None, "random") => None,
         (None, "expert") => Some(super::expert_for(kind, None)?),
         (None, dir) => Some(Box::new(Expert::load(Path::new(dir), kind)?)),
@@ -148,11 +148,11 @@ fn record(
 
 pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
     if let Some(path) = &args.record {
-        agents::checkpoint::check_replaceable(path)?;
+        agents::orchestration::checkpoint::check_replaceable(path)?;
     }
     let imitator_dir = Path::new(&args.policy);
     let imitator = if imitator_dir.join("imitator.json").exists() {
-        Some(agents::learners::load(imitator_dir, Some(args.env))?)
+        Some(agents::orchestration::learners::load(imitator_dir, Some(args.env))?)
     } else {
         None
     };
@@ -171,8 +171,8 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
         _ if imitator.is_some() => {
             let (imitator, _) = imitator.as_ref().context("imitator")?;
             let mut results = Vec::with_capacity(seeds.len());
-            for chunk in seeds.chunks(agents::eval::LOCKSTEP_CHUNK) {
-                let r = agents::policy::evaluate(
+            for chunk in seeds.chunks(agents::acting::eval::LOCKSTEP_CHUNK) {
+                let r = agents::acting::policy::evaluate(
                     imitator.actor(chunk.len())?.as_mut(),
                     args.env,
                     &options,
@@ -197,7 +197,7 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
             };
             // The expert acts on each observation alone: chunks change nothing.
             let mut results = Vec::with_capacity(seeds.len());
-            for chunk in seeds.chunks(agents::eval::LOCKSTEP_CHUNK) {
+            for chunk in seeds.chunks(agents::acting::eval::LOCKSTEP_CHUNK) {
                 results.extend(run_lockstep(kind, &options, chunk, |obs, _| expert.act(obs))?);
             }
             results
@@ -209,7 +209,9 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
     }
     let n = episodes.len() as f64;
     let belief_check = match &imitator {
-        Some((agents::learners::Imitator::Deconfounded(d), _)) if args.env.is_mujoco() && seeds.len() > 1 => {
+        Some((agents::orchestration::learners::Imitator::Deconfounded(d), _))
+            if args.env.is_mujoco() && seeds.len() > 1 =>
+        {
             Some(d.belief_check(args.env, &options, &seeds)?)
         }
         _ => None,

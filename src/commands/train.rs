@@ -1,9 +1,9 @@
 use super::{expert_for, print_json, COMMIT};
-use agents::curve::write_csv;
-use agents::eval::{eval_seeds, mean_sem};
-use agents::learners::{self, Algo, ImitatorMeta};
-use agents::policy::evaluate;
-use agents::presets::Preset;
+use agents::acting::eval::{eval_seeds, mean_sem};
+use agents::acting::policy::evaluate;
+use agents::orchestration::curve::write_csv;
+use agents::orchestration::learners::{self, Algo, ImitatorMeta};
+use agents::orchestration::presets::Preset;
 use anyhow::Context;
 use clap::Args;
 use envs::EnvKind;
@@ -52,7 +52,7 @@ struct TrainOut {
     mean_metric: f64,
     /// The deconfounded imitator on MuJoCo: its scores with shuffled beliefs.
     #[serde(skip_serializing_if = "Option::is_none")]
-    belief_check: Option<agents::deconfounded::BeliefCheck>,
+    belief_check: Option<agents::algorithms::deconfounded::BeliefCheck>,
     env_options: envs::EnvOptions,
     commit: &'static str,
 }
@@ -97,7 +97,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         args.env,
         &meta.env(),
         &seeds,
-        agents::eval::EVAL_SEED_BASE,
+        agents::acting::eval::EVAL_SEED_BASE,
     )
     .context("evaluating the trained imitator")?;
     let returns: Vec<f64> = rollouts.results.iter().map(|r| r.ret).collect();
@@ -123,7 +123,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         env_options: meta.env(),
         commit: COMMIT,
     };
-    agents::checkpoint::save_json(&out.join("eval.json"), &result)?;
+    agents::orchestration::checkpoint::save_json(&out.join("eval.json"), &result)?;
     if args.json {
         return print_json(&result);
     }

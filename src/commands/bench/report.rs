@@ -2,9 +2,9 @@
 //! recording (every cell's curve, seed 0 of every learner replayed).
 
 use super::{Algo, Cell, Summary, COMMIT};
-use agents::curve::CurvePoint;
-use agents::eval::eval_seeds;
-use agents::learners;
+use agents::acting::eval::eval_seeds;
+use agents::orchestration::curve::CurvePoint;
+use agents::orchestration::learners;
 use envs::EnvKind;
 use std::collections::BTreeMap;
 use std::path::Path;

@@ -1,19 +1,21 @@
 //! The imitation learners behind one interface: which learner applies to which env, the
 //! budget of each (env, preset), training from an expert, acting, and checkpoints.
 
-use crate::bandit_truth::{Evidence, ExactActor};
-use crate::checkpoint::{load_json, load_tensors, restore_vars, save_json, save_tensors};
-use crate::curve::{chunked, CurvePoint};
-use crate::dagger::{self, DaggerConfig};
-use crate::deconfounded::{ActOn, Decoder, DeconfoundedActor, DeconfoundedConfig, DeconfoundedImitator, PolicyLatent};
-use crate::gail::{GailConfig, GailImitator};
-use crate::naive_bc::{self, BcConfig};
-use crate::normalizer::RunningNorm;
-use crate::oracle_bc::{OracleActor, OracleBc};
-use crate::policy::{demonstrations, BatchPolicy, ExpertPolicy};
-use crate::ppo::{mix_seed, PpoConfig};
-use crate::presets::Preset;
-use crate::recurrent::{ActionHead, Episode, RecurrentActor, RecurrentConfig, RecurrentPolicy};
+use crate::acting::policy::{demonstrations, BatchPolicy, ExpertPolicy};
+use crate::acting::recurrent::{ActionHead, Episode, RecurrentActor, RecurrentConfig, RecurrentPolicy};
+use crate::algorithms::dagger::{self, DaggerConfig};
+use crate::algorithms::deconfounded::{
+    ActOn, Decoder, DeconfoundedActor, DeconfoundedConfig, DeconfoundedImitator, PolicyLatent,
+};
+use crate::algorithms::gail::{GailConfig, GailImitator};
+use crate::algorithms::naive_bc::{self, BcConfig};
+use crate::algorithms::oracle_bc::{OracleActor, OracleBc};
+use crate::algorithms::ppo::{mix_seed, PpoConfig};
+use crate::bandit::truth::{Evidence, ExactActor};
+use crate::numerics::normalizer::RunningNorm;
+use crate::orchestration::checkpoint::{load_json, load_tensors, restore_vars, save_json, save_tensors};
+use crate::orchestration::curve::{chunked, CurvePoint};
+use crate::orchestration::presets::Preset;
 use crate::{AgentError, Result};
 use candle_core::Tensor;
 use envs::{ActionSpace, BanditParams, EnvKind, EnvOptions};
@@ -554,7 +556,7 @@ impl Imitator {
 
     /// Every trainable tensor, by a name unique across the imitator's parts.
     fn vars(&self) -> Vec<(String, candle_core::Var)> {
-        let prefixed = |prefix: &str, p: &crate::nn::Params| {
+        let prefixed = |prefix: &str, p: &crate::numerics::nn::Params| {
             p.vars()
                 .into_iter()
                 .map(|(n, v)| (format!("{prefix}.{n}"), v))

@@ -2,10 +2,10 @@
 //! the expert's demonstrations. It cannot be confounded — it is told θ — and is the upper
 //! reference the other imitators are measured against.
 
-use crate::naive_bc::{adamw, fit, BcConfig};
-use crate::nn::{Mlp, Params};
-use crate::normalizer::RunningNorm;
-use crate::recurrent::{action_log_prob, distributions, ActionHead, Episode};
+use crate::acting::recurrent::{action_log_prob, distributions, ActionHead, Episode};
+use crate::algorithms::naive_bc::{adamw, fit, BcConfig};
+use crate::numerics::nn::{Mlp, Params};
+use crate::numerics::normalizer::RunningNorm;
 use crate::{AgentError, Result};
 use candle_core::{Device, Tensor};
 use envs::OwnedAction;
@@ -100,7 +100,7 @@ pub struct OracleActor<'a> {
     pub policy: &'a OracleBc,
 }
 
-impl crate::policy::BatchPolicy for OracleActor<'_> {
+impl crate::acting::policy::BatchPolicy for OracleActor<'_> {
     fn distributions(&mut self, imitator: &[&[f64]], latents: &[Vec<f64>]) -> Result<Vec<Vec<f32>>> {
         let steps: Vec<(&[f64], &[f64])> = imitator.iter().zip(latents).map(|(o, l)| (*o, l.as_slice())).collect();
         let out = self.policy.net.forward(&self.policy.rows(&steps)?)?;

@@ -10,9 +10,9 @@
 //! - **interventional** (what a deconfounded imitator should converge to): actions are
 //!   interventions, P(θ | do(a), s) ∝ P(θ) Π p(s_{k+1} | a_k, θ).
 
-use crate::eval::rollout_lockstep;
-use crate::policy::{BatchPolicy, ExpertPolicy};
-use crate::recurrent::ActionHead;
+use crate::acting::eval::rollout_lockstep;
+use crate::acting::policy::{BatchPolicy, ExpertPolicy};
+use crate::acting::recurrent::ActionHead;
 use crate::AgentError;
 use envs::{BanditParams, EnvError, EnvKind, EnvOptions, Observation, OwnedAction};
 use rand::SeedableRng;

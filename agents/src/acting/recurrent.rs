@@ -5,9 +5,9 @@
 //! beside the recurrent state, as the paper's imitators do, so that what the current
 //! observation says need not pass through the GRU first.
 
-use crate::gru::Gru;
-use crate::nn::{Mlp, Params};
-use crate::normalizer::RunningNorm;
+use crate::numerics::gru::Gru;
+use crate::numerics::nn::{Mlp, Params};
+use crate::numerics::normalizer::RunningNorm;
 use crate::{AgentError, Result};
 use candle_core::{DType, Device, Tensor, D};
 use envs::OwnedAction;
@@ -207,7 +207,7 @@ impl RecurrentPolicy {
                 let logp = candle_nn::ops::log_softmax(outputs, D::Minus1)?;
                 Ok((logp.exp()? * &logp)?.sum(D::Minus1)?.mean_all()?.neg()?)
             }
-            (ActionHead::Gaussian(_), Some(log_std)) => Ok(crate::fused::gaussian_entropy(log_std)?),
+            (ActionHead::Gaussian(_), Some(log_std)) => Ok(crate::numerics::fused::gaussian_entropy(log_std)?),
             (ActionHead::Gaussian(_), None) => Err(AgentError::Config("Gaussian head without log-std".into())),
         }
     }
@@ -322,7 +322,7 @@ impl<'a> RecurrentActor<'a> {
     }
 }
 
-impl crate::policy::BatchPolicy for RecurrentActor<'_> {
+impl crate::acting::policy::BatchPolicy for RecurrentActor<'_> {
     fn distributions(&mut self, imitator: &[&[f64]], _latents: &[Vec<f64>]) -> Result<Vec<Vec<f32>>> {
         RecurrentActor::distributions(self, imitator)
     }
@@ -406,7 +406,7 @@ pub fn action_log_prob(
             }
             let a = Tensor::from_vec(flat, (actions.len(), d), &dev)?;
             let log_std = log_std.ok_or_else(|| AgentError::Config("Gaussian head without log-std".into()))?;
-            Ok(crate::fused::gaussian_log_prob(outputs, log_std, &a)?)
+            Ok(crate::numerics::fused::gaussian_log_prob(outputs, log_std, &a)?)
         }
     }
 }

@@ -150,7 +150,7 @@ impl AdamW {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nn::Params;
+    use crate::numerics::nn::Params;
 
     #[test]
     fn minimises_a_quadratic_and_clips_the_gradient_norm() {

@@ -1,8 +1,8 @@
 //! What every acting policy offers: a batched, stateful step over `B` lockstep episodes.
 //! Evaluation, DAgger and the bandit's best-arm curves are written once against it.
 
-use crate::eval::{rollout_lockstep, Rollouts};
-use crate::recurrent::{sample_action, ActionHead};
+use crate::acting::eval::{rollout_lockstep, Rollouts};
+use crate::acting::recurrent::{sample_action, ActionHead};
 use crate::Result;
 use envs::{EnvKind, EnvOptions, Observation, OwnedAction};
 use rand::SeedableRng;
@@ -78,7 +78,7 @@ pub fn demonstrations(
     options: &EnvOptions,
     seeds: &[u64],
     sample_seed: u64,
-) -> Result<Vec<crate::recurrent::Episode>> {
+) -> Result<Vec<crate::acting::recurrent::Episode>> {
     let mut rng = ChaCha8Rng::seed_from_u64(sample_seed);
     Ok(rollout_lockstep(kind, options, seeds, |obs, _| expert.act(obs, &mut rng))?.episodes)
 }

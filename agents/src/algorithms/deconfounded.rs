@@ -18,14 +18,14 @@
 //! contacts, indicator) before the groups are summed, so that the few dimensions that
 //! carry θ weigh as much as the many that do not.
 
-use crate::curve::CurvePoint;
-use crate::nn::{Mlp, Params};
-use crate::optim::{AdamW, AdamWConfig};
-use crate::policy::act_lockstep;
-use crate::ppo::mix_seed;
-use crate::recurrent::{
+use crate::acting::policy::act_lockstep;
+use crate::acting::recurrent::{
     action_log_prob, distributions, push_action, ActionHead, Episode, RecurrentActor, RecurrentConfig, RecurrentPolicy,
 };
+use crate::algorithms::ppo::mix_seed;
+use crate::numerics::nn::{Mlp, Params};
+use crate::numerics::optim::{AdamW, AdamWConfig};
+use crate::orchestration::curve::CurvePoint;
 use crate::{AgentError, Result};
 use candle_core::{Device, Tensor, D};
 use envs::{EnvKind, EnvOptions, OwnedAction};
@@ -317,7 +317,7 @@ impl DeconfoundedImitator {
         let rows = anchors.len();
         let z_rows = z.index_select(&Tensor::from_vec(anchors, rows, &Device::Cpu)?, 0)?;
         let pred = self.decoder.forward(&Tensor::cat(&[inputs, z_rows], 1)?)?;
-        let sq = crate::fused::weighted_squared_error(&pred, &target, &weights)?;
+        let sq = crate::numerics::fused::weighted_squared_error(&pred, &target, &weights)?;
         let recon = (sq / (2.0 * self.config.recon_std.powi(2) * anchor_steps as f64))?;
         // Prior at t: the posterior at t − 1 (N(0, I) at t = 0).
         let mu3 = mu.reshape((b, t, l))?;
@@ -459,12 +459,12 @@ impl DeconfoundedImitator {
         seeds: &[u64],
         belief_seed: u64,
         rng: &mut ChaCha8Rng,
-    ) -> Result<crate::eval::Rollouts> {
+    ) -> Result<crate::acting::eval::Rollouts> {
         let mut actor = DeconfoundedActor::batched(self, seeds.len())?.with_belief_seed(belief_seed);
         act_lockstep(&mut actor, kind, options, seeds, true, rng)
     }
 
-    /// Evaluation episodes on `seeds` (acting on the mean action, as [`crate::policy::evaluate`]
+    /// Evaluation episodes on `seeds` (acting on the mean action, as [`crate::acting::policy::evaluate`]
     /// does), with each episode's policy reading the belief of episode
     /// (i + `belief_shift`) mod n; returns the rollouts and, per step, every episode's own
     /// belief.
@@ -474,16 +474,16 @@ impl DeconfoundedImitator {
         options: &EnvOptions,
         seeds: &[u64],
         belief_shift: usize,
-    ) -> Result<(crate::eval::Rollouts, Vec<Vec<Vec<f32>>>)> {
+    ) -> Result<(crate::acting::eval::Rollouts, Vec<Vec<Vec<f32>>>)> {
         let mut actor = DeconfoundedActor::batched(self, seeds.len())?.with_belief_shift(belief_shift);
         let mut by_step = Vec::new();
-        let mut rng = ChaCha8Rng::seed_from_u64(crate::eval::EVAL_SEED_BASE);
-        let rollouts = crate::eval::rollout_lockstep(kind, options, seeds, |obs, _| {
+        let mut rng = ChaCha8Rng::seed_from_u64(crate::acting::eval::EVAL_SEED_BASE);
+        let rollouts = crate::acting::eval::rollout_lockstep(kind, options, seeds, |obs, _| {
             let rows: Vec<&[f64]> = obs.iter().map(|o| o.imitator.as_slice()).collect();
             let (beliefs, dists) = actor.beliefs_and_distributions(&rows)?;
             let actions = dists
                 .iter()
-                .map(|d| crate::recurrent::sample_action(self.head, d, None, &mut rng))
+                .map(|d| crate::acting::recurrent::sample_action(self.head, d, None, &mut rng))
                 .collect::<Result<Vec<_>>>()?;
             actor.taken_all(&actions);
             // The belief each episode's own encoder holds (undo the shift).
@@ -503,7 +503,7 @@ impl DeconfoundedImitator {
     /// a linear probe reads off the belief after a few steps and at the end (out of sample:
     /// fitted on even episodes, scored on odd ones, and the reverse).
     pub fn belief_check(&self, kind: EnvKind, options: &EnvOptions, seeds: &[u64]) -> Result<BeliefCheck> {
-        use crate::probe::LinearProbe;
+        use crate::numerics::probe::LinearProbe;
         let mean = |v: &[envs::EpisodeResult], f: fn(&envs::EpisodeResult) -> f64| {
             v.iter().map(f).sum::<f64>() / v.len().max(1) as f64
         };
@@ -669,7 +669,7 @@ impl<'a> DeconfoundedActor<'a> {
     }
 }
 
-impl crate::policy::BatchPolicy for DeconfoundedActor<'_> {
+impl crate::acting::policy::BatchPolicy for DeconfoundedActor<'_> {
     fn distributions(&mut self, imitator: &[&[f64]], _latents: &[Vec<f64>]) -> Result<Vec<Vec<f32>>> {
         let (beliefs, dists) = self.beliefs_and_distributions(imitator)?;
         self.beliefs = Some(beliefs);

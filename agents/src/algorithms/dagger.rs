@@ -6,11 +6,11 @@
 //! rounds so far. On its own histories the imitator's actions carry no extra information
 //! about θ, so it cannot learn to read θ off them.
 
-use crate::curve::CurvePoint;
-use crate::eval::rollout_lockstep;
-use crate::naive_bc::{adamw, fit, BcConfig};
-use crate::ppo::mix_seed;
-use crate::recurrent::{sample_action, Episode, RecurrentActor, RecurrentPolicy};
+use crate::acting::eval::rollout_lockstep;
+use crate::acting::recurrent::{sample_action, Episode, RecurrentActor, RecurrentPolicy};
+use crate::algorithms::naive_bc::{adamw, fit, BcConfig};
+use crate::algorithms::ppo::mix_seed;
+use crate::orchestration::curve::CurvePoint;
 use crate::{AgentError, Result};
 use envs::{EnvKind, EnvOptions, Observation, OwnedAction};
 use rand::{Rng, SeedableRng};

@@ -2,10 +2,10 @@
 //! and along expert trajectories, against the exact conditional and interventional
 //! answers (the paper's Figure 7.4).
 
-use crate::bandit_truth::{best_arm_curves, BanditExpert, BestArmCurves};
-use crate::eval::EVAL_SEED_BASE;
-use crate::learners::{budget, train, Algo};
-use crate::presets::Preset;
+use crate::acting::eval::EVAL_SEED_BASE;
+use crate::bandit::truth::{best_arm_curves, BanditExpert, BestArmCurves};
+use crate::orchestration::learners::{budget, train, Algo};
+use crate::orchestration::presets::Preset;
 use crate::Result;
 use envs::{BanditParams, EnvKind, EnvOptions};
 use std::time::Instant;

@@ -9,9 +9,9 @@
 //! small matmul per step (into h_{t−1}) and one large one for W_hh's gradient, with nothing
 //! recomputed.
 
-use crate::fastmath::{sigmoid, tanh};
-use crate::fused::contiguous_f32;
-use crate::nn::Params;
+use crate::numerics::fastmath::{sigmoid, tanh};
+use crate::numerics::fused::contiguous_f32;
+use crate::numerics::nn::Params;
 use crate::Result;
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 use rand::Rng;

@@ -8,7 +8,7 @@
 //! is a few tight loops. The backward pass returns plain tensors: no second-order
 //! gradients are ever needed.
 
-use crate::fastmath::exp_nonpositive;
+use crate::numerics::fastmath::exp_nonpositive;
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 
 const EPS: f32 = 1e-5;

@@ -4,24 +4,24 @@
 //! (s, a, s′) inputs did not work), and is trained to tell the expert's transitions
 //! (logit > 0) from the generator's. The generator is the recurrent imitator (MLP
 //! embedding → GRU over the history → head) with a recurrent value network beside it,
-//! trained by the same PPO update as the experts ([`crate::ppo::update`]) on the reward
+//! trained by the same PPO update as the experts ([`crate::algorithms::ppo::update`]) on the reward
 //! −log σ(−logit(s′)) = log(1 + e^logit), whole episodes per minibatch.
 //!
 //! Stability options, each a field of [`GailConfig`]: reward normalisation
 //! (`ppo.normalize_reward`, the running std of the discounted return, as for the experts)
 //! and the discriminator's gradient-norm clip (`discriminator_max_grad_norm`).
 
-use crate::curve::CurvePoint;
-use crate::eval::Rollouts;
-use crate::nn::{Mlp, Params};
-use crate::normalizer::RunningNorm;
-use crate::optim::{AdamW, AdamWConfig};
-use crate::policy::act_lockstep;
-use crate::ppo::{
+use crate::acting::eval::Rollouts;
+use crate::acting::policy::act_lockstep;
+use crate::acting::recurrent::{ActionHead, Episode, RecurrentActor, RecurrentConfig, RecurrentPolicy};
+use crate::algorithms::ppo::{
     gae, learning_rate, mix_seed, normalized_advantages, scale_reward, update, ActorCritic, IterationStats, Minibatch,
     PpoConfig, PpoOptimizers,
 };
-use crate::recurrent::{ActionHead, Episode, RecurrentActor, RecurrentConfig, RecurrentPolicy};
+use crate::numerics::nn::{Mlp, Params};
+use crate::numerics::normalizer::RunningNorm;
+use crate::numerics::optim::{AdamW, AdamWConfig};
+use crate::orchestration::curve::CurvePoint;
 use crate::{AgentError, Result};
 use candle_core::{Device, Tensor};
 use envs::{EnvKind, EnvOptions, OwnedAction};
@@ -293,7 +293,7 @@ fn episodes_per_minibatch(config: &PpoConfig, horizon: usize, episodes: usize) -
 
 /// One PPO update of the recurrent `generator` on its `episodes` (all of one length T)
 /// with per-step `rewards` (episode-major, `B·T`): values bootstrapped at the truncation,
-/// GAE, then [`crate::ppo::update`] on minibatches of whole episodes.
+/// GAE, then [`crate::algorithms::ppo::update`] on minibatches of whole episodes.
 #[allow(clippy::too_many_arguments)] // the PPO state lives with the caller
 pub fn ppo_iteration(
     generator: &RecurrentActorCritic,
@@ -378,7 +378,7 @@ pub fn ppo_iteration(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ppo::GaussianActorCritic;
+    use crate::algorithms::ppo::GaussianActorCritic;
     use rand_distr::{Distribution, Normal};
 
     #[test]
@@ -442,8 +442,8 @@ mod tests {
         assert!(re > 2.0 && ro < 0.1, "rewards {re} vs {ro}");
     }
 
-    /// The generator is trained by the experts' PPO update ([`crate::ppo::update`], the one
-    /// [`crate::ppo::PpoTrainer`] calls): both policies are [`ActorCritic`]s of it.
+    /// The generator is trained by the experts' PPO update ([`crate::algorithms::ppo::update`], the one
+    /// [`crate::algorithms::ppo::PpoTrainer`] calls): both policies are [`ActorCritic`]s of it.
     fn trained_by_the_one_ppo_update<M: ActorCritic>() {}
 
     #[test]

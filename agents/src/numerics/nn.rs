@@ -1,7 +1,7 @@
 //! Network building blocks. MLP hidden layers are Linear → ELU → LayerNorm (docs/design.md §4),
-//! the part after the matmul fused into one op ([`crate::fused`]).
+//! the part after the matmul fused into one op ([`crate::numerics::fused`]).
 
-use crate::fused::{add_bias, elu_layer_norm};
+use crate::numerics::fused::{add_bias, elu_layer_norm};
 use crate::Result;
 use candle_core::{Device, Tensor, Var};
 use candle_nn::VarMap;

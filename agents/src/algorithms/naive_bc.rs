@@ -3,9 +3,9 @@
 //! actions. On the expert's data its optimum is the *conditional* policy, which treats
 //! past actions as evidence about θ — the confounding this benchmark measures.
 
-use crate::nn::Params;
-use crate::optim::{AdamW, AdamWConfig};
-use crate::recurrent::{Episode, RecurrentPolicy};
+use crate::acting::recurrent::{Episode, RecurrentPolicy};
+use crate::numerics::nn::Params;
+use crate::numerics::optim::{AdamW, AdamWConfig};
 use crate::{AgentError, Result};
 use candle_core::Tensor;
 use rand::seq::index::sample;

@@ -4,17 +4,17 @@
 //!
 //! The update ([`update`]) is written once against [`ActorCritic`]: the experts' Gaussian
 //! MLP ([`GaussianActorCritic`], trained by [`PpoTrainer`]) and GAIL's recurrent generator
-//! ([`crate::gail`]) are both trained by it.
+//! ([`crate::algorithms::gail`]) are both trained by it.
 //!
 //! One iteration collects whole episodes from `num_envs` environments in lockstep (every
 //! episode runs to the horizon, so a rollout is `num_envs × horizon` steps), then updates.
 //! Episode seeds and sampling noise derive from (seed, iteration), so a run resumed from a
 //! checkpoint continues exactly as the uninterrupted run would have.
 
-use crate::fused::LN_2PI;
-use crate::nn::{matrix, Mlp, Params};
-use crate::normalizer::RunningNorm;
-use crate::optim::{AdamW, AdamWConfig};
+use crate::numerics::fused::LN_2PI;
+use crate::numerics::nn::{matrix, Mlp, Params};
+use crate::numerics::normalizer::RunningNorm;
+use crate::numerics::optim::{AdamW, AdamWConfig};
 use crate::{AgentError, Result};
 use candle_core::{Device, Tensor, Var};
 use envs::{Action, EnvKind, EnvOptions, EnvSpec, Observation, VecEnv};
@@ -148,11 +148,11 @@ impl GaussianActorCritic {
 
     /// Log-density of `actions` under N(mean, exp(log_std)²), per row.
     fn log_prob(&self, mean: &Tensor, actions: &Tensor) -> Result<Tensor> {
-        Ok(crate::fused::gaussian_log_prob(mean, &self.log_std, actions)?)
+        Ok(crate::numerics::fused::gaussian_log_prob(mean, &self.log_std, actions)?)
     }
 
     fn entropy(&self) -> Result<Tensor> {
-        Ok(crate::fused::gaussian_entropy(&self.log_std)?)
+        Ok(crate::numerics::fused::gaussian_entropy(&self.log_std)?)
     }
 }
 
@@ -421,7 +421,7 @@ impl PpoTrainer {
 
     /// Restores weights and optimizer state saved by [`PpoTrainer::state_tensors`].
     pub fn load_state_tensors(&mut self, path: &std::path::Path, saved: &HashMap<String, Tensor>) -> Result<()> {
-        crate::checkpoint::restore_vars(path, &self.model.params.vars(), saved)?;
+        crate::orchestration::checkpoint::restore_vars(path, &self.model.params.vars(), saved)?;
         self.opts.actor.load_state(saved, "actor")?;
         self.opts.critic.load_state(saved, "critic")
     }
@@ -544,8 +544,12 @@ pub fn update<M: ActorCritic>(
             let (policy, value) = rayon::join(
                 || -> Result<(f64, f64, Vec<f32>, Vec<f32>)> {
                     let (logp, entropy) = model.log_prob_and_entropy(&batch.inputs)?;
-                    let policy_loss =
-                        crate::fused::clipped_surrogate(&logp, &batch.old_logp, &batch.advantages, config.clip)?;
+                    let policy_loss = crate::numerics::fused::clipped_surrogate(
+                        &logp,
+                        &batch.old_logp,
+                        &batch.advantages,
+                        config.clip,
+                    )?;
                     let loss = if config.ent_coef == 0.0 {
                         policy_loss.clone()
                     } else {
@@ -569,7 +573,7 @@ pub fn update<M: ActorCritic>(
                     let value = model.values(&batch.inputs)?;
                     let n = value.elem_count().max(1) as f64;
                     let value_loss =
-                        (crate::fused::weighted_squared_error(&value, &batch.returns, &value.ones_like()?)?
+                        (crate::numerics::fused::weighted_squared_error(&value, &batch.returns, &value.ones_like()?)?
                             * (0.5 / n))?;
                     critic_opt.step(&(&value_loss * config.vf_coef)?.backward()?, Some(config.max_grad_norm))?;
                     Ok(f64::from(value_loss.to_scalar::<f32>()?))

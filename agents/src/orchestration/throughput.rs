@@ -1,10 +1,10 @@
 //! Throughput of the recurrent imitator's training step, shared by `deconfound perf` and
 //! the profiling example (`cargo run --release -p agents --example imitator_step`).
 
-use crate::learners::budget;
-use crate::optim::AdamW;
-use crate::presets::Preset;
-use crate::recurrent::{ActionHead, Episode, RecurrentPolicy};
+use crate::acting::recurrent::{ActionHead, Episode, RecurrentPolicy};
+use crate::numerics::optim::AdamW;
+use crate::orchestration::learners::budget;
+use crate::orchestration::presets::Preset;
 use crate::Result;
 use envs::{EnvKind, OwnedAction};
 use rand::{Rng, SeedableRng};

@@ -1,0 +1,8 @@
+//! The learners, one file each with its hyperparameters.
+
+pub mod dagger;
+pub mod deconfounded;
+pub mod gail;
+pub mod naive_bc;
+pub mod oracle_bc;
+pub mod ppo;

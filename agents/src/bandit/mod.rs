@@ -1,0 +1,4 @@
+//! Exact answers on the confounded bandit, and its bench of learners.
+
+pub mod bench;
+pub mod truth;
