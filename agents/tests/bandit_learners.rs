@@ -1,7 +1,8 @@
 //! Learners on the confounded bandit against its exact answers (docs/design.md §3.3).
 
+use agents::acting::head::ActionHead;
 use agents::acting::policy::{demonstrations, BatchPolicy};
-use agents::acting::recurrent::{ActionHead, RecurrentActor, RecurrentPolicy};
+use agents::acting::recurrent::{RecurrentActor, RecurrentPolicy};
 use agents::algorithms::naive_bc::{self, BcConfig};
 use agents::bandit::truth::{best_arm_curves, BanditExpert, Evidence, ExactActor};
 use agents::orchestration::learners::{budget, Algo, Imitator, Shapes};
@@ -17,7 +18,7 @@ fn exact(evidence: Evidence) -> impl FnMut(usize) -> agents::Result<Box<dyn Batc
     move |b| Ok(Box::new(ExactActor::new(evidence, &BanditParams::default(), b)) as Box<dyn BatchPolicy>)
 }
 
-fn demos(n: u64) -> Vec<agents::acting::recurrent::Episode> {
+fn demos(n: u64) -> Vec<agents::acting::episode::Episode> {
     let seeds: Vec<u64> = (0..n).collect();
     let expert = BanditExpert(BanditParams::default());
     demonstrations(&expert, EnvKind::Bandit, &EnvOptions::default(), &seeds, 7).unwrap()

@@ -1,8 +1,9 @@
 //! What each imitator may see: θ never enters an imitator's input (oracle BC aside), and
 //! the deconfounded imitator never queries the expert after the demonstrations.
 
+use agents::acting::episode::Episode;
+use agents::acting::head::ActionHead;
 use agents::acting::policy::{BatchPolicy, ExpertPolicy};
-use agents::acting::recurrent::{ActionHead, Episode};
 use agents::algorithms::deconfounded::{DeconfoundedActor, DeconfoundedImitator};
 use agents::orchestration::learners::{budget, train, Algo, Budget, Shapes};
 use agents::orchestration::presets::Preset;

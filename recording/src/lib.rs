@@ -204,7 +204,7 @@ impl Recording {
             let dists = policy.distributions(&rows, &latents)?;
             let actions = dists
                 .iter()
-                .map(|d| agents::acting::recurrent::sample_action(policy.head(), d, None, &mut rng))
+                .map(|d| agents::acting::head::sample_action(policy.head(), d, None, &mut rng))
                 .collect::<agents::Result<Vec<OwnedAction>>>()?;
             policy.taken(&actions);
             Ok((actions, policy.beliefs()))

@@ -2,7 +2,7 @@
 //! initial states (docs/design.md §6). Episodes run in lockstep so that a policy acts on the
 //! whole batch at once.
 
-use crate::acting::recurrent::Episode;
+use crate::acting::episode::Episode;
 use crate::{AgentError, Result};
 use envs::{EnvKind, EnvOptions, EpisodeResult, Observation, OwnedAction, VecEnv};
 

@@ -2,7 +2,7 @@
 //! Evaluation, DAgger and the bandit's best-arm curves are written once against it.
 
 use crate::acting::eval::{rollout_lockstep, Rollouts};
-use crate::acting::recurrent::{sample_action, ActionHead};
+use crate::acting::head::{sample_action, ActionHead};
 use crate::Result;
 use envs::{EnvKind, EnvOptions, Observation, OwnedAction};
 use rand::SeedableRng;
@@ -78,7 +78,7 @@ pub fn demonstrations(
     options: &EnvOptions,
     seeds: &[u64],
     sample_seed: u64,
-) -> Result<Vec<crate::acting::recurrent::Episode>> {
+) -> Result<Vec<crate::acting::episode::Episode>> {
     let mut rng = ChaCha8Rng::seed_from_u64(sample_seed);
     Ok(rollout_lockstep(kind, options, seeds, |obs, _| expert.act(obs, &mut rng))?.episodes)
 }

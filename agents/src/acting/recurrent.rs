@@ -5,30 +5,15 @@
 //! beside the recurrent state, as the paper's imitators do, so that what the current
 //! observation says need not pass through the GRU first.
 
+use crate::acting::episode::Episode;
+use crate::acting::head::{push_action, ActionHead, PolicyHead, INITIAL_LOG_STD};
 use crate::numerics::gru::Gru;
 use crate::numerics::nn::{Mlp, Params};
 use crate::numerics::normalizer::RunningNorm;
 use crate::{AgentError, Result};
-use candle_core::{DType, Device, Tensor, D};
+use candle_core::{DType, Device, Tensor};
 use envs::OwnedAction;
 use serde::{Deserialize, Serialize};
-
-/// The action distribution a head parameterises.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub enum ActionHead {
-    /// Logits over `n` choices.
-    Categorical(usize),
-    /// Means of a `dim`-dimensional Gaussian with a learned state-independent log-std.
-    Gaussian(usize),
-}
-
-impl ActionHead {
-    pub fn outputs(self) -> usize {
-        match self {
-            ActionHead::Categorical(n) | ActionHead::Gaussian(n) => n,
-        }
-    }
-}
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RecurrentConfig {
@@ -37,34 +22,14 @@ pub struct RecurrentConfig {
     pub head: Vec<usize>,
 }
 
-/// One episode as an imitator sees it.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Episode {
-    /// Imitator observations o₀ … o_{T−1} (the observation each action was taken in).
-    pub obs: Vec<Vec<f64>>,
-    pub actions: Vec<OwnedAction>,
-    /// The observation after the last action (o_T).
-    pub last_obs: Vec<f64>,
-    /// The episode's θ as the env reports it (for oracle baselines; never an imitator input).
-    pub latent: Vec<f64>,
-}
-
-impl Episode {
-    /// o_{t+1}.
-    pub fn next_obs(&self, t: usize) -> &[f64] {
-        self.obs.get(t + 1).unwrap_or(&self.last_obs)
-    }
-}
-
 pub struct RecurrentPolicy {
     pub params: Params,
     pub obs_dim: usize,
-    pub head_kind: ActionHead,
+    pub action_head: PolicyHead,
     pub config: RecurrentConfig,
     embed: Mlp,
     gru: Gru,
     head: Mlp,
-    log_std: Option<Tensor>,
     pub obs_norm: RunningNorm,
 }
 
@@ -104,27 +69,27 @@ impl RecurrentPolicy {
             outputs,
             0.1,
         )?;
-        let log_std = match head_kind {
-            ActionHead::Gaussian(d) if outputs == d => Some(params.tensor("log_std", &[d], |_| -0.5)?),
-            _ => None,
+        let action_head = if outputs == head_kind.outputs() {
+            PolicyHead::new(&mut params, head_kind, INITIAL_LOG_STD)?
+        } else {
+            PolicyHead::encoding_only(head_kind)
         };
         let mut obs_norm = RunningNorm::new(obs_dim);
         obs_norm.frozen = true; // identity until fitted on data
         Ok(RecurrentPolicy {
             params,
             obs_dim,
-            head_kind,
+            action_head,
             config,
             embed,
             gru,
             head,
-            log_std,
             obs_norm,
         })
     }
 
     pub fn input_dim(&self) -> usize {
-        self.obs_dim + self.head_kind.outputs()
+        self.obs_dim + self.action_head.kind.outputs()
     }
 
     /// Appends the network input for one step: normalised observation ⊕ previous action
@@ -138,7 +103,7 @@ impl RecurrentPolicy {
             )));
         }
         self.obs_norm.normalize_into(obs, out);
-        push_action(self.head_kind, prev, out)
+        push_action(self.action_head.kind, prev, out)
     }
 
     /// `[B, T, input_dim]` inputs and the actions taken, for `B` episodes of equal length.
@@ -195,31 +160,6 @@ impl RecurrentPolicy {
         Ok((self.head.forward(&Tensor::cat(&[&h, &e], 1)?)?, h))
     }
 
-    /// Log-likelihood of the taken actions under the head outputs `[N, outputs]`, per row.
-    pub fn log_prob(&self, outputs: &Tensor, actions: &[&OwnedAction]) -> Result<Tensor> {
-        action_log_prob(self.head_kind, outputs, actions, self.log_std.as_ref())
-    }
-
-    /// Mean entropy of the action distributions given by head outputs `[N, outputs]`.
-    pub fn entropy(&self, outputs: &Tensor) -> Result<Tensor> {
-        match (self.head_kind, &self.log_std) {
-            (ActionHead::Categorical(_), _) => {
-                let logp = candle_nn::ops::log_softmax(outputs, D::Minus1)?;
-                Ok((logp.exp()? * &logp)?.sum(D::Minus1)?.mean_all()?.neg()?)
-            }
-            (ActionHead::Gaussian(_), Some(log_std)) => Ok(crate::numerics::fused::gaussian_entropy(log_std)?),
-            (ActionHead::Gaussian(_), None) => Err(AgentError::Config("Gaussian head without log-std".into())),
-        }
-    }
-
-    /// The learned standard deviations of a Gaussian head.
-    pub fn action_std(&self) -> Result<Option<Vec<f32>>> {
-        Ok(match &self.log_std {
-            Some(l) => Some(l.exp()?.to_vec1()?),
-            None => None,
-        })
-    }
-
     /// Behavioural-cloning loss: mean negative log-likelihood of the episodes' actions.
     pub fn bc_loss(&self, episodes: &[&Episode]) -> Result<Tensor> {
         let targets: Vec<&[OwnedAction]> = episodes.iter().map(|e| e.actions.as_slice()).collect();
@@ -234,7 +174,7 @@ impl RecurrentPolicy {
         if actions.len() != out.dims()[0] {
             return Err(AgentError::Config("one target per step is needed".into()));
         }
-        Ok(self.log_prob(&out, &actions)?.mean_all()?.neg()?)
+        Ok(self.action_head.log_prob(&out, &actions)?.mean_all()?.neg()?)
     }
 }
 
@@ -293,7 +233,7 @@ impl<'a> RecurrentActor<'a> {
     /// The action distribution (probabilities or means) of every episode.
     pub fn distributions(&mut self, obs: &[&[f64]]) -> Result<Vec<Vec<f32>>> {
         let out = self.outputs(obs)?;
-        distributions(self.policy.head_kind, &out)
+        self.policy.action_head.distributions(&out)
     }
 
     /// The distribution of a one-episode actor.
@@ -315,11 +255,6 @@ impl<'a> RecurrentActor<'a> {
     pub fn taken(&mut self, action: OwnedAction) {
         self.taken_all(std::slice::from_ref(&action));
     }
-
-    /// The policy's learned standard deviations (Gaussian heads).
-    pub fn action_std(&self) -> Result<Option<Vec<f32>>> {
-        self.policy.action_std()
-    }
 }
 
 impl crate::acting::policy::BatchPolicy for RecurrentActor<'_> {
@@ -330,104 +265,9 @@ impl crate::acting::policy::BatchPolicy for RecurrentActor<'_> {
         self.taken_all(actions)
     }
     fn head(&self) -> ActionHead {
-        self.policy.head_kind
+        self.policy.action_head.kind
     }
     fn action_std(&self) -> Result<Option<Vec<f32>>> {
-        self.policy.action_std()
+        self.policy.action_head.action_std()
     }
-}
-
-/// Probabilities (categorical) or means (Gaussian) of every row of head outputs.
-pub fn distributions(head: ActionHead, outputs: &Tensor) -> Result<Vec<Vec<f32>>> {
-    Ok(match head {
-        ActionHead::Categorical(_) => candle_nn::ops::softmax(outputs, D::Minus1)?.to_vec2()?,
-        ActionHead::Gaussian(_) => outputs.to_vec2()?,
-    })
-}
-
-/// Draws an action from a distribution row: a categorical sample, or the Gaussian mean
-/// plus `std`-scaled noise (`std = None`: the mean itself, for evaluation).
-pub fn sample_action<R: rand::Rng>(
-    head: ActionHead,
-    dist: &[f32],
-    std: Option<&[f32]>,
-    rng: &mut R,
-) -> Result<OwnedAction> {
-    use rand_distr::{weighted::WeightedIndex, Distribution, StandardNormal};
-    Ok(match head {
-        ActionHead::Categorical(_) => {
-            let w = WeightedIndex::new(dist.iter().map(|&p| f64::from(p)))
-                .map_err(|e| AgentError::Config(format!("bad action probabilities: {e}")))?;
-            OwnedAction::Discrete(w.sample(rng))
-        }
-        ActionHead::Gaussian(_) => OwnedAction::Continuous(match std {
-            None => dist.iter().map(|&m| f64::from(m)).collect(),
-            Some(s) => dist
-                .iter()
-                .zip(s)
-                .map(|(&m, &s)| {
-                    let e: f64 = StandardNormal.sample(rng);
-                    f64::from(m) + f64::from(s) * e
-                })
-                .collect(),
-        }),
-    })
-}
-
-/// Log-likelihood of `actions` under a categorical (logits) or Gaussian (means, with
-/// `log_std`) head's outputs `[N, outputs]`, per row.
-pub fn action_log_prob(
-    head: ActionHead,
-    outputs: &Tensor,
-    actions: &[&OwnedAction],
-    log_std: Option<&Tensor>,
-) -> Result<Tensor> {
-    let dev = Device::Cpu;
-    match head {
-        ActionHead::Categorical(n) => {
-            let idx: Vec<u32> = actions
-                .iter()
-                .map(|a| match a {
-                    OwnedAction::Discrete(i) if *i < n => Ok(*i as u32),
-                    _ => Err(AgentError::Config("expected a discrete action".into())),
-                })
-                .collect::<Result<_>>()?;
-            let idx = Tensor::from_vec(idx, (actions.len(), 1), &dev)?;
-            let logp = candle_nn::ops::log_softmax(outputs, D::Minus1)?;
-            Ok(logp.gather(&idx, 1)?.squeeze(1)?)
-        }
-        ActionHead::Gaussian(d) => {
-            let mut flat = Vec::with_capacity(actions.len() * d);
-            for a in actions {
-                match a {
-                    OwnedAction::Continuous(v) if v.len() == d => flat.extend(v.iter().map(|&x| x as f32)),
-                    _ => return Err(AgentError::Config("expected a continuous action".into())),
-                }
-            }
-            let a = Tensor::from_vec(flat, (actions.len(), d), &dev)?;
-            let log_std = log_std.ok_or_else(|| AgentError::Config("Gaussian head without log-std".into()))?;
-            Ok(crate::numerics::fused::gaussian_log_prob(outputs, log_std, &a)?)
-        }
-    }
-}
-
-/// Appends the encoding of an action: one-hot for categorical heads, the clipped vector
-/// for Gaussian ones, zeros for "no action yet".
-pub fn push_action(head: ActionHead, action: Option<&OwnedAction>, out: &mut Vec<f32>) -> Result<()> {
-    let n = head.outputs();
-    match (action, head) {
-        (None, _) => out.extend(std::iter::repeat_n(0.0, n)),
-        (Some(OwnedAction::Discrete(a)), ActionHead::Categorical(_)) if *a < n => {
-            out.extend((0..n).map(|i| if i == *a { 1.0 } else { 0.0 }))
-        }
-        (Some(OwnedAction::Continuous(a)), ActionHead::Gaussian(_)) if a.len() == n => {
-            out.extend(a.iter().map(|&x| x.clamp(-1.0, 1.0) as f32))
-        }
-        _ => {
-            return Err(AgentError::Config(
-                "action does not fit the policy's action head".into(),
-            ))
-        }
-    }
-    Ok(())
 }

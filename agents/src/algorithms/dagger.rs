@@ -6,8 +6,10 @@
 //! rounds so far. On its own histories the imitator's actions carry no extra information
 //! about θ, so it cannot learn to read θ off them.
 
+use crate::acting::episode::Episode;
 use crate::acting::eval::rollout_lockstep;
-use crate::acting::recurrent::{sample_action, Episode, RecurrentActor, RecurrentPolicy};
+use crate::acting::head::sample_action;
+use crate::acting::recurrent::{RecurrentActor, RecurrentPolicy};
 use crate::algorithms::naive_bc::{adamw, fit, BcConfig};
 use crate::algorithms::ppo::mix_seed;
 use crate::orchestration::curve::CurvePoint;
@@ -46,7 +48,7 @@ where
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut opt = adamw(&policy.params, &config.fit);
-    let std = policy.action_std()?;
+    let std = policy.action_head.action_std()?;
     let mut episodes: Vec<Episode> = Vec::new();
     let mut labels: Vec<Vec<OwnedAction>> = Vec::new();
     let mut curve = Vec::with_capacity(config.iterations);
@@ -67,7 +69,7 @@ where
             let dists = actor.distributions(&rows)?;
             let mut actions = Vec::with_capacity(n);
             for ((label, dist), l) in expert_actions.into_iter().zip(&dists).zip(&mut round_labels) {
-                let own = sample_action(policy.head_kind, dist, std.as_deref(), &mut rng)?;
+                let own = sample_action(policy.action_head.kind, dist, std.as_deref(), &mut rng)?;
                 actions.push(if rng.random::<f64>() < beta { label.clone() } else { own });
                 l.push(label);
             }

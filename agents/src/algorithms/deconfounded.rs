@@ -18,10 +18,10 @@
 //! contacts, indicator) before the groups are summed, so that the few dimensions that
 //! carry θ weigh as much as the many that do not.
 
+use crate::acting::episode::Episode;
+use crate::acting::head::{push_action, sample_action, ActionHead, PolicyHead, INITIAL_LOG_STD};
 use crate::acting::policy::act_lockstep;
-use crate::acting::recurrent::{
-    action_log_prob, distributions, push_action, ActionHead, Episode, RecurrentActor, RecurrentConfig, RecurrentPolicy,
-};
+use crate::acting::recurrent::{RecurrentActor, RecurrentConfig, RecurrentPolicy};
 use crate::algorithms::ppo::mix_seed;
 use crate::numerics::nn::{Mlp, Params};
 use crate::numerics::optim::{AdamW, AdamWConfig};
@@ -133,8 +133,7 @@ pub struct DeconfoundedImitator {
     decoder: Mlp,
     pub policy_params: Params,
     policy: Mlp,
-    log_std: Option<Tensor>,
-    head: ActionHead,
+    head: PolicyHead,
     obs_dim: usize,
     /// Per observation dimension, 1 / (size of its group).
     recon_weights: Vec<f32>,
@@ -197,10 +196,7 @@ impl DeconfoundedImitator {
             head.outputs(),
             0.1,
         )?;
-        let log_std = match head {
-            ActionHead::Gaussian(d) => Some(policy_params.tensor("log_std", &[d], |_| -0.5)?),
-            ActionHead::Categorical(_) => None,
-        };
+        let head = PolicyHead::new(&mut policy_params, head, INITIAL_LOG_STD)?;
         Ok(DeconfoundedImitator {
             config,
             encoder,
@@ -208,7 +204,6 @@ impl DeconfoundedImitator {
             decoder,
             policy_params,
             policy,
-            log_std,
             head,
             obs_dim,
             recon_weights,
@@ -226,9 +221,9 @@ impl DeconfoundedImitator {
         for o in e.obs.iter().chain(std::iter::once(&e.last_obs)) {
             self.encoder.obs_norm.normalize_into(o, &mut obs);
         }
-        let mut actions = Vec::with_capacity(e.actions.len() * self.head.outputs());
+        let mut actions = Vec::with_capacity(e.actions.len() * self.head.kind.outputs());
         for a in &e.actions {
-            push_action(self.head, Some(a), &mut actions)?;
+            push_action(self.head.kind, Some(a), &mut actions)?;
         }
         Ok(Prepared {
             obs,
@@ -241,7 +236,7 @@ impl DeconfoundedImitator {
     /// 1/size; 0 past the episode's end), and for every input row the encoder row
     /// (b·T + t) whose θ̂ it takes.
     fn prediction_rows(&self, batch: &[&Prepared], rng: &mut ChaCha8Rng) -> Result<(Tensor, Tensor, Tensor, Vec<u32>)> {
-        let (k, a, o) = (self.config.prediction_steps, self.head.outputs(), self.obs_dim);
+        let (k, a, o) = (self.config.prediction_steps, self.head.kind.outputs(), self.obs_dim);
         let (mut inputs, mut targets, mut mask, mut anchors) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let t_len = batch.first().map_or(0, |p| p.len);
         for (b, p) in batch.iter().enumerate() {
@@ -424,9 +419,7 @@ impl DeconfoundedImitator {
                         .policy
                         .forward(&Tensor::from_vec(x, (n_rows, width), &Device::Cpu)?)?;
                     let actions: Vec<&OwnedAction> = idx.iter().flat_map(|i| demos[i].actions.iter()).collect();
-                    let nll = action_log_prob(self.head, &out, &actions, self.log_std.as_ref())?
-                        .mean_all()?
-                        .neg()?;
+                    let nll = self.head.log_prob(&out, &actions)?.mean_all()?.neg()?;
                     policy_opt.step(&nll.backward()?, Some(1.0))?;
                     nll_sum += f64::from(nll.to_scalar::<f32>()?);
                 }
@@ -483,7 +476,7 @@ impl DeconfoundedImitator {
             let (beliefs, dists) = actor.beliefs_and_distributions(&rows)?;
             let actions = dists
                 .iter()
-                .map(|d| crate::acting::recurrent::sample_action(self.head, d, None, &mut rng))
+                .map(|d| sample_action(self.head.kind, d, None, &mut rng))
                 .collect::<Result<Vec<_>>>()?;
             actor.taken_all(&actions);
             // The belief each episode's own encoder holds (undo the shift).
@@ -539,14 +532,11 @@ impl DeconfoundedImitator {
 
     /// The policy's learned standard deviations (Gaussian heads).
     pub fn action_std(&self) -> Result<Option<Vec<f32>>> {
-        Ok(match &self.log_std {
-            Some(l) => Some(l.exp()?.to_vec1()?),
-            None => None,
-        })
+        self.head.action_std()
     }
 
     pub fn head(&self) -> ActionHead {
-        self.head
+        self.head.kind
     }
 
     pub fn obs_dim(&self) -> usize {
@@ -653,7 +643,7 @@ impl<'a> DeconfoundedActor<'a> {
         let head_out = im
             .policy
             .forward(&Tensor::from_vec(x, (obs.len(), width), &Device::Cpu)?)?;
-        Ok((belief, distributions(im.head, &head_out)?))
+        Ok((belief, im.head.distributions(&head_out)?))
     }
 
     pub fn distribution(&mut self, obs: &[f64]) -> Result<Vec<f32>> {
@@ -679,7 +669,7 @@ impl crate::acting::policy::BatchPolicy for DeconfoundedActor<'_> {
         self.taken_all(actions)
     }
     fn head(&self) -> ActionHead {
-        self.imitator.head
+        self.imitator.head.kind
     }
     fn action_std(&self) -> Result<Option<Vec<f32>>> {
         self.imitator.action_std()

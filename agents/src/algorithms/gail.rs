@@ -11,9 +11,11 @@
 //! (`ppo.normalize_reward`, the running std of the discounted return, as for the experts)
 //! and the discriminator's gradient-norm clip (`discriminator_max_grad_norm`).
 
+use crate::acting::episode::Episode;
 use crate::acting::eval::Rollouts;
+use crate::acting::head::ActionHead;
 use crate::acting::policy::act_lockstep;
-use crate::acting::recurrent::{ActionHead, Episode, RecurrentActor, RecurrentConfig, RecurrentPolicy};
+use crate::acting::recurrent::{RecurrentActor, RecurrentConfig, RecurrentPolicy};
 use crate::algorithms::ppo::{
     gae, learning_rate, mix_seed, normalized_advantages, scale_reward, update, ActorCritic, IterationStats, Minibatch,
     PpoConfig, PpoOptimizers,
@@ -93,7 +95,10 @@ impl ActorCritic for RecurrentActorCritic {
     fn log_prob_and_entropy(&self, batch: &EpisodeBatch) -> Result<(Tensor, Tensor)> {
         let out = self.policy.sequence_outputs(&batch.inputs)?;
         let actions: Vec<&OwnedAction> = batch.actions.iter().collect();
-        Ok((self.policy.log_prob(&out, &actions)?, self.policy.entropy(&out)?))
+        Ok((
+            self.policy.action_head.log_prob(&out, &actions)?,
+            self.policy.action_head.entropy(&out)?,
+        ))
     }
     fn values(&self, batch: &EpisodeBatch) -> Result<Tensor> {
         Ok(self.critic.sequence_outputs(&batch.inputs)?.squeeze(1)?)
@@ -318,6 +323,7 @@ pub fn ppo_iteration(
     let actions: Vec<&OwnedAction> = episodes.iter().flat_map(|e| e.actions.iter()).collect();
     let old_logp = generator
         .policy
+        .action_head
         .log_prob(&generator.policy.sequence_outputs(&inputs)?, &actions)?
         .detach();
     let values = generator

@@ -3,7 +3,8 @@
 //! actions. On the expert's data its optimum is the *conditional* policy, which treats
 //! past actions as evidence about θ — the confounding this benchmark measures.
 
-use crate::acting::recurrent::{Episode, RecurrentPolicy};
+use crate::acting::episode::Episode;
+use crate::acting::recurrent::RecurrentPolicy;
 use crate::numerics::nn::Params;
 use crate::numerics::optim::{AdamW, AdamWConfig};
 use crate::{AgentError, Result};

@@ -2,7 +2,8 @@
 //! the expert's demonstrations. It cannot be confounded — it is told θ — and is the upper
 //! reference the other imitators are measured against.
 
-use crate::acting::recurrent::{action_log_prob, distributions, ActionHead, Episode};
+use crate::acting::episode::Episode;
+use crate::acting::head::{ActionHead, PolicyHead, INITIAL_LOG_STD};
 use crate::algorithms::naive_bc::{adamw, fit, BcConfig};
 use crate::numerics::nn::{Mlp, Params};
 use crate::numerics::normalizer::RunningNorm;
@@ -17,8 +18,7 @@ pub struct OracleBc {
     /// Normalises observation ⊕ θ; fitted on the demonstrations.
     pub norm: RunningNorm,
     net: Mlp,
-    log_std: Option<Tensor>,
-    head: ActionHead,
+    head: PolicyHead,
     obs_dim: usize,
     latent_dim: usize,
 }
@@ -27,17 +27,13 @@ impl OracleBc {
     pub fn new(obs_dim: usize, latent_dim: usize, head: ActionHead, hidden: &[usize], seed: u64) -> Result<Self> {
         let mut params = Params::new(seed);
         let net = Mlp::new(&mut params, "oracle", obs_dim + latent_dim, hidden, head.outputs(), 0.1)?;
-        let log_std = match head {
-            ActionHead::Gaussian(d) => Some(params.tensor("log_std", &[d], |_| -0.5)?),
-            ActionHead::Categorical(_) => None,
-        };
+        let head = PolicyHead::new(&mut params, head, INITIAL_LOG_STD)?;
         let mut norm = RunningNorm::new(obs_dim + latent_dim);
         norm.frozen = true; // identity until fitted on data
         Ok(OracleBc {
             params,
             norm,
             net,
-            log_std,
             head,
             obs_dim,
             latent_dim,
@@ -88,9 +84,7 @@ impl OracleBc {
                 .collect();
             let actions: Vec<&OwnedAction> = picked.iter().flat_map(|e| e.actions.iter()).collect();
             let out = self.net.forward(&self.rows(&steps)?)?;
-            Ok(action_log_prob(self.head, &out, &actions, self.log_std.as_ref())?
-                .mean_all()?
-                .neg()?)
+            Ok(self.head.log_prob(&out, &actions)?.mean_all()?.neg()?)
         })
     }
 }
@@ -104,16 +98,13 @@ impl crate::acting::policy::BatchPolicy for OracleActor<'_> {
     fn distributions(&mut self, imitator: &[&[f64]], latents: &[Vec<f64>]) -> Result<Vec<Vec<f32>>> {
         let steps: Vec<(&[f64], &[f64])> = imitator.iter().zip(latents).map(|(o, l)| (*o, l.as_slice())).collect();
         let out = self.policy.net.forward(&self.policy.rows(&steps)?)?;
-        distributions(self.policy.head, &out)
+        self.policy.head.distributions(&out)
     }
     fn taken(&mut self, _actions: &[OwnedAction]) {}
     fn head(&self) -> ActionHead {
-        self.policy.head
+        self.policy.head.kind
     }
     fn action_std(&self) -> Result<Option<Vec<f32>>> {
-        Ok(match &self.policy.log_std {
-            Some(l) => Some(l.exp()?.to_vec1()?),
-            None => None,
-        })
+        self.policy.head.action_std()
     }
 }

@@ -11,6 +11,7 @@
 //! Episode seeds and sampling noise derive from (seed, iteration), so a run resumed from a
 //! checkpoint continues exactly as the uninterrupted run would have.
 
+use crate::acting::head::{ActionHead, PolicyHead};
 use crate::numerics::fused::LN_2PI;
 use crate::numerics::nn::{matrix, Mlp, Params};
 use crate::numerics::normalizer::RunningNorm;
@@ -97,7 +98,7 @@ pub fn mix_seed(a: u64, b: u64) -> u64 {
 pub struct GaussianActorCritic {
     pub params: Params,
     pub actor: Mlp,
-    pub log_std: Tensor,
+    pub head: PolicyHead,
     pub critic: Mlp,
     pub obs_norm: RunningNorm,
     pub obs_dim: usize,
@@ -108,12 +109,12 @@ impl GaussianActorCritic {
     pub fn new(obs_dim: usize, act_dim: usize, hidden: &[usize], init_log_std: f64, seed: u64) -> Result<Self> {
         let mut params = Params::new(seed);
         let actor = Mlp::new(&mut params, "actor", obs_dim, hidden, act_dim, 0.01)?;
-        let log_std = params.tensor("log_std", &[act_dim], |_| init_log_std as f32)?;
+        let head = PolicyHead::new(&mut params, ActionHead::Gaussian(act_dim), init_log_std as f32)?;
         let critic = Mlp::new(&mut params, "critic", obs_dim, hidden, 1, 1.0)?;
         Ok(GaussianActorCritic {
             params,
             actor,
-            log_std,
+            head,
             critic,
             obs_norm: RunningNorm::new(obs_dim),
             obs_dim,
@@ -140,19 +141,6 @@ impl GaussianActorCritic {
     /// Action means for a batch of raw observations.
     pub fn mean_actions(&self, rows: &[&[f64]]) -> Result<Vec<Vec<f32>>> {
         Ok(self.actor.forward(&self.obs_tensor(rows)?)?.to_vec2::<f32>()?)
-    }
-
-    fn log_std_vec(&self) -> Result<Vec<f32>> {
-        Ok(self.log_std.to_vec1::<f32>()?)
-    }
-
-    /// Log-density of `actions` under N(mean, exp(log_std)²), per row.
-    fn log_prob(&self, mean: &Tensor, actions: &Tensor) -> Result<Tensor> {
-        Ok(crate::numerics::fused::gaussian_log_prob(mean, &self.log_std, actions)?)
-    }
-
-    fn entropy(&self) -> Result<Tensor> {
-        Ok(crate::numerics::fused::gaussian_entropy(&self.log_std)?)
     }
 }
 
@@ -300,8 +288,10 @@ impl PpoTrainer {
         let mut rewards = Vec::with_capacity(steps);
         let mut episode_returns = vec![0.0f64; n];
         let mut discounted = vec![0.0f64; n];
-        let log_std = self.model.log_std_vec()?;
+        let log_std = self.model.head.log_std_values()?;
         let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
+        // The rollout's log-density from the noise it drew: log N(a; μ, σ) = −½‖ε‖² − Σ log σ − (d/2) ln 2π
+        // (the same density as `PolicyHead::gaussian_log_prob`, without rebuilding (a − μ)/σ).
         let logp_norm = log_std.iter().sum::<f32>() + 0.5 * act_dim as f32 * LN_2PI as f32;
         let mut action_buf = vec![0.0f64; n * act_dim];
 
@@ -443,7 +433,7 @@ impl ActorCritic for GaussianActorCritic {
     type Batch = (Tensor, Tensor);
     fn log_prob_and_entropy(&self, (obs, actions): &Self::Batch) -> Result<(Tensor, Tensor)> {
         let mean = self.actor.forward(obs)?;
-        Ok((self.log_prob(&mean, actions)?, self.entropy()?))
+        Ok((self.head.gaussian_log_prob(&mean, actions)?, self.head.entropy(&mean)?))
     }
     fn values(&self, (obs, _): &Self::Batch) -> Result<Tensor> {
         Ok(self.critic.forward(obs)?.squeeze(1)?)
@@ -661,7 +651,7 @@ mod tests {
         let m = GaussianActorCritic::new(2, 2, &[8], -0.5, 0).unwrap();
         let mean = Tensor::new(&[[0.0f32, 1.0]], &Device::Cpu).unwrap();
         let a = Tensor::new(&[[0.5f32, 0.0]], &Device::Cpu).unwrap();
-        let lp = m.log_prob(&mean, &a).unwrap().to_vec1::<f32>().unwrap()[0] as f64;
+        let lp = m.head.gaussian_log_prob(&mean, &a).unwrap().to_vec1::<f32>().unwrap()[0] as f64;
         let s = (-0.5f64).exp();
         let expected = -0.5 * ((0.5 / s).powi(2) + (1.0 / s).powi(2)) - 2.0 * (-0.5) - LN_2PI;
         assert!((lp - expected).abs() < 1e-5, "{lp} vs {expected}");

@@ -11,8 +11,8 @@
 //!   interventions, P(θ | do(a), s) ∝ P(θ) Π p(s_{k+1} | a_k, θ).
 
 use crate::acting::eval::rollout_lockstep;
+use crate::acting::head::ActionHead;
 use crate::acting::policy::{BatchPolicy, ExpertPolicy};
-use crate::acting::recurrent::ActionHead;
 use crate::AgentError;
 use envs::{BanditParams, EnvError, EnvKind, EnvOptions, Observation, OwnedAction};
 use rand::SeedableRng;

@@ -1,8 +1,10 @@
 //! The imitation learners behind one interface: which learner applies to which env, the
 //! budget of each (env, preset), training from an expert, acting, and checkpoints.
 
+use crate::acting::episode::Episode;
+use crate::acting::head::ActionHead;
 use crate::acting::policy::{demonstrations, BatchPolicy, ExpertPolicy};
-use crate::acting::recurrent::{ActionHead, Episode, RecurrentActor, RecurrentConfig, RecurrentPolicy};
+use crate::acting::recurrent::{RecurrentActor, RecurrentConfig, RecurrentPolicy};
 use crate::algorithms::dagger::{self, DaggerConfig};
 use crate::algorithms::deconfounded::{
     ActOn, Decoder, DeconfoundedActor, DeconfoundedConfig, DeconfoundedImitator, PolicyLatent,

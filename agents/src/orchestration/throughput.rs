@@ -1,7 +1,9 @@
 //! Throughput of the recurrent imitator's training step, shared by `deconfound perf` and
 //! the profiling example (`cargo run --release -p agents --example imitator_step`).
 
-use crate::acting::recurrent::{ActionHead, Episode, RecurrentPolicy};
+use crate::acting::episode::Episode;
+use crate::acting::head::ActionHead;
+use crate::acting::recurrent::RecurrentPolicy;
 use crate::numerics::optim::AdamW;
 use crate::orchestration::learners::budget;
 use crate::orchestration::presets::Preset;
