@@ -16,6 +16,7 @@ pub mod algorithms;
 pub mod bandit;
 pub mod numerics;
 pub mod orchestration;
+pub mod seeds;
 #[cfg(test)]
 mod test_util;
 

@@ -11,8 +11,8 @@ use crate::acting::eval::rollout_lockstep;
 use crate::acting::head::sample_action;
 use crate::acting::recurrent::{RecurrentActor, RecurrentPolicy};
 use crate::algorithms::naive_bc::{adamw, fit, BcConfig};
-use crate::algorithms::ppo::mix_seed;
 use crate::orchestration::curve::CurvePoint;
+use crate::seeds::imitation::own_episode;
 use crate::{AgentError, Result};
 use envs::{EnvKind, EnvOptions, Observation, OwnedAction};
 use rand::{Rng, SeedableRng};
@@ -60,7 +60,7 @@ where
             1.0 - i as f64 / (config.iterations - 1) as f64
         };
         let n = config.episodes_per_iteration;
-        let seeds: Vec<u64> = (0..n).map(|k| mix_seed(seed, (i * n + k) as u64)).collect();
+        let seeds: Vec<u64> = (0..n).map(|k| own_episode(seed, (i * n + k) as u64)).collect();
         let mut actor = RecurrentActor::batched(policy, n)?;
         let mut round_labels: Vec<Vec<OwnedAction>> = vec![Vec::new(); n];
         let rollouts = rollout_lockstep(kind, options, &seeds, |obs, _| {

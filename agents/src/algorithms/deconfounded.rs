@@ -22,10 +22,10 @@ use crate::acting::episode::Episode;
 use crate::acting::head::{push_action, sample_action, ActionHead, PolicyHead, INITIAL_LOG_STD};
 use crate::acting::policy::act_lockstep;
 use crate::acting::recurrent::{RecurrentActor, RecurrentConfig, RecurrentPolicy};
-use crate::algorithms::ppo::mix_seed;
 use crate::numerics::nn::{Mlp, Params};
 use crate::numerics::optim::{AdamW, AdamWConfig};
 use crate::orchestration::curve::CurvePoint;
+use crate::seeds::imitation::{own_actions, own_episode};
 use crate::{AgentError, Result};
 use candle_core::{Device, Tensor, D};
 use envs::{EnvKind, EnvOptions, OwnedAction};
@@ -384,9 +384,9 @@ impl DeconfoundedImitator {
         let width = self.obs_dim + c.latent;
         for iteration in 0..c.iterations {
             let n = c.episodes_per_iteration;
-            let seeds: Vec<u64> = (0..n).map(|i| mix_seed(seed, (iteration * n + i) as u64)).collect();
+            let seeds: Vec<u64> = (0..n).map(|i| own_episode(seed, (iteration * n + i) as u64)).collect();
             let clock = Instant::now();
-            let rollouts = self.rollouts(kind, options, &seeds, mix_seed(seed, iteration as u64), &mut rng)?;
+            let rollouts = self.rollouts(kind, options, &seeds, own_actions(seed, iteration as u64), &mut rng)?;
             let own_return = rollouts.results.iter().map(|r| r.ret).sum::<f64>() / n as f64;
             for e in rollouts.episodes {
                 let p = self.prepare(&e)?;

@@ -17,13 +17,14 @@ use crate::acting::head::ActionHead;
 use crate::acting::policy::act_lockstep;
 use crate::acting::recurrent::{RecurrentActor, RecurrentConfig, RecurrentPolicy};
 use crate::algorithms::ppo::{
-    gae, learning_rate, mix_seed, normalized_advantages, scale_reward, update, ActorCritic, IterationStats, Minibatch,
-    PpoConfig, PpoOptimizers,
+    gae, learning_rate, normalized_advantages, scale_reward, update, ActorCritic, IterationStats, Minibatch, PpoConfig,
+    PpoOptimizers,
 };
 use crate::numerics::nn::{Mlp, Params};
 use crate::numerics::normalizer::RunningNorm;
 use crate::numerics::optim::{AdamW, AdamWConfig};
 use crate::orchestration::curve::CurvePoint;
+use crate::seeds::imitation::{network, own_episode};
 use crate::{AgentError, Result};
 use candle_core::{Device, Tensor};
 use envs::{EnvKind, EnvOptions, OwnedAction};
@@ -72,7 +73,7 @@ impl RecurrentActorCritic {
     pub fn new(obs_dim: usize, head: ActionHead, config: RecurrentConfig, seed: u64) -> Result<Self> {
         Ok(RecurrentActorCritic {
             policy: RecurrentPolicy::new(obs_dim, head, config.clone(), seed)?,
-            critic: RecurrentPolicy::encoder(obs_dim, head, 1, config, mix_seed(seed, 1))?,
+            critic: RecurrentPolicy::encoder(obs_dim, head, 1, config, network(seed, 1))?,
         })
     }
 
@@ -181,7 +182,7 @@ impl GailImitator {
     ) -> Result<Self> {
         Ok(GailImitator {
             generator: RecurrentActorCritic::new(obs_dim, head, policy, seed)?,
-            discriminator: Discriminator::new(obs_dim, &config.discriminator_hidden, mix_seed(seed, 2))?,
+            discriminator: Discriminator::new(obs_dim, &config.discriminator_hidden, network(seed, 2))?,
             config,
         })
     }
@@ -211,7 +212,7 @@ impl GailImitator {
         let mut return_norm = RunningNorm::new(1);
         let mut curve = Vec::with_capacity(iterations);
         for iteration in 0..iterations {
-            let seeds: Vec<u64> = (0..n).map(|i| mix_seed(seed, (iteration * n + i) as u64)).collect();
+            let seeds: Vec<u64> = (0..n).map(|i| own_episode(seed, (iteration * n + i) as u64)).collect();
             let rollouts = self.rollouts(kind, options, &seeds, &mut rng)?;
             let own: Vec<&Episode> = rollouts.episodes.iter().collect();
 

@@ -16,6 +16,7 @@ use crate::numerics::fused::LN_2PI;
 use crate::numerics::nn::{matrix, Mlp, Params};
 use crate::numerics::normalizer::RunningNorm;
 use crate::numerics::optim::{AdamW, AdamWConfig};
+use crate::seeds;
 use crate::{AgentError, Result};
 use candle_core::{Device, Tensor, Var};
 use envs::{Action, EnvKind, EnvOptions, EnvSpec, Observation, VecEnv};
@@ -82,16 +83,6 @@ impl PpoConfig {
             total_steps,
         }
     }
-}
-
-/// Splits a 64-bit seed into independent streams (SplitMix64 finaliser).
-pub fn mix_seed(a: u64, b: u64) -> u64 {
-    let mut z = a ^ b
-        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        .wrapping_add(0x632B_E59B_D9B4_E019);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
 }
 
 /// A Gaussian policy with a state-independent learned log-std, and a value network.
@@ -214,7 +205,7 @@ impl PpoTrainer {
             spec.action_dim,
             &config.hidden,
             config.init_log_std,
-            mix_seed(seed, 1),
+            seeds::ppo::init(seed),
         )?;
         let (critic_vars, actor_vars): (Vec<_>, Vec<_>) = model
             .params
@@ -253,7 +244,7 @@ impl PpoTrainer {
             iteration: self.iteration,
             ..Default::default()
         };
-        let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(self.seed, 1000 + self.iteration));
+        let mut rng = ChaCha8Rng::seed_from_u64(seeds::ppo::iteration(self.seed, self.iteration));
         let rollout = self.collect(&mut rng, &mut stats)?;
         let lr = learning_rate(
             &self.config,
@@ -274,7 +265,7 @@ impl PpoTrainer {
         let (n, horizon) = (self.config.num_envs, self.spec.horizon);
         let (obs_dim, act_dim) = (self.model.obs_dim, self.model.act_dim);
         let seeds: Vec<u64> = (0..n as u64)
-            .map(|i| mix_seed(mix_seed(self.seed, self.iteration), i))
+            .map(|i| seeds::ppo::episode(self.seed, self.iteration, i))
             .collect();
         let mut t0 = Instant::now();
         let mut current: Vec<Observation> = self.envs.reset(&seeds)?;

@@ -12,12 +12,13 @@ use crate::algorithms::deconfounded::{
 use crate::algorithms::gail::{GailConfig, GailImitator};
 use crate::algorithms::naive_bc::{self, BcConfig};
 use crate::algorithms::oracle_bc::{OracleActor, OracleBc};
-use crate::algorithms::ppo::{mix_seed, PpoConfig};
+use crate::algorithms::ppo::PpoConfig;
 use crate::bandit::truth::{Evidence, ExactActor};
 use crate::numerics::normalizer::RunningNorm;
 use crate::orchestration::checkpoint::{load_json, load_tensors, restore_vars, save_json, save_tensors};
 use crate::orchestration::curve::{chunked, CurvePoint};
 use crate::orchestration::presets::Preset;
+use crate::seeds::imitation as streams;
 use crate::{AgentError, Result};
 use candle_core::Tensor;
 use envs::{ActionSpace, BanditParams, EnvKind, EnvOptions};
@@ -644,7 +645,7 @@ pub fn train(
     let start = Instant::now();
     let options = budget.env_options(env);
     let shapes = Shapes::of(kind, &options)?;
-    let mut imitator = Imitator::build(algo, &shapes, budget, mix_seed(seed, 12))?;
+    let mut imitator = Imitator::build(algo, &shapes, budget, streams::init(seed))?;
     if let Imitator::Exact(_) = imitator {
         return Ok(Trained {
             imitator,
@@ -660,7 +661,7 @@ pub fn train(
     } else {
         imitator.set_normalizer(norm);
     }
-    let train_seed = mix_seed(seed, 13);
+    let train_seed = streams::training(seed);
     let curve = match &imitator {
         Imitator::Exact(_) => Vec::new(),
         Imitator::Recurrent(p) if algo == Algo::NaiveBc => {
@@ -698,9 +699,15 @@ pub fn demos_for(
     seed: u64,
 ) -> Result<Vec<Episode>> {
     let seeds: Vec<u64> = (0..budget.demos as u64)
-        .map(|i| mix_seed(mix_seed(seed, 11), i))
+        .map(|i| streams::demo_episode(seed, i))
         .collect();
-    demonstrations(expert, kind, &budget.env_options(env), &seeds, mix_seed(seed, 14))
+    demonstrations(
+        expert,
+        kind,
+        &budget.env_options(env),
+        &seeds,
+        streams::demo_actions(seed),
+    )
 }
 
 /// A rough relative cost of training `algo` with `budget` on episodes of `horizon` steps, in
