@@ -10,9 +10,10 @@ use crate::acting::head::{push_action, ActionHead, PolicyHead, INITIAL_LOG_STD};
 use crate::numerics::gru::Gru;
 use crate::numerics::nn::{Mlp, Params};
 use crate::numerics::normalizer::RunningNorm;
+use crate::orchestration::presets::Preset;
 use crate::{AgentError, Result};
 use candle_core::{DType, Device, Tensor};
-use envs::OwnedAction;
+use envs::{EnvKind, OwnedAction};
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -20,6 +21,20 @@ pub struct RecurrentConfig {
     pub embed: usize,
     pub gru: usize,
     pub head: Vec<usize>,
+}
+
+impl RecurrentConfig {
+    /// The recurrent imitator's sizes on `kind` under `preset` (naive BC, DAgger, GAIL's
+    /// generator and critic; the paper's: GRU 500, head 2×128, embedding 128).
+    pub fn preset(kind: EnvKind, preset: Preset) -> RecurrentConfig {
+        let (embed, gru, head) = match (kind, preset.on(kind)) {
+            (_, Preset::Paper) => (128, 500, vec![128, 128]),
+            (EnvKind::Bandit, Preset::Cpu) => (32, 32, vec![32]),
+            (_, Preset::Smoke) => (16, 16, vec![16]),
+            (_, _) => (64, 64, vec![64]),
+        };
+        RecurrentConfig { embed, gru, head }
+    }
 }
 
 pub struct RecurrentPolicy {

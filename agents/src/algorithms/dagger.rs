@@ -12,6 +12,7 @@ use crate::acting::head::sample_action;
 use crate::acting::recurrent::{RecurrentActor, RecurrentPolicy};
 use crate::algorithms::naive_bc::{adamw, fit, BcConfig};
 use crate::orchestration::curve::CurvePoint;
+use crate::orchestration::presets::Preset;
 use crate::seeds::imitation::own_episode;
 use crate::{AgentError, Result};
 use envs::{EnvKind, EnvOptions, Observation, OwnedAction};
@@ -26,6 +27,32 @@ pub struct DaggerConfig {
     pub episodes_per_iteration: usize,
     /// Gradient steps after each round, on batches of the aggregated data.
     pub fit: BcConfig,
+}
+
+impl DaggerConfig {
+    /// DAgger's rounds on `kind` under `preset`, fitted with cloning's batch and rate.
+    pub fn preset(kind: EnvKind, preset: Preset) -> DaggerConfig {
+        let bc = BcConfig::preset(kind, preset);
+        // Rounds, episodes per round, gradient steps after each round. Mostly cloning's
+        // steps shared out over the rounds. Measured (seed 0): ant-goal improves with
+        // rounds (10 rounds of 300 steps −784, 20 of 300 −759, 30 of 200 −686);
+        // halfcheetah-speed overfits its 16-episode rounds with more steps (10 rounds of
+        // 100 steps −65, of 300 −71, of 600 −114; 30 of 200 −131).
+        let (iterations, episodes_per_iteration, grad_steps) = match (kind, preset.on(kind)) {
+            (_, Preset::Paper) => (300, 16, 100),
+            (EnvKind::Bandit, Preset::Cpu) => (10, 100, 60),
+            (EnvKind::Bandit, _) => (3, 16, 13),
+            (_, Preset::Smoke) => (2, 4, 10),
+            (EnvKind::HalfCheetahSpeed, _) => (10, 16, 100),
+            (_, Preset::Cpu) => (30, 16, 200),
+            (_, Preset::Regress) => (15, 16, 100),
+        };
+        DaggerConfig {
+            iterations,
+            episodes_per_iteration,
+            fit: BcConfig { grad_steps, ..bc },
+        }
+    }
 }
 
 /// Trains `policy` by DAgger in `kind`'s environment. `expert` returns the expert's action

@@ -25,6 +25,7 @@ use crate::acting::recurrent::{RecurrentActor, RecurrentConfig, RecurrentPolicy}
 use crate::numerics::nn::{Mlp, Params};
 use crate::numerics::optim::{AdamW, AdamWConfig};
 use crate::orchestration::curve::CurvePoint;
+use crate::orchestration::presets::Preset;
 use crate::seeds::imitation::{own_actions, own_episode};
 use crate::{AgentError, Result};
 use candle_core::{Device, Tensor, D};
@@ -124,6 +125,148 @@ pub struct DeconfoundedConfig {
     pub policy_latent: PolicyLatent,
     #[serde(default)]
     pub act_on: ActOn,
+}
+
+impl DeconfoundedConfig {
+    /// The deconfounded imitator's budget on `kind` under `preset`.
+    pub fn preset(kind: EnvKind, preset: Preset) -> DeconfoundedConfig {
+        let halfcheetah = kind == EnvKind::HalfCheetahSpeed;
+        let small = |width: usize| RecurrentConfig {
+            embed: width,
+            gru: width,
+            head: vec![width],
+        };
+        match (kind, preset.on(kind)) {
+            // The paper's: sizes as its imitators, latent 64 (HalfCheetah) / 8, 300 rounds of
+            // 100 steps on 16 episodes, lr 3·10⁻⁴, β 1, k = 10 (HalfCheetah) / 50 (Ant).
+            (_, Preset::Paper) => {
+                let horizon = match kind {
+                    EnvKind::HalfCheetahSpeed => 1000,
+                    EnvKind::AntGoal => 200,
+                    EnvKind::Bandit => 100,
+                };
+                DeconfoundedConfig {
+                    latent: if halfcheetah { 64 } else { 8 },
+                    encoder: RecurrentConfig::preset(kind, preset),
+                    decoder_hidden: vec![128, 128],
+                    policy_hidden: vec![128, 128],
+                    iterations: 300,
+                    episodes_per_iteration: 16,
+                    // 2·10⁶ transitions.
+                    replay_episodes: 2_000_000 / horizon,
+                    encoder_steps: 100,
+                    policy_steps: 100,
+                    batch_episodes: 16,
+                    lr: 3e-4,
+                    beta: 1.0,
+                    recon_std: 1.0,
+                    prediction_steps: match kind {
+                        EnvKind::HalfCheetahSpeed => 10,
+                        EnvKind::AntGoal => 50,
+                        EnvKind::Bandit => 1,
+                    },
+                    anchors: 0,
+                    decoder: Decoder::MultiStep,
+                    policy_latent: PolicyLatent::Step,
+                    act_on: ActOn::Mean,
+                }
+            }
+            (EnvKind::Bandit, Preset::Cpu) => DeconfoundedConfig {
+                latent: 4,
+                encoder: small(32),
+                decoder_hidden: vec![32],
+                policy_hidden: vec![32],
+                // 20 rounds left a 0.11 gap to the interventional policy, 40 rounds 0.06.
+                iterations: 80,
+                episodes_per_iteration: 32,
+                replay_episodes: 1024,
+                encoder_steps: 100,
+                policy_steps: 100,
+                batch_episodes: 32,
+                lr: 3e-3,
+                beta: 0.02,
+                recon_std: 0.5,
+                prediction_steps: 1,
+                anchors: 0,
+                decoder: Decoder::MultiStep,
+                policy_latent: PolicyLatent::Step,
+                act_on: ActOn::Mean,
+            },
+            (EnvKind::Bandit, _) => DeconfoundedConfig {
+                latent: 4,
+                encoder: small(16),
+                decoder_hidden: vec![16],
+                policy_hidden: vec![16],
+                iterations: 2,
+                episodes_per_iteration: 8,
+                replay_episodes: 64,
+                encoder_steps: 10,
+                policy_steps: 10,
+                batch_episodes: 16,
+                lr: 3e-3,
+                beta: 0.02,
+                recon_std: 0.5,
+                prediction_steps: 1,
+                anchors: 0,
+                decoder: Decoder::MultiStep,
+                policy_latent: PolicyLatent::Step,
+                act_on: ActOn::Mean,
+            },
+            (_, Preset::Smoke) => DeconfoundedConfig {
+                latent: 2,
+                encoder: small(16),
+                decoder_hidden: vec![16],
+                policy_hidden: vec![16],
+                iterations: 2,
+                episodes_per_iteration: 4,
+                replay_episodes: 16,
+                encoder_steps: 5,
+                policy_steps: 5,
+                batch_episodes: 4,
+                lr: 3e-3,
+                beta: 1.0,
+                recon_std: 1.0,
+                prediction_steps: 3,
+                anchors: 0,
+                decoder: Decoder::MultiStep,
+                policy_latent: PolicyLatent::Step,
+                act_on: ActOn::Mean,
+            },
+            (_, Preset::Cpu) => DeconfoundedConfig {
+                latent: if halfcheetah { 4 } else { 8 },
+                encoder: small(64),
+                decoder_hidden: vec![128],
+                policy_hidden: vec![64, 64],
+                // After 20 rounds the policy loss was still falling (ant-goal normalised 0.52
+                // with the first expert, halfcheetah-speed 0.89).
+                iterations: 40,
+                episodes_per_iteration: 16,
+                replay_episodes: 160,
+                encoder_steps: 50,
+                // 50 steps per round left its loss falling at the end (ant-goal); the
+                // policy's steps are cheap next to the encoder's.
+                policy_steps: 400,
+                batch_episodes: 16,
+                lr: 1e-3,
+                beta: 1.0,
+                recon_std: 1.0,
+                prediction_steps: 10,
+                // A quarter of the Ant's steps (an eighth of HalfCheetah's) per episode:
+                // an ELBO step on ant-goal took 183 ms with every step, 59 ms with 50.
+                anchors: 50,
+                decoder: Decoder::MultiStep,
+                policy_latent: PolicyLatent::Step,
+                act_on: ActOn::Mean,
+            },
+            // The `cpu` networks with the rounds cut to the regression suite's minute.
+            (_, Preset::Regress) => DeconfoundedConfig {
+                iterations: 20,
+                policy_steps: 200,
+                anchors: 25,
+                ..DeconfoundedConfig::preset(kind, Preset::Cpu)
+            },
+        }
+    }
 }
 
 pub struct DeconfoundedImitator {

@@ -24,6 +24,7 @@ use crate::numerics::nn::{Mlp, Params};
 use crate::numerics::normalizer::RunningNorm;
 use crate::numerics::optim::{AdamW, AdamWConfig};
 use crate::orchestration::curve::CurvePoint;
+use crate::orchestration::presets::Preset;
 use crate::seeds::imitation::{network, own_episode};
 use crate::{AgentError, Result};
 use candle_core::{Device, Tensor};
@@ -58,6 +59,99 @@ impl Default for GailConfig {
             discriminator_batch_episodes: 16,
             discriminator_lr: 3e-4,
             discriminator_max_grad_norm: None,
+        }
+    }
+}
+
+impl GailConfig {
+    /// GAIL's budget on `kind` under `preset`; what is not named is the paper's (γ 0.99,
+    /// λ 0.95, clip 0.2, gradient norm 0.5, no reward normalisation, no discriminator clip).
+    pub fn preset(kind: EnvKind, preset: Preset) -> GailConfig {
+        let paper = GailConfig::default();
+        let horizon: u64 = match (kind, preset.on(kind)) {
+            (EnvKind::Bandit, _) => 100,
+            (_, Preset::Smoke) => 30,
+            (EnvKind::HalfCheetahSpeed, Preset::Paper) => 1000,
+            (EnvKind::HalfCheetahSpeed, Preset::Cpu) => 400,
+            (EnvKind::HalfCheetahSpeed, _) => 150,
+            (_, Preset::Regress) => 100,
+            (_, _) => 200,
+        };
+        match (kind, preset.on(kind)) {
+            (_, Preset::Paper) => GailConfig {
+                ppo: PpoConfig {
+                    total_steps: 300 * 64 * horizon,
+                    ..paper.ppo
+                },
+                ..paper
+            },
+            (EnvKind::Bandit, Preset::Cpu) => GailConfig {
+                ppo: PpoConfig {
+                    num_envs: 64,
+                    epochs: 4,
+                    minibatch_size: 800,
+                    total_steps: 150 * 64 * horizon,
+                    lr: 1e-3,
+                    ..paper.ppo
+                },
+                discriminator_hidden: vec![32],
+                discriminator_steps: 20,
+                discriminator_batch_episodes: 16,
+                discriminator_lr: 1e-3,
+                ..paper
+            },
+            (EnvKind::Bandit, _) => GailConfig {
+                ppo: PpoConfig {
+                    num_envs: 8,
+                    epochs: 2,
+                    minibatch_size: 400,
+                    total_steps: 3 * 8 * horizon,
+                    lr: 3e-3,
+                    ..paper.ppo
+                },
+                discriminator_hidden: vec![16],
+                discriminator_steps: 5,
+                discriminator_batch_episodes: 8,
+                discriminator_lr: 3e-3,
+                ..paper
+            },
+            (_, Preset::Smoke) => GailConfig {
+                ppo: PpoConfig {
+                    num_envs: 4,
+                    epochs: 2,
+                    minibatch_size: 60,
+                    total_steps: 2 * 4 * horizon,
+                    lr: 3e-3,
+                    normalize_reward: true,
+                    ..paper.ppo
+                },
+                discriminator_hidden: vec![16],
+                discriminator_steps: 3,
+                discriminator_batch_episodes: 4,
+                discriminator_lr: 3e-3,
+                ..paper
+            },
+            // 200 iterations of 16 episodes (`regress`: 60). On halfcheetah-speed (seed 0,
+            // 100 iterations) 20 discriminator steps per iteration drove its accuracy to
+            // 98% and the generator nowhere (evaluation −657 against the random policy's
+            // −671) in 250 s; with 5 steps the run took 142 s and its training rollouts
+            // improved to about −400.
+            (_, cpu_or_regress) => GailConfig {
+                ppo: PpoConfig {
+                    num_envs: 16,
+                    epochs: 4,
+                    minibatch_size: 1600,
+                    total_steps: if cpu_or_regress == Preset::Cpu { 200 } else { 60 } * 16 * horizon,
+                    lr: 3e-4,
+                    normalize_reward: true,
+                    ..paper.ppo
+                },
+                discriminator_hidden: vec![64, 64],
+                discriminator_steps: 5,
+                discriminator_batch_episodes: 16,
+                discriminator_lr: 3e-4,
+                ..paper
+            },
         }
     }
 }

@@ -7,8 +7,10 @@ use crate::acting::episode::Episode;
 use crate::acting::recurrent::RecurrentPolicy;
 use crate::numerics::nn::Params;
 use crate::numerics::optim::{AdamW, AdamWConfig};
+use crate::orchestration::presets::Preset;
 use crate::{AgentError, Result};
 use candle_core::Tensor;
+use envs::EnvKind;
 use rand::seq::index::sample;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -22,6 +24,30 @@ pub struct BcConfig {
     pub lr: f64,
     pub weight_decay: f64,
     pub max_grad_norm: f64,
+}
+
+impl BcConfig {
+    /// Cloning's budget on `kind` under `preset` (naive and oracle BC; DAgger's rounds
+    /// share its gradient steps).
+    pub fn preset(kind: EnvKind, preset: Preset) -> BcConfig {
+        let (grad_steps, batch_episodes, lr) = match (kind, preset.on(kind)) {
+            (_, Preset::Paper) => (30_000, 16, 3e-4),
+            (EnvKind::Bandit, Preset::Cpu) => (600, 32, 3e-3),
+            (EnvKind::Bandit, _) => (40, 16, 5e-3),
+            (_, Preset::Smoke) => (20, 4, 3e-3),
+            // Naive BC's loss on ant-goal (seed 0) was still falling at 3000 steps (−7.95,
+            // −8.13 over the last 20%) and flat by 10 000 (−9.9, −10.1); 6000 sits between.
+            (_, Preset::Cpu) => (6000, 16, 1e-3),
+            (_, Preset::Regress) => (1500, 16, 1e-3),
+        };
+        BcConfig {
+            grad_steps,
+            batch_episodes,
+            lr,
+            weight_decay: 0.0,
+            max_grad_norm: 1.0,
+        }
+    }
 }
 
 /// Fits `policy` to `demos`; returns the loss of every gradient step.

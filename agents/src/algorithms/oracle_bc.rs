@@ -7,11 +7,22 @@ use crate::acting::head::{ActionHead, PolicyHead, INITIAL_LOG_STD};
 use crate::algorithms::naive_bc::{adamw, fit, BcConfig};
 use crate::numerics::nn::{Mlp, Params};
 use crate::numerics::normalizer::RunningNorm;
+use crate::orchestration::presets::Preset;
 use crate::{AgentError, Result};
 use candle_core::{Device, Tensor};
-use envs::OwnedAction;
+use envs::{EnvKind, OwnedAction};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+
+/// The oracle's MLP widths on `kind` under `preset` (its cloning budget is `BcConfig`'s).
+pub fn hidden_preset(kind: EnvKind, preset: Preset) -> Vec<usize> {
+    match (kind, preset.on(kind)) {
+        (_, Preset::Paper) => vec![128, 128],
+        (EnvKind::Bandit, Preset::Cpu) => vec![32],
+        (_, Preset::Smoke) => vec![16],
+        (_, _) => vec![64, 64],
+    }
+}
 
 pub struct OracleBc {
     pub params: Params,

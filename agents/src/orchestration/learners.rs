@@ -6,13 +6,10 @@ use crate::acting::head::ActionHead;
 use crate::acting::policy::{demonstrations, BatchPolicy, ExpertPolicy};
 use crate::acting::recurrent::{RecurrentActor, RecurrentConfig, RecurrentPolicy};
 use crate::algorithms::dagger::{self, DaggerConfig};
-use crate::algorithms::deconfounded::{
-    ActOn, Decoder, DeconfoundedActor, DeconfoundedConfig, DeconfoundedImitator, PolicyLatent,
-};
+use crate::algorithms::deconfounded::{DeconfoundedActor, DeconfoundedConfig, DeconfoundedImitator};
 use crate::algorithms::gail::{GailConfig, GailImitator};
 use crate::algorithms::naive_bc::{self, BcConfig};
-use crate::algorithms::oracle_bc::{OracleActor, OracleBc};
-use crate::algorithms::ppo::PpoConfig;
+use crate::algorithms::oracle_bc::{self, OracleActor, OracleBc};
 use crate::bandit::truth::{Evidence, ExactActor};
 use crate::numerics::normalizer::RunningNorm;
 use crate::orchestration::checkpoint::{load_json, load_tensors, restore_vars, save_json, save_tensors};
@@ -148,328 +145,32 @@ impl Budget {
     }
 }
 
-fn rc(embed: usize, gru: usize, head: &[usize]) -> RecurrentConfig {
-    RecurrentConfig {
-        embed,
-        gru,
-        head: head.to_vec(),
-    }
-}
-
-fn bc(grad_steps: usize, batch_episodes: usize, lr: f64) -> BcConfig {
-    BcConfig {
-        grad_steps,
-        batch_episodes,
-        lr,
-        weight_decay: 0.0,
-        max_grad_norm: 1.0,
-    }
-}
-
-impl DaggerConfig {
-    /// The same rounds with `steps` gradient steps after each.
-    fn with_steps(mut self, steps: usize) -> DaggerConfig {
-        self.fit.grad_steps = steps;
-        self
-    }
-}
-
-/// DAgger rounds that share the BC budget's gradient steps.
-fn dagger_of(bc: &BcConfig, iterations: usize, episodes_per_iteration: usize) -> DaggerConfig {
-    DaggerConfig {
-        iterations,
-        episodes_per_iteration,
-        fit: BcConfig {
-            grad_steps: (bc.grad_steps / iterations).max(1),
-            ..bc.clone()
-        },
-    }
-}
-
-/// The budget of `kind` under `preset` (docs/design.md §5; `cpu` is documented in docs/learners.md).
+/// The budget of `kind` under `preset` (docs/design.md §5; `cpu` is documented in
+/// docs/learners.md): the data and evaluation here, each learner's own beside its code.
 pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
-    match (kind, preset) {
-        (EnvKind::Bandit, Preset::Smoke) => {
-            let bc = bc(40, 16, 5e-3);
-            Budget {
-                horizon: None,
-                demos: 300,
-                eval_episodes: 100,
-                policy: rc(16, 16, &[16]),
-                oracle_hidden: vec![16],
-                dagger: dagger_of(&bc, 3, 16),
-                bc,
-                deconfounded: DeconfoundedConfig {
-                    latent: 4,
-                    encoder: rc(16, 16, &[16]),
-                    decoder_hidden: vec![16],
-                    policy_hidden: vec![16],
-                    iterations: 2,
-                    episodes_per_iteration: 8,
-                    replay_episodes: 64,
-                    encoder_steps: 10,
-                    policy_steps: 10,
-                    batch_episodes: 16,
-                    lr: 3e-3,
-                    beta: 0.02,
-                    recon_std: 0.5,
-                    prediction_steps: 1,
-                    anchors: 0,
-                    decoder: Decoder::MultiStep,
-                    policy_latent: PolicyLatent::Step,
-                    act_on: ActOn::Mean,
-                },
-                gail: gail(8, 2, 400, 3 * 8 * 100, 3e-3, &[16], 5, 8, false),
-            }
-        }
-        (EnvKind::Bandit, Preset::Cpu) => {
-            let bc = bc(600, 32, 3e-3);
-            Budget {
-                horizon: None,
-                demos: 4000,
-                eval_episodes: 1000,
-                policy: rc(32, 32, &[32]),
-                oracle_hidden: vec![32],
-                dagger: dagger_of(&bc, 10, 100),
-                bc,
-                deconfounded: DeconfoundedConfig {
-                    latent: 4,
-                    encoder: rc(32, 32, &[32]),
-                    decoder_hidden: vec![32],
-                    policy_hidden: vec![32],
-                    // 20 rounds left a 0.11 gap to the interventional policy, 40 rounds 0.06.
-                    iterations: 80,
-                    episodes_per_iteration: 32,
-                    replay_episodes: 1024,
-                    encoder_steps: 100,
-                    policy_steps: 100,
-                    batch_episodes: 32,
-                    lr: 3e-3,
-                    beta: 0.02,
-                    recon_std: 0.5,
-                    prediction_steps: 1,
-                    anchors: 0,
-                    decoder: Decoder::MultiStep,
-                    policy_latent: PolicyLatent::Step,
-                    act_on: ActOn::Mean,
-                },
-                gail: gail(64, 4, 800, 150 * 64 * 100, 1e-3, &[32], 20, 16, false),
-            }
-        }
-        (EnvKind::Bandit, Preset::Paper) => paper(kind, 4000, 1000),
-        // The bandit's regression checks are its exact answers (agents/tests/bandit_learners.rs).
-        (EnvKind::Bandit, Preset::Regress) => budget(kind, Preset::Smoke),
-        (_, Preset::Regress) => regress(kind),
-        (_, Preset::Smoke) => {
-            let bc = bc(20, 4, 3e-3);
-            Budget {
-                horizon: Some(30),
-                demos: 8,
-                eval_episodes: 4,
-                policy: rc(16, 16, &[16]),
-                oracle_hidden: vec![16],
-                dagger: dagger_of(&bc, 2, 4),
-                bc,
-                deconfounded: DeconfoundedConfig {
-                    latent: 2,
-                    encoder: rc(16, 16, &[16]),
-                    decoder_hidden: vec![16],
-                    policy_hidden: vec![16],
-                    iterations: 2,
-                    episodes_per_iteration: 4,
-                    replay_episodes: 16,
-                    encoder_steps: 5,
-                    policy_steps: 5,
-                    batch_episodes: 4,
-                    lr: 3e-3,
-                    beta: 1.0,
-                    recon_std: 1.0,
-                    prediction_steps: 3,
-                    anchors: 0,
-                    decoder: Decoder::MultiStep,
-                    policy_latent: PolicyLatent::Step,
-                    act_on: ActOn::Mean,
-                },
-                gail: gail(4, 2, 60, 2 * 4 * 30, 3e-3, &[16], 3, 4, true),
-            }
-        }
-        (_, Preset::Cpu) => {
-            let halfcheetah = kind == EnvKind::HalfCheetahSpeed;
-            // Naive BC's loss on ant-goal (seed 0) was still falling at 3000 steps (−7.95,
-            // −8.13 over the last 20%) and flat by 10 000 (−9.9, −10.1); 6000 sits between.
-            let bc = bc(6000, 16, 1e-3);
-            // GAIL: 200 iterations of 16 episodes. On halfcheetah-speed (seed 0, 100 iterations)
-            // 20 discriminator steps per iteration drove its accuracy to 98% and the generator
-            // nowhere (evaluation −657 against the random policy's −671) in 250 s; with 5
-            // steps the run took 142 s and its training rollouts improved to about −400.
-            let gail_steps = 200 * 16 * if halfcheetah { 400 } else { 200 };
-            Budget {
-                horizon: if halfcheetah { Some(400) } else { None },
-                // 800 rather than 400 moved the deconfounded imitator on ant-goal from
-                // −867 to −840 (seed 0, with twice the policy steps).
-                demos: 800,
-                // Contacts make single episodes chaotic: 100 episodes resolve differences
-                // that 24 did not (the same checkpoint gave 5.39 m and 5.85 m on 24).
-                eval_episodes: 100,
-                policy: rc(64, 64, &[64]),
-                oracle_hidden: vec![64, 64],
-                // DAgger (seed 0). ant-goal improves with rounds: 10 rounds of 300 steps
-                // −784, 20 of 300 −759, 30 of 200 −686. halfcheetah-speed overfits its
-                // 16-episode rounds with more steps: 10 rounds of 100 steps −65, of 300
-                // −71, of 600 −114; 30 of 200 −131.
-                dagger: if halfcheetah {
-                    dagger_of(&bc, 10, 16).with_steps(100)
-                } else {
-                    dagger_of(&bc, 30, 16)
-                },
-                bc,
-                deconfounded: DeconfoundedConfig {
-                    latent: if halfcheetah { 4 } else { 8 },
-                    encoder: rc(64, 64, &[64]),
-                    decoder_hidden: vec![128],
-                    policy_hidden: vec![64, 64],
-                    // After 20 rounds the policy loss was still falling (ant-goal normalised 0.52
-                    // with the first expert, halfcheetah-speed 0.89).
-                    iterations: 40,
-                    episodes_per_iteration: 16,
-                    replay_episodes: 160,
-                    encoder_steps: 50,
-                    // 50 steps per round left its loss falling at the end (ant-goal); the
-                    // policy's steps are cheap next to the encoder's.
-                    policy_steps: 400,
-                    batch_episodes: 16,
-                    lr: 1e-3,
-                    beta: 1.0,
-                    recon_std: 1.0,
-                    prediction_steps: 10,
-                    // A quarter of the Ant's steps (an eighth of HalfCheetah's) per episode:
-                    // an ELBO step on ant-goal took 183 ms with every step, 59 ms with 50.
-                    anchors: 50,
-                    decoder: Decoder::MultiStep,
-                    policy_latent: PolicyLatent::Step,
-                    act_on: ActOn::Mean,
-                },
-                gail: gail(16, 4, 1600, gail_steps, 3e-4, &[64, 64], 5, 16, true),
-            }
-        }
-        (_, Preset::Paper) => paper(kind, 400, 50),
-    }
-}
-
-/// The regression suite's budget: the `cpu` networks on episodes of 100 (ant-goal) or 150
-/// (halfcheetah-speed) steps, with schedules cut so that every learner trains in about a
-/// minute of one core.
-fn regress(kind: EnvKind) -> Budget {
     let halfcheetah = kind == EnvKind::HalfCheetahSpeed;
-    let horizon = if halfcheetah { 150 } else { 100 };
-    let cpu = budget(kind, Preset::Cpu);
-    let bc = bc(1500, 16, 1e-3);
-    Budget {
-        horizon: Some(horizon),
-        demos: 300,
-        eval_episodes: 50,
-        dagger: if halfcheetah {
-            dagger_of(&bc, 10, 16).with_steps(100)
-        } else {
-            dagger_of(&bc, 15, 16)
-        },
-        bc,
-        deconfounded: DeconfoundedConfig {
-            iterations: 20,
-            policy_steps: 200,
-            anchors: 25,
-            ..cpu.deconfounded
-        },
-        gail: gail(16, 4, 1600, (60 * 16 * horizon) as u64, 3e-4, &[64, 64], 5, 16, true),
-        ..cpu
-    }
-}
-
-/// The paper's sizes: GRU 500, MLP 2×128, action embedding 128, latent 64 (HalfCheetah) /
-/// 8 (Ant, bandit); 300 iterations × 100 gradient steps on batches of 16 episodes, 16 new
-/// episodes per iteration, lr 3·10⁻⁴, β 1, prediction 10 (HalfCheetah) / 50 (Ant) steps.
-fn paper(kind: EnvKind, demos: usize, eval_episodes: usize) -> Budget {
-    let bc = bc(30_000, 16, 3e-4);
-    let horizon = match kind {
-        EnvKind::HalfCheetahSpeed => 1000,
-        EnvKind::AntGoal => 200,
-        EnvKind::Bandit => 100,
+    let (horizon, demos, eval_episodes) = match (kind, preset.on(kind)) {
+        (EnvKind::Bandit, Preset::Smoke) => (None, 300, 100),
+        (EnvKind::Bandit, _) => (None, 4000, 1000),
+        (_, Preset::Smoke) => (Some(30), 8, 4),
+        // 800 demonstrations rather than 400 moved the deconfounded imitator on ant-goal
+        // from −867 to −840 (seed 0, with twice the policy steps). Contacts make single
+        // episodes chaotic: 100 evaluation episodes resolve differences that 24 did not
+        // (the same checkpoint gave 5.39 m and 5.85 m on 24).
+        (_, Preset::Cpu) => (halfcheetah.then_some(400), 800, 100),
+        (_, Preset::Regress) => (Some(if halfcheetah { 150 } else { 100 }), 300, 50),
+        (_, Preset::Paper) => (None, 400, 50),
     };
     Budget {
-        horizon: None,
+        horizon,
         demos,
         eval_episodes,
-        policy: rc(128, 500, &[128, 128]),
-        oracle_hidden: vec![128, 128],
-        dagger: dagger_of(&bc, 300, 16),
-        bc,
-        deconfounded: DeconfoundedConfig {
-            latent: if kind == EnvKind::HalfCheetahSpeed { 64 } else { 8 },
-            encoder: rc(128, 500, &[128, 128]),
-            decoder_hidden: vec![128, 128],
-            policy_hidden: vec![128, 128],
-            iterations: 300,
-            episodes_per_iteration: 16,
-            // 2·10⁶ transitions.
-            replay_episodes: 2_000_000 / horizon,
-            encoder_steps: 100,
-            policy_steps: 100,
-            batch_episodes: 16,
-            lr: 3e-4,
-            beta: 1.0,
-            recon_std: 1.0,
-            prediction_steps: match kind {
-                EnvKind::HalfCheetahSpeed => 10,
-                EnvKind::AntGoal => 50,
-                EnvKind::Bandit => 1,
-            },
-            anchors: 0,
-            decoder: Decoder::MultiStep,
-            policy_latent: PolicyLatent::Step,
-            act_on: ActOn::Mean,
-        },
-        gail: GailConfig {
-            ppo: PpoConfig {
-                total_steps: (300 * 64 * horizon) as u64,
-                ..GailConfig::default().ppo
-            },
-            ..GailConfig::default()
-        },
-    }
-}
-
-/// GAIL's budget: `episodes` per iteration, PPO `epochs` over minibatches of
-/// `minibatch_steps`, `total_steps` env steps, `lr` (generator and discriminator); the
-/// discriminator's widths, steps per iteration and batch (episodes per side). The rest as
-/// the paper (γ 0.99, λ 0.95, clip 0.2, gradient norm 0.5).
-#[allow(clippy::too_many_arguments)] // a table row; named fields would triple the presets
-fn gail(
-    episodes: usize,
-    epochs: usize,
-    minibatch_steps: usize,
-    total_steps: u64,
-    lr: f64,
-    disc_hidden: &[usize],
-    disc_steps: usize,
-    disc_batch: usize,
-    normalize_reward: bool,
-) -> GailConfig {
-    let paper = GailConfig::default();
-    GailConfig {
-        ppo: PpoConfig {
-            num_envs: episodes,
-            epochs,
-            minibatch_size: minibatch_steps,
-            total_steps,
-            lr,
-            normalize_reward,
-            ..paper.ppo
-        },
-        discriminator_hidden: disc_hidden.to_vec(),
-        discriminator_steps: disc_steps,
-        discriminator_batch_episodes: disc_batch,
-        discriminator_lr: lr,
-        ..paper
+        policy: RecurrentConfig::preset(kind, preset),
+        oracle_hidden: oracle_bc::hidden_preset(kind, preset),
+        bc: BcConfig::preset(kind, preset),
+        dagger: DaggerConfig::preset(kind, preset),
+        deconfounded: DeconfoundedConfig::preset(kind, preset),
+        gail: GailConfig::preset(kind, preset),
     }
 }
 

@@ -2,6 +2,7 @@
 //! project's choice for a 2-core machine, `regress` reduced horizons on which the paper's
 //! ordering still shows (the regression suite), `smoke` seconds per learner for the tests.
 
+use envs::EnvKind;
 use std::fmt;
 use std::str::FromStr;
 
@@ -16,6 +17,16 @@ pub enum Preset {
 
 impl Preset {
     pub const ALL: [Preset; 4] = [Preset::Paper, Preset::Cpu, Preset::Regress, Preset::Smoke];
+
+    /// The preset a learner's budget is read from on `kind`: the bandit's regression
+    /// checks are its exact answers (agents/tests/bandit_learners.rs), so its `regress`
+    /// is its `smoke`.
+    pub fn on(self, kind: EnvKind) -> Preset {
+        match (kind, self) {
+            (EnvKind::Bandit, Preset::Regress) => Preset::Smoke,
+            _ => self,
+        }
+    }
 
     pub fn name(self) -> &'static str {
         match self {
