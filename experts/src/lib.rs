@@ -6,7 +6,8 @@
 use agents::acting::eval::{eval_seeds, mean_sem, run_lockstep};
 use agents::algorithms::ppo::{GaussianActorCritic, IterationStats, PpoConfig, PpoTrainer};
 use agents::numerics::normalizer::RunningNorm;
-use agents::orchestration::checkpoint::{load_json, load_tensors, restore_vars, save_json, save_tensors, write_atomic};
+use agents::orchestration::checkpoint::{load_json, load_tensors, restore_vars, save_json, save_tensors};
+use agents::orchestration::curve::write_csv;
 use agents::{AgentError, Result};
 use candle_core::{DType, Device, Tensor};
 use envs::{EnvKind, EnvOptions, EpisodeResult, Observation, OwnedAction};
@@ -279,7 +280,7 @@ fn save_checkpoint(out: &Path, trainer: &PpoTrainer, state: &TrainState) -> Resu
     tensors.insert(STATE_KEY.into(), Tensor::from_vec(json, n, &Device::Cpu)?);
     // One file, one rename: weights, optimizer and bookkeeping can never disagree.
     save_tensors(&out.join(CHECKPOINT), &tensors)?;
-    write_curve(&out.join("curve.csv"), &state.curve)
+    write_csv(&out.join("curve.csv"), &trainer.curve(&state.curve))
 }
 
 fn read_checkpoint(path: &Path) -> Result<(TrainState, HashMap<String, Tensor>)> {
@@ -294,32 +295,6 @@ fn read_checkpoint(path: &Path) -> Result<(TrainState, HashMap<String, Tensor>)>
     let bytes = raw.to_dtype(DType::U8)?.to_vec1::<u8>()?;
     let state: TrainState = serde_json::from_slice(&bytes).map_err(|_| bad("corrupt training state"))?;
     Ok((state, tensors))
-}
-
-/// The learning curve as CSV, one row per iteration.
-pub fn write_curve(path: &Path, curve: &[IterationStats]) -> Result<()> {
-    let mut csv = String::from(
-        "iteration,env_steps,mean_return,mean_metric,policy_loss,value_loss,entropy,approx_kl,clip_fraction,lr,physics_s,inference_s,update_s\n",
-    );
-    for s in curve {
-        csv.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
-            s.iteration,
-            s.env_steps,
-            s.mean_return,
-            s.mean_metric,
-            s.policy_loss,
-            s.value_loss,
-            s.entropy,
-            s.approx_kl,
-            s.clip_fraction,
-            s.lr,
-            s.physics_s,
-            s.inference_s,
-            s.update_s
-        ));
-    }
-    write_atomic(path, csv.as_bytes())
 }
 
 /// Trains (or resumes training of) an expert and writes `expert.safetensors`,
@@ -449,6 +424,6 @@ pub fn train(
         meta.eval = Some(EvalSummary::from_episodes(kind, &episodes)?);
         save_json(&opts.out.join("expert.json"), &meta)?;
     }
-    write_curve(&opts.out.join("curve.csv"), &curve)?;
+    write_csv(&opts.out.join("curve.csv"), &trainer.curve(&curve))?;
     Ok(meta)
 }

@@ -16,6 +16,7 @@ use crate::numerics::fused::LN_2PI;
 use crate::numerics::nn::{matrix, Mlp, Params};
 use crate::numerics::normalizer::RunningNorm;
 use crate::numerics::optim::{AdamW, AdamWConfig};
+use crate::orchestration::curve::CurvePoint;
 use crate::seeds;
 use crate::{AgentError, Result};
 use candle_core::{Device, Tensor, Var};
@@ -156,6 +157,26 @@ pub struct IterationStats {
     pub update_s: f64,
 }
 
+impl IterationStats {
+    /// The iteration as a learning-curve row (the curve format every learner writes),
+    /// `grad_steps` the gradient steps taken up to and including it.
+    pub fn point(&self, grad_steps: usize) -> CurvePoint {
+        CurvePoint::new(self.iteration as usize, grad_steps)
+            .with("env_steps", self.env_steps as f64)
+            .with("mean_return", self.mean_return)
+            .with("mean_metric", self.mean_metric)
+            .with("policy_loss", self.policy_loss)
+            .with("value_loss", self.value_loss)
+            .with("entropy", self.entropy)
+            .with("approx_kl", self.approx_kl)
+            .with("clip_fraction", self.clip_fraction)
+            .with("lr", self.lr)
+            .with("physics_s", self.physics_s)
+            .with("inference_s", self.inference_s)
+            .with("update_s", self.update_s)
+    }
+}
+
 /// The PPO learner over a vectorised environment, acting on the *expert* observation.
 pub struct PpoTrainer {
     pub config: PpoConfig,
@@ -232,6 +253,17 @@ impl PpoTrainer {
 
     pub fn steps_per_iteration(&self) -> u64 {
         (self.config.num_envs * self.spec.horizon) as u64
+    }
+
+    /// Gradient steps of one iteration: every epoch's complete minibatches of steps.
+    pub fn grad_steps_per_iteration(&self) -> usize {
+        self.config.epochs * (self.steps_per_iteration() as usize / self.config.minibatch_size.max(1)).max(1)
+    }
+
+    /// The learning curve of `stats` (this trainer's iterations) in the common format.
+    pub fn curve(&self, stats: &[IterationStats]) -> Vec<CurvePoint> {
+        let per = self.grad_steps_per_iteration();
+        stats.iter().map(|s| s.point((s.iteration as usize + 1) * per)).collect()
     }
 
     pub fn done(&self) -> bool {
