@@ -424,24 +424,11 @@ impl Recording {
     }
 }
 
-/// Unit quaternion `[x, y, z, w]` of a row-major 3×3 rotation matrix.
+/// Unit quaternion `[x, y, z, w]` of a row-major 3×3 rotation matrix (MuJoCo's `xmat`).
 fn quat_from_mat(m: &[f64; 9]) -> [f32; 4] {
-    let (m00, m01, m02, m10, m11, m12, m20, m21, m22) = (m[0], m[1], m[2], m[3], m[4], m[5], m[6], m[7], m[8]);
-    let trace = m00 + m11 + m22;
-    let (x, y, z, w) = if trace > 0.0 {
-        let s = (trace + 1.0).sqrt() * 2.0;
-        ((m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s)
-    } else if m00 > m11 && m00 > m22 {
-        let s = (1.0 + m00 - m11 - m22).sqrt() * 2.0;
-        (0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s)
-    } else if m11 > m22 {
-        let s = (1.0 + m11 - m00 - m22).sqrt() * 2.0;
-        ((m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s)
-    } else {
-        let s = (1.0 + m22 - m00 - m11).sqrt() * 2.0;
-        ((m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s)
-    };
-    [x as f32, y as f32, z as f32, w as f32]
+    let rotation = nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_row_slice(m));
+    let q = nalgebra::UnitQuaternion::from_rotation_matrix(&rotation);
+    [q.i as f32, q.j as f32, q.k as f32, q.w as f32]
 }
 
 /// What a recording file holds, read back with rerun's decoder.

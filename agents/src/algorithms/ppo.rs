@@ -263,7 +263,10 @@ impl PpoTrainer {
     /// The learning curve of `stats` (this trainer's iterations) in the common format.
     pub fn curve(&self, stats: &[IterationStats]) -> Vec<CurvePoint> {
         let per = self.grad_steps_per_iteration();
-        stats.iter().map(|s| s.point((s.iteration as usize + 1) * per)).collect()
+        stats
+            .iter()
+            .map(|s| s.point((s.iteration as usize + 1) * per))
+            .collect()
     }
 
     pub fn done(&self) -> bool {

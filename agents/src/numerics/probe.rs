@@ -1,6 +1,8 @@
 //! Linear probes: least-squares maps y ≈ W·x + b, to ask how much of θ a representation
 //! (an indicator, a belief) carries.
 
+use nalgebra::DMatrix;
+
 /// A fitted map from features to targets.
 #[derive(Debug, Clone)]
 pub struct LinearProbe {
@@ -12,26 +14,22 @@ impl LinearProbe {
     /// Least squares over the rows (with a tiny ridge so that constant features do not make
     /// the normal equations singular). `x` and `y` have one row per sample.
     pub fn fit(x: &[Vec<f64>], y: &[Vec<f64>]) -> LinearProbe {
-        let n = x.first().map_or(0, Vec::len) + 1;
+        let features = x.first().map_or(0, Vec::len);
         let targets = y.first().map_or(0, Vec::len);
-        let mut a = vec![vec![0.0; n]; n];
-        let mut rhs = vec![vec![0.0; n]; targets];
-        for (xi, yi) in x.iter().zip(y) {
-            let f: Vec<f64> = xi.iter().copied().chain(std::iter::once(1.0)).collect();
-            for i in 0..n {
-                for j in 0..n {
-                    a[i][j] += f[i] * f[j];
-                }
-                for (k, r) in rhs.iter_mut().enumerate() {
-                    r[i] += f[i] * yi[k];
-                }
-            }
-        }
-        for (i, row) in a.iter_mut().enumerate() {
-            row[i] += 1e-6;
-        }
+        // Design matrix with a bias column; the ridge keeps XᵀX positive definite.
+        let design = DMatrix::from_fn(x.len(), features + 1, |i, j| x[i].get(j).copied().unwrap_or(1.0));
+        let y = DMatrix::from_fn(y.len(), targets, |i, k| y[i][k]);
+        let normal = design.tr_mul(&design) + DMatrix::identity(features + 1, features + 1) * 1e-6;
+        let rhs = design.tr_mul(&y);
+        let solution = match normal.clone().cholesky() {
+            Some(c) => c.solve(&rhs),
+            None => normal
+                .lu()
+                .solve(&rhs)
+                .unwrap_or_else(|| DMatrix::zeros(features + 1, targets)),
+        };
         LinearProbe {
-            weights: rhs.into_iter().map(|r| solve(a.clone(), r)).collect(),
+            weights: solution.column_iter().map(|w| w.iter().copied().collect()).collect(),
         }
     }
 
@@ -57,41 +55,6 @@ impl LinearProbe {
         }
         1.0 - residual / total.max(f64::MIN_POSITIVE)
     }
-}
-
-/// Gaussian elimination with partial pivoting (small, well-conditioned systems).
-fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Vec<f64> {
-    let n = b.len();
-    for col in 0..n {
-        let pivot = (col..n)
-            .max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))
-            .unwrap_or(col);
-        a.swap(col, pivot);
-        b.swap(col, pivot);
-        let d = a[col][col];
-        if d.abs() < 1e-12 {
-            continue;
-        }
-        let (top, rest) = a.split_at_mut(col + 1);
-        let pivot_row = &top[col];
-        for (offset, row) in rest.iter_mut().enumerate() {
-            let f = row[col] / d;
-            for (x, p) in row[col..].iter_mut().zip(&pivot_row[col..]) {
-                *x -= f * p;
-            }
-            b[col + 1 + offset] -= f * b[col];
-        }
-    }
-    let mut x = vec![0.0; n];
-    for row in (0..n).rev() {
-        let s: f64 = (row + 1..n).map(|k| a[row][k] * x[k]).sum();
-        x[row] = if a[row][row].abs() < 1e-12 {
-            0.0
-        } else {
-            (b[row] - s) / a[row][row]
-        };
-    }
-    x
 }
 
 #[cfg(test)]
