@@ -3,7 +3,8 @@
 
 mod report;
 
-use super::{command_line, expert_for, print_json, take_output_folder, COMMIT};
+use super::support::{command_line, expert_for, print_json, progress_bar, take_output_folder};
+use super::COMMIT;
 use agents::acting::eval::{eval_seeds, mean_sem, run_lockstep, EVAL_SEED_BASE};
 use agents::acting::policy::{evaluate, ExpertPolicy};
 use agents::bandit::bench::return_at_best_arm_rate;
@@ -40,9 +41,9 @@ pub struct BenchArgs {
     #[arg(long)]
     out: Option<PathBuf>,
     #[command(flatten)]
-    env_args: super::EnvArgs,
+    env_args: super::options::EnvArgs,
     #[command(flatten)]
-    learner: super::LearnerArgs,
+    learner: super::options::LearnerArgs,
     /// Write the summary of only the learners and seeds asked for, though --out holds other
     /// finished cells (without it such a bench is refused: its summary would replace the
     /// fuller one).
@@ -474,7 +475,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         .copied()
         .filter(|&(a, s)| !cell_path(a, s).exists())
         .collect();
-    let bar = super::progress_bar(todo.len() as u64, "{elapsed_precise} [{bar:30}] {pos}/{len} cells");
+    let bar = progress_bar(todo.len() as u64, "{elapsed_precise} [{bar:30}] {pos}/{len} cells");
     let horizon = kind.spec(&b.env_options(&env_options))?.horizon;
     let fresh = longest_first(
         todo,

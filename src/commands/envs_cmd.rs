@@ -1,4 +1,4 @@
-use super::print_json;
+use super::support::print_json;
 use clap::Args;
 use envs::{EnvKind, EnvOptions, EnvSpec};
 use serde::Serialize;

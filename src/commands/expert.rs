@@ -1,4 +1,5 @@
-use super::{print_json, COMMIT};
+use super::support::{print_json, progress_bar, take_output_folder};
+use super::COMMIT;
 use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
 use envs::{EnvKind, EnvOptions};
@@ -86,7 +87,7 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     };
     a.env.make(&env_options)?;
     let out = a.out.unwrap_or_else(|| default_train_dir(a.env));
-    let _lock = super::take_output_folder(&out)?;
+    let _lock = take_output_folder(&out)?;
     let opts = TrainOptions {
         config: config.clone(),
         seed: a.seed,
@@ -98,7 +99,7 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         extend: a.extend,
         commit: COMMIT.to_string(),
     };
-    let bar = super::progress_bar(
+    let bar = progress_bar(
         config.total_steps,
         "{elapsed_precise} [{bar:30}] {pos}/{len} steps {per_sec} {msg}",
     );

@@ -1,4 +1,5 @@
-use super::{print_json, COMMIT};
+use super::support::print_json;
+use super::COMMIT;
 use anyhow::bail;
 use clap::Args;
 use envs::perf::{measure_env, EnvThroughput};

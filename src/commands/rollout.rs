@@ -1,4 +1,5 @@
-use super::{print_json, COMMIT};
+use super::support::{command_line, expert_for, print_json};
+use super::COMMIT;
 use agents::acting::eval::run_lockstep;
 use agents::acting::policy::ExpertPolicy;
 use agents::bandit::truth::BanditExpert;
@@ -36,7 +37,7 @@ pub struct RolloutArgs {
     #[arg(long)]
     record: Option<std::path::PathBuf>,
     #[command(flatten)]
-    env_args: super::EnvArgs,
+    env_args: super::options::EnvArgs,
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -119,11 +120,11 @@ fn record(
         ("env", kind.to_string()),
         ("policy", args.policy.clone()),
         ("commit", COMMIT.to_string()),
-        ("command", super::command_line()),
+        ("command", command_line()),
     ])?;
     let expert: Option<Box<dyn agents::acting::policy::ExpertPolicy>> = match (imitator, args.policy.as_str()) {
         (Some(_), _) | (None, "random") => None,
-        (None, "expert") => Some(super::expert_for(kind, None)?),
+        (None, "expert") => Some(expert_for(kind, None)?),
         (None, dir) => Some(Box::new(Expert::load(Path::new(dir), kind)?)),
     };
     for &seed in seeds {

@@ -1,4 +1,5 @@
-use super::{expert_for, print_json, COMMIT};
+use super::support::{expert_for, print_json, take_output_folder};
+use super::COMMIT;
 use agents::acting::eval::{eval_seeds, mean_sem};
 use agents::acting::policy::evaluate;
 use agents::orchestration::curve::write_csv;
@@ -26,9 +27,9 @@ pub struct TrainArgs {
     #[arg(long)]
     out: Option<PathBuf>,
     #[command(flatten)]
-    env_args: super::EnvArgs,
+    env_args: super::options::EnvArgs,
     #[command(flatten)]
-    learner: super::LearnerArgs,
+    learner: super::options::LearnerArgs,
     /// Replace the imitator already in --out (without it, an existing one is kept).
     #[arg(long)]
     overwrite: bool,
@@ -66,7 +67,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     });
     let env_options = args.env_args.options(args.env)?;
     let b = args.learner.budget(args.env, args.preset)?;
-    let _lock = super::take_output_folder(&out)?;
+    let _lock = take_output_folder(&out)?;
     if out.join("imitator.json").exists() && !args.overwrite {
         anyhow::bail!(
             "{} already holds a trained imitator; pass --overwrite to replace it, or choose another --out",
