@@ -109,19 +109,6 @@ impl Bandit {
         self.theta
     }
 
-    /// Overrides θ for the current episode (analysis and tests).
-    pub fn set_theta(&mut self, theta: usize) -> Result<(), EnvError> {
-        if theta >= self.params.arms {
-            return Err(EnvError::ArmOutOfRange {
-                env: NAME,
-                arm: theta,
-                arms: self.params.arms,
-            });
-        }
-        self.theta = theta;
-        Ok(())
-    }
-
     fn observe(&self) -> Observation {
         let s = f64::from(self.state);
         let mut expert = vec![0.0; 1 + self.params.arms];

@@ -49,10 +49,6 @@ impl Params {
         vars.sort_by(|a, b| a.0.cmp(&b.0));
         vars
     }
-
-    pub fn varmap(&self) -> &VarMap {
-        &self.map
-    }
 }
 
 /// A dense layer `x Wᵀ + b`.
