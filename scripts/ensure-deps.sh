@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # Installs what deconfound needs and this machine lacks (Debian 12): MuJoCo 2.2.2 and
-# libclang for the bindings, DejaVu for the plots' labels. Already-installed packages are skipped. Sourced by run.sh
-# and test.sh.
+# libclang for the bindings, DejaVu for the plots' labels, and the packages a sourcing
+# script lists in `extra_packages`. Already-installed packages are skipped. Sourced by
+# run.sh and test.sh.
 set -euo pipefail
 
-packages=(libmujoco-dev libclang-dev fonts-dejavu-core)
+packages=(libmujoco-dev libclang-dev fonts-dejavu-core "${extra_packages[@]}")
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

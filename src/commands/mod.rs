@@ -36,6 +36,10 @@ enum Command {
     Train(train::TrainArgs),
     /// Train and evaluate learners over several seeds and write summary.json / summary.md.
     Bench(bench::BenchArgs),
+    /// Train one cell of a bench's plan (what each task of a Slurm job array runs).
+    Cell(bench::CellArgs),
+    /// Write a bench's summary, table, figure and recording from its finished cells.
+    Collect(bench::CollectArgs),
     /// Train or evaluate the PPO experts.
     Expert(expert::ExpertArgs),
     /// Run episodes of a policy and report returns and the task metric.
@@ -47,9 +51,11 @@ enum Command {
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
-    agents::configure_threads(0);
+    agents::configure_threads(slurm_cpus());
     match cli.command {
         Command::Bench(args) => bench::run(args),
+        Command::Cell(args) => bench::run_cell(args),
+        Command::Collect(args) => bench::run_collect(args),
         Command::Train(args) => train::run(args),
         Command::Envs(args) => envs_cmd::run(args),
         Command::Expert(args) => expert::run(args),
@@ -57,6 +63,15 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Perf(args) => perf::run(args),
         Command::Review(args) => review::run(args),
     }
+}
+
+/// Inside a Slurm job the CPUs it was given (`--cpus-per-task`), not the node's: 0 (all
+/// cores) elsewhere.
+fn slurm_cpus() -> usize {
+    std::env::var("SLURM_CPUS_PER_TASK")
+        .ok()
+        .and_then(|n| n.parse().ok())
+        .unwrap_or(0)
 }
 
 /// Help and version go to stdout with success; a usage error becomes one line.

@@ -66,6 +66,8 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     });
     let env_options = args.env_args.options(args.env)?;
     let b = args.learner.budget(args.env, args.preset)?;
+    // The environment the imitator trains and is evaluated in: the options with the budget's horizon.
+    let env = b.env_options(&env_options);
     let _lock = super::take_output_folder(&out)?;
     if out.join("imitator.json").exists() && !args.overwrite {
         anyhow::bail!(
@@ -95,7 +97,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let rollouts = evaluate(
         trained.imitator.actor(seeds.len())?.as_mut(),
         args.env,
-        &meta.env(),
+        &env,
         &seeds,
         agents::acting::eval::EVAL_SEED_BASE,
     )
@@ -112,15 +114,15 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         eval_episodes: seeds.len(),
         mean_return,
         sem_return,
-        metric_name: args.env.spec(&meta.env())?.metric_name.to_string(),
+        metric_name: args.env.spec(&env)?.metric_name.to_string(),
         mean_metric: rollouts.results.iter().map(|r| r.metric).sum::<f64>() / seeds.len().max(1) as f64,
         belief_check: match &trained.imitator {
             learners::Imitator::Deconfounded(d) if args.env.is_mujoco() => {
-                Some(d.belief_check(args.env, &meta.env(), &seeds)?)
+                Some(d.belief_check(args.env, &env, &seeds)?)
             }
             _ => None,
         },
-        env_options: meta.env(),
+        env_options: env,
         commit: COMMIT,
     };
     agents::orchestration::checkpoint::save_json(&out.join("eval.json"), &result)?;

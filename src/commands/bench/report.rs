@@ -1,10 +1,13 @@
 //! What a bench writes from its cells: `summary.md`'s table, `curves.png` and the rerun
 //! recording (every cell's curve, seed 0 of every learner replayed).
 
-use super::{Algo, Cell, Summary, COMMIT};
+use super::cells::Cell;
+use super::collect::Summary;
+use super::COMMIT;
 use agents::acting::eval::eval_seeds;
 use agents::orchestration::curve::CurvePoint;
 use agents::orchestration::learners;
+use agents::orchestration::learners::Algo;
 use envs::EnvKind;
 use std::collections::BTreeMap;
 use std::path::Path;

@@ -1,0 +1,283 @@
+//! Training a plan's cells: one cell (`run_cell`), saved atomically as it finishes
+//! (`train_cell`); the local bench's way of running many (`longest_first`); and
+//! `deconfound cell`, which runs one cell of a plan alone, as a Slurm array task does.
+
+use super::plan::{CellId, Plan};
+use super::{expert_for, COMMIT};
+use agents::acting::eval::{eval_seeds, EVAL_SEED_BASE};
+use agents::acting::policy::{evaluate, ExpertPolicy};
+use agents::bandit::truth::best_arm_curves;
+use agents::orchestration::checkpoint::{load_json, save_json};
+use agents::orchestration::curve::{write_csv, CurvePoint};
+use agents::orchestration::learners::{self, Budget, ImitatorMeta};
+use agents::orchestration::lock::FolderLock;
+use anyhow::Context;
+use clap::Args;
+use envs::{EnvKind, EnvOptions};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// One finished (learner, seed) cell, saved as soon as it is done.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Cell {
+    /// Empty in cells written before the env was recorded (their checkpoint names it).
+    #[serde(default)]
+    pub env: String,
+    pub algo: String,
+    pub seed: u64,
+    pub preset: String,
+    /// Mean return over the evaluation episodes, on the learner's own rollouts.
+    pub online_return: f64,
+    /// Mean task metric over the evaluation episodes.
+    #[serde(default)]
+    pub metric: f64,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub best_arm_online: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub best_arm_expert: Vec<f64>,
+    #[serde(default)]
+    pub curve: Vec<CurvePoint>,
+    pub wall_s: f64,
+    pub commit: String,
+    /// What the cell was trained with (a bench reuses only cells of its own).
+    #[serde(default)]
+    pub budget: Option<Budget>,
+    #[serde(default)]
+    pub env_options: EnvOptions,
+    /// The expert's folder given with `--expert` (none: the shipped expert).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub expert: Option<PathBuf>,
+}
+
+/// A plan and the expert its learners imitate: what every cell of one bench shares.
+pub struct Setup<'a> {
+    pub plan: &'a Plan,
+    pub expert: Box<dyn ExpertPolicy>,
+}
+
+impl<'a> Setup<'a> {
+    pub fn new(plan: &'a Plan) -> anyhow::Result<Setup<'a>> {
+        Ok(Setup {
+            plan,
+            expert: expert_for(plan.kind, plan.expert.as_deref())?,
+        })
+    }
+}
+
+/// Trains and scores one (learner, seed) cell; its imitator is saved under `dir`.
+fn run_cell(setup: &Setup, id: CellId, dir: &Path) -> anyhow::Result<Cell> {
+    let start = Instant::now();
+    let plan = setup.plan;
+    let (kind, preset, b) = (plan.kind, plan.preset, &plan.budget);
+    let (algo, seed) = (id.algo, id.seed);
+    let trained = learners::train(kind, algo, b, &plan.env_options, seed, setup.expert.as_ref())?;
+    let meta = ImitatorMeta::new(kind, algo, preset, seed, COMMIT, trained.wall_s, b, &plan.env_options)?;
+    learners::save(dir, &trained.imitator, &meta)?;
+    let mut cell = Cell {
+        env: kind.name().to_string(),
+        algo: algo.name().to_string(),
+        seed,
+        preset: preset.name().to_string(),
+        online_return: 0.0,
+        metric: 0.0,
+        best_arm_online: Vec::new(),
+        best_arm_expert: Vec::new(),
+        curve: trained.curve,
+        wall_s: 0.0,
+        commit: COMMIT.to_string(),
+        budget: Some(b.clone()),
+        env_options: plan.env_options.clone(),
+        expert: plan.expert.clone(),
+    };
+    if kind == EnvKind::Bandit {
+        let curves = best_arm_curves(|n| trained.imitator.actor(n), b.eval_episodes as u64, EVAL_SEED_BASE)?;
+        cell.online_return = curves.online_return;
+        cell.metric = curves.online.iter().sum::<f64>() / curves.online.len().max(1) as f64;
+        cell.best_arm_online = curves.online;
+        cell.best_arm_expert = curves.expert;
+    } else {
+        let seeds = eval_seeds(b.eval_episodes);
+        let r = evaluate(
+            trained.imitator.actor(seeds.len())?.as_mut(),
+            kind,
+            &plan.env(),
+            &seeds,
+            EVAL_SEED_BASE,
+        )?;
+        let n = r.results.len().max(1) as f64;
+        cell.online_return = r.results.iter().map(|e| e.ret).sum::<f64>() / n;
+        cell.metric = r.results.iter().map(|e| e.metric).sum::<f64>() / n;
+    }
+    cell.wall_s = start.elapsed().as_secs_f64();
+    Ok(cell)
+}
+
+/// Trains cell `id` of the bench in `out`: its checkpoint under `cells/<name>/`, its curve
+/// as `curves/<name>.csv`, and last `cells/<name>.json`, the mark of a finished cell.
+pub fn train_cell(setup: &Setup, id: CellId, out: &Path) -> anyhow::Result<Cell> {
+    let cells_dir = out.join("cells");
+    let cell = run_cell(setup, id, &id.dir(&cells_dir)).with_context(|| format!("{} seed {}", id.algo, id.seed))?;
+    write_csv(&out.join("curves").join(format!("{}.csv", id.name())), &cell.curve)?;
+    save_json(&id.file(&cells_dir), &cell)?;
+    Ok(cell)
+}
+
+/// Runs `job` on every item of `jobs` on rayon's workers, the most costly first (by
+/// `cost`), so that no long job starts last and ends alone on one core. Stops taking new
+/// jobs after the first error, which it returns.
+pub fn longest_first<J, T, C, F>(mut jobs: Vec<J>, cost: C, job: F) -> anyhow::Result<Vec<T>>
+where
+    J: Sync,
+    T: Send,
+    C: Fn(&J) -> f64,
+    F: Fn(&J) -> anyhow::Result<T> + Sync,
+{
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    use std::sync::Mutex;
+    jobs.sort_by(|a, b| cost(b).total_cmp(&cost(a)));
+    let next = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
+    let results: Mutex<Vec<anyhow::Result<T>>> = Mutex::new(Vec::new());
+    rayon::scope(|s| {
+        for _ in 0..rayon::current_num_threads().min(jobs.len()) {
+            s.spawn(|_| {
+                while !failed.load(Ordering::SeqCst) {
+                    let Some(j) = jobs.get(next.fetch_add(1, Ordering::SeqCst)) else {
+                        break;
+                    };
+                    let r = job(j);
+                    failed.fetch_or(r.is_err(), Ordering::SeqCst);
+                    results.lock().unwrap_or_else(|p| p.into_inner()).push(r);
+                }
+            });
+        }
+    });
+    results
+        .into_inner()
+        .unwrap_or_else(|p| p.into_inner())
+        .into_iter()
+        .collect()
+}
+
+const TASK_FILE: &str = "task.json";
+
+/// `cells/<name>/task.json`: written by a cell run with `--log` when it starts, marked
+/// failed when it fails, removed when it finishes; a killed task leaves it as started.
+/// It is how `collect` names the log of a cell that did not finish.
+#[derive(Debug, Serialize, Deserialize)]
+pub struct TaskRecord {
+    pub log: PathBuf,
+    /// The Slurm job and array task, when run by Slurm.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub slurm_task: Option<String>,
+    pub failed: bool,
+}
+
+impl TaskRecord {
+    pub fn read(cell_dir: &Path) -> Option<TaskRecord> {
+        load_json(&cell_dir.join(TASK_FILE)).ok()
+    }
+
+    fn write(&self, cell_dir: &Path) -> anyhow::Result<()> {
+        Ok(save_json(&cell_dir.join(TASK_FILE), self)?)
+    }
+
+    pub fn state(&self) -> &'static str {
+        if self.failed {
+            "failed"
+        } else {
+            "started, never finished"
+        }
+    }
+}
+
+#[derive(Args, Debug)]
+pub struct CellArgs {
+    /// The bench's output folder, holding its plan.json.
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// Which cell of the plan to train, from 0 (default: $SLURM_ARRAY_TASK_ID).
+    #[arg(long, value_name = "I")]
+    index: Option<u64>,
+    /// Where this run's output goes; recorded in the cell's folder so that `collect` can
+    /// name it if the cell does not finish.
+    #[arg(long, value_name = "FILE")]
+    log: Option<PathBuf>,
+}
+
+/// `deconfound cell`: trains one cell of the plan in `--out`, unless it has finished.
+pub fn run(args: CellArgs) -> anyhow::Result<()> {
+    let index = match args.index {
+        Some(i) => i,
+        None => match std::env::var("SLURM_ARRAY_TASK_ID") {
+            Ok(id) => id
+                .parse()
+                .with_context(|| format!("SLURM_ARRAY_TASK_ID is `{id}`, not a cell index"))?,
+            Err(_) => {
+                anyhow::bail!("say which cell with --index I (a Slurm array task takes it from SLURM_ARRAY_TASK_ID)")
+            }
+        },
+    };
+    let plan = Plan::load(&args.out)?;
+    let id = plan.cell(index)?;
+    let cells_dir = args.out.join("cells");
+    let finished = |plan: &Plan| -> anyhow::Result<bool> {
+        Ok(match plan.finished(&cells_dir, id)? {
+            Some(cell) => {
+                eprintln!(
+                    "{id} has finished already (return {:.2}); nothing to do",
+                    cell.online_return
+                );
+                true
+            }
+            None => false,
+        })
+    };
+    if finished(&plan)? {
+        return Ok(());
+    }
+    // One process per cell; another task of the same cell may have finished it meanwhile.
+    let dir = id.dir(&cells_dir);
+    let _lock = FolderLock::take(&dir)?;
+    if finished(&plan)? {
+        return Ok(());
+    }
+    let record = |failed: bool| -> anyhow::Result<()> {
+        let Some(log) = &args.log else { return Ok(()) };
+        let slurm_task = match (
+            std::env::var("SLURM_ARRAY_JOB_ID"),
+            std::env::var("SLURM_ARRAY_TASK_ID"),
+        ) {
+            (Ok(job), Ok(task)) => Some(format!("{job}_{task}")),
+            _ => None,
+        };
+        TaskRecord {
+            log: log.clone(),
+            slurm_task,
+            failed,
+        }
+        .write(&dir)
+    };
+    record(false)?;
+    eprintln!(
+        "training {} seed {} on {} ({} preset) ...",
+        id.algo, id.seed, plan.kind, plan.preset
+    );
+    let trained = Setup::new(&plan).and_then(|setup| train_cell(&setup, id, &args.out));
+    match trained {
+        Ok(cell) => {
+            let _ = std::fs::remove_file(dir.join(TASK_FILE));
+            eprintln!(
+                "finished {} seed {} in {:.1} s: return {:.2}",
+                id.algo, id.seed, cell.wall_s, cell.online_return
+            );
+            Ok(())
+        }
+        Err(e) => {
+            // The failure itself is what the task reports; the record only marks it.
+            let _ = record(true);
+            Err(e)
+        }
+    }
+}

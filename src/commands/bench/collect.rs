@@ -1,0 +1,310 @@
+//! Collecting a bench: from its finished cells, the summary (`summary.json`, `summary.md`),
+//! the figure, the recording and the belief ablation; `deconfound collect` does it for a
+//! plan whose cells ran elsewhere, and refuses while cells are missing.
+
+use super::cells::{Cell, Setup};
+use super::plan::Plan;
+use super::report::{markdown, panels, record};
+use super::{print_json, take_output_folder, COMMIT};
+use agents::acting::eval::{eval_seeds, mean_sem, run_lockstep, EVAL_SEED_BASE};
+use agents::bandit::bench::return_at_best_arm_rate;
+use agents::bandit::truth::best_arm_curves;
+use agents::orchestration::checkpoint::{save_json, write_atomic};
+use agents::orchestration::learners::{self, Algo, Budget};
+use anyhow::bail;
+use clap::Args;
+use envs::{BanditParams, EnvKind, EnvOptions};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(Serialize)]
+pub struct Gap {
+    pub online: f64,
+    pub expert: f64,
+}
+
+#[derive(Serialize)]
+pub struct AlgoSummary {
+    pub mean_return: f64,
+    /// Standard error over training seeds.
+    pub sem_return: f64,
+    pub normalized: f64,
+    pub mean_metric: f64,
+    /// Training and evaluation time, summed over seeds.
+    pub wall_s: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub best_arm_online: Option<Vec<f64>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub best_arm_expert: Option<Vec<f64>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gap_to_true_conditional: Option<Gap>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gap_to_true_interventional: Option<Gap>,
+}
+
+#[derive(Serialize)]
+pub struct Summary {
+    pub env: String,
+    pub preset: String,
+    pub seeds: u64,
+    pub commit: &'static str,
+    pub command: String,
+    pub eval_episodes: usize,
+    pub horizon: usize,
+    pub metric_name: String,
+    pub random_return: f64,
+    pub expert_return: f64,
+    pub expert_metric: f64,
+    pub budget: Budget,
+    /// The environment's options beside the budget's horizon (empty: its defaults).
+    pub env_options: EnvOptions,
+    pub algos: BTreeMap<String, AlgoSummary>,
+    /// Elapsed time of this invocation (a resumed bench does not redo finished cells).
+    pub wall_s: f64,
+    /// Sum of every cell's training and evaluation time, whichever run trained it.
+    pub cells_wall_s: f64,
+    /// How many cells each commit trained (a resumed bench may mix commits).
+    pub cell_commits: BTreeMap<String, usize>,
+}
+
+fn mean_curve(cells: &[&Cell], pick: impl Fn(&Cell) -> &Vec<f64>) -> Vec<f64> {
+    let n = cells.len() as f64;
+    let len = cells.first().map_or(0, |c| pick(c).len());
+    (0..len)
+        .map(|t| cells.iter().map(|c| pick(c)[t]).sum::<f64>() / n)
+        .collect()
+}
+
+fn gap(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).sum::<f64>() / a.len().max(1) as f64
+}
+
+/// The belief-use check of the deconfounded imitator: every deconfounded cell evaluated
+/// again on the evaluation seeds with each episode's belief replaced by another episode's.
+#[derive(Serialize)]
+struct BeliefAblation {
+    env: String,
+    commit: &'static str,
+    command: String,
+    method: &'static str,
+    /// Normalised score, mean over the cells, as evaluated.
+    normal: f64,
+    /// The same with shuffled beliefs.
+    shuffled_belief: f64,
+    mean_metric_normal: f64,
+    mean_metric_shuffled: f64,
+    cells: Vec<BeliefAblationCell>,
+}
+
+#[derive(Serialize)]
+struct BeliefAblationCell {
+    seed: u64,
+    normal: f64,
+    shuffled_belief: f64,
+    metric_normal: f64,
+    metric_shuffled: f64,
+    /// Out-of-sample R² of a linear probe θ ≈ W·θ̂_T + b from the final belief (two-fold:
+    /// fitted on even episodes, scored on odd, and the reverse).
+    final_belief_probe_r2: f64,
+}
+
+fn belief_ablation(plan: &Plan, cells_dir: &Path, random: f64, expert: f64) -> anyhow::Result<BeliefAblation> {
+    let normalize = |r: f64| (r - random) / (expert - random);
+    let eval = eval_seeds(plan.budget.eval_episodes);
+    let mut out = Vec::new();
+    for seed in 0..plan.seeds {
+        let (imitator, _) = learners::load(&cells_dir.join(format!("deconfounded-seed{seed}")), Some(plan.kind))?;
+        let learners::Imitator::Deconfounded(d) = imitator else {
+            bail!("cells/deconfounded-seed{seed} does not hold a deconfounded imitator");
+        };
+        let check = d.belief_check(plan.kind, &plan.env(), &eval)?;
+        out.push(BeliefAblationCell {
+            seed,
+            normal: normalize(check.return_normal),
+            shuffled_belief: normalize(check.return_shuffled),
+            metric_normal: check.metric_normal,
+            metric_shuffled: check.metric_shuffled,
+            final_belief_probe_r2: check.final_belief_probe_r2,
+        });
+    }
+    let avg = |f: fn(&BeliefAblationCell) -> f64| out.iter().map(f).sum::<f64>() / out.len().max(1) as f64;
+    Ok(BeliefAblation {
+        env: plan.kind.name().to_string(),
+        commit: COMMIT,
+        command: plan.command.clone(),
+        method: "each deconfounded cell is evaluated on the bench's evaluation seeds twice, in one lockstep batch each: as trained, and with the policy of episode i acting on the online belief of episode i + 1 (mod the number of episodes) while its own encoder keeps reading its own history; scores are normalised like the summary's",
+        normal: avg(|c| c.normal),
+        shuffled_belief: avg(|c| c.shuffled_belief),
+        mean_metric_normal: avg(|c| c.metric_normal),
+        mean_metric_shuffled: avg(|c| c.metric_shuffled),
+        cells: out,
+    })
+}
+
+/// Mean return and metric of the random policy and of the expert on the evaluation seeds.
+fn references(setup: &Setup) -> anyhow::Result<(f64, f64, f64)> {
+    let (kind, b, expert) = (setup.plan.kind, &setup.plan.budget, setup.expert.as_ref());
+    if kind == EnvKind::Bandit {
+        let params = BanditParams::default();
+        return Ok((
+            return_at_best_arm_rate(&params, 1.0 / params.arms as f64),
+            return_at_best_arm_rate(&params, params.expert_p_good),
+            params.expert_p_good,
+        ));
+    }
+    let options = setup.plan.env();
+    let seeds = eval_seeds(b.eval_episodes);
+    let space = kind.spec(&options)?.action_space.clone();
+    let mut rng = ChaCha8Rng::seed_from_u64(EVAL_SEED_BASE);
+    let random = run_lockstep(kind, &options, &seeds, |obs, _| {
+        Ok(obs.iter().map(|_| space.sample_owned(&mut rng)).collect())
+    })?;
+    let mut rng = ChaCha8Rng::seed_from_u64(EVAL_SEED_BASE);
+    let by_expert = run_lockstep(kind, &options, &seeds, |obs, _| expert.act(obs, &mut rng))?;
+    let mean = |v: &[envs::EpisodeResult], f: fn(&envs::EpisodeResult) -> f64| {
+        v.iter().map(f).sum::<f64>() / v.len().max(1) as f64
+    };
+    Ok((
+        mean(&random, |e| e.ret),
+        mean(&by_expert, |e| e.ret),
+        mean(&by_expert, |e| e.metric),
+    ))
+}
+
+/// The summary of `cells` (every cell of the plan, finished), `start` being when this
+/// invocation began.
+fn summarise(setup: &Setup, cells: &[Cell], start: Instant) -> anyhow::Result<Summary> {
+    let plan = setup.plan;
+    let (kind, b) = (plan.kind, &plan.budget);
+    let (random_return, expert_return, expert_metric) = references(setup)?;
+    let truth = |a: Algo| -> anyhow::Result<(Vec<f64>, Vec<f64>)> {
+        let trained = learners::train(kind, a, b, &plan.env_options, 0, setup.expert.as_ref())?;
+        let c = best_arm_curves(|n| trained.imitator.actor(n), b.eval_episodes as u64, EVAL_SEED_BASE)?;
+        Ok((c.online, c.expert))
+    };
+    let truths = if kind == EnvKind::Bandit {
+        Some((truth(Algo::TrueConditional)?, truth(Algo::TrueInterventional)?))
+    } else {
+        None
+    };
+    let mut summary_algos = BTreeMap::new();
+    for algo in &plan.algos {
+        let mine: Vec<&Cell> = cells.iter().filter(|c| c.algo == algo.name()).collect();
+        let (mean_return, sem_return) = mean_sem(&mine.iter().map(|c| c.online_return).collect::<Vec<_>>());
+        let mut summary = AlgoSummary {
+            mean_return,
+            sem_return,
+            normalized: (mean_return - random_return) / (expert_return - random_return),
+            mean_metric: mine.iter().map(|c| c.metric).sum::<f64>() / mine.len().max(1) as f64,
+            wall_s: mine.iter().map(|c| c.wall_s).sum(),
+            best_arm_online: None,
+            best_arm_expert: None,
+            gap_to_true_conditional: None,
+            gap_to_true_interventional: None,
+        };
+        if let Some((cond, int)) = &truths {
+            let online = mean_curve(&mine, |c| &c.best_arm_online);
+            let expert = mean_curve(&mine, |c| &c.best_arm_expert);
+            summary.gap_to_true_conditional = Some(Gap {
+                online: gap(&online, &cond.0),
+                expert: gap(&expert, &cond.1),
+            });
+            summary.gap_to_true_interventional = Some(Gap {
+                online: gap(&online, &int.0),
+                expert: gap(&expert, &int.1),
+            });
+            summary.best_arm_online = Some(online);
+            summary.best_arm_expert = Some(expert);
+        }
+        summary_algos.insert(algo.name().to_string(), summary);
+    }
+    let spec = kind.spec(&plan.env())?;
+    Ok(Summary {
+        env: kind.name().to_string(),
+        preset: plan.preset.name().to_string(),
+        seeds: plan.seeds,
+        commit: COMMIT,
+        command: plan.command.clone(),
+        eval_episodes: b.eval_episodes,
+        horizon: spec.horizon,
+        metric_name: spec.metric_name.to_string(),
+        random_return,
+        expert_return,
+        expert_metric,
+        budget: b.clone(),
+        env_options: plan.env_options.clone(),
+        algos: summary_algos,
+        wall_s: start.elapsed().as_secs_f64(),
+        cells_wall_s: cells.iter().map(|c| c.wall_s).sum(),
+        cell_commits: cells.iter().fold(BTreeMap::new(), |mut m, c| {
+            *m.entry(c.commit.clone()).or_insert(0) += 1;
+            m
+        }),
+    })
+}
+
+/// Writes the summary, table, figure, recording and (deconfounded imitator on a robot) the
+/// belief ablation of the bench in `out` from `cells`, every cell of its plan.
+pub fn write_outputs(setup: &Setup, out: &Path, mut cells: Vec<Cell>, start: Instant) -> anyhow::Result<Summary> {
+    let plan = setup.plan;
+    let cells_dir = out.join("cells");
+    cells.sort_by_key(|c| c.seed);
+    let summary = summarise(setup, &cells, start)?;
+    if plan.kind.is_mujoco() && plan.algos.contains(&Algo::Deconfounded) {
+        let ablation = belief_ablation(plan, &cells_dir, summary.random_return, summary.expert_return)?;
+        save_json(&out.join("belief_ablation.json"), &ablation)?;
+    }
+    save_json(&out.join("summary.json"), &summary)?;
+    write_atomic(&out.join("summary.md"), markdown(&summary).as_bytes())?;
+    super::super::plot::write_png(
+        &out.join("curves.png"),
+        &format!("{} — {} preset, {} seeds", summary.env, summary.preset, summary.seeds),
+        &panels(&summary, &cells, &plan.algos),
+    )?;
+    record(&out.join("recording.rrd"), &summary, &cells, &cells_dir)?;
+    eprintln!(
+        "wrote {}/summary.json, summary.md, curves.png and recording.rrd",
+        out.display()
+    );
+    Ok(summary)
+}
+
+#[derive(Args, Debug)]
+pub struct CollectArgs {
+    /// The bench's output folder, holding its plan.json and cells.
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// Also print summary.json on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// `deconfound collect`: the outputs of a bench whose cells have all finished.
+pub fn run(args: CollectArgs) -> anyhow::Result<()> {
+    let start = Instant::now();
+    let plan = Plan::load(&args.out)?;
+    let cells_dir = args.out.join("cells");
+    // Read-only until every cell is known to be finished: tasks may still be writing.
+    plan.check_nothing_left_out(&cells_dir)?;
+    let (done, todo) = plan.progress(&cells_dir)?;
+    if !todo.is_empty() {
+        bail!(
+            "{} of {} cells have not finished: {}; rerun the bench to train only these, then collect again",
+            todo.len(),
+            plan.cells().len(),
+            plan.describe_unfinished(&cells_dir, &todo)
+        );
+    }
+    let _lock = take_output_folder(&args.out)?;
+    super::super::plot::ensure_font()?;
+    let setup = Setup::new(&plan)?;
+    let summary = write_outputs(&setup, &args.out, done, start)?;
+    if args.json {
+        print_json(&summary)?;
+    }
+    Ok(())
+}

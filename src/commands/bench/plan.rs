@@ -1,0 +1,283 @@
+//! A bench's plan: which (learner, seed) cells it trains and with what, resolved once from
+//! the command line and written to `plan.json`, so that a cell run alone (`deconfound
+//! cell`) and `deconfound collect` read the same budget, options and expert as the bench.
+
+use super::cells::{Cell, TaskRecord};
+use super::COMMIT;
+use agents::orchestration::checkpoint::{load_json, save_json};
+use agents::orchestration::learners::{self, Algo, Budget};
+use agents::orchestration::presets::Preset;
+use anyhow::{bail, Context};
+use envs::{EnvKind, EnvOptions};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+const PLAN_FILE: &str = "plan.json";
+
+/// Everything a bench's cells share, and which cells there are.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    pub kind: EnvKind,
+    pub preset: Preset,
+    /// In table order; cell `i` is learner `i / seeds`, seed `i % seeds`.
+    pub algos: Vec<Algo>,
+    pub seeds: u64,
+    pub budget: Budget,
+    pub env_options: EnvOptions,
+    /// The expert's folder given with `--expert` (none: the shipped expert).
+    pub expert: Option<PathBuf>,
+    /// The summary may leave out finished cells that are not in this plan.
+    pub subset: bool,
+    /// The bench's command line, recorded in the summary.
+    pub command: String,
+}
+
+/// `plan.json`: the plan with names for its learners, and the commit that wrote it.
+#[derive(Serialize, Deserialize)]
+struct PlanFile {
+    env: String,
+    preset: String,
+    algos: Vec<String>,
+    seeds: u64,
+    budget: Budget,
+    env_options: EnvOptions,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    expert: Option<PathBuf>,
+    subset: bool,
+    command: String,
+    commit: String,
+}
+
+/// One cell of a plan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CellId {
+    pub algo: Algo,
+    pub seed: u64,
+}
+
+impl CellId {
+    /// `<algo>-seed<S>`: the cell's file and folder name under `cells/`.
+    pub fn name(self) -> String {
+        format!("{}-seed{}", self.algo, self.seed)
+    }
+
+    /// The cell's checkpoint folder.
+    pub fn dir(self, cells_dir: &Path) -> PathBuf {
+        cells_dir.join(self.name())
+    }
+
+    /// The finished cell's scores.
+    pub fn file(self, cells_dir: &Path) -> PathBuf {
+        cells_dir.join(format!("{}.json", self.name()))
+    }
+}
+
+impl std::fmt::Display for CellId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.algo, self.seed)
+    }
+}
+
+impl Plan {
+    /// Checks the learners (known, applying to the env, each named once).
+    pub fn algos_for(kind: EnvKind, names: Option<&[String]>) -> anyhow::Result<Vec<Algo>> {
+        let algos: Vec<Algo> = match names {
+            None => Algo::for_env(kind),
+            Some(names) => names
+                .iter()
+                .map(|n| Algo::parse_for(n, kind).map_err(anyhow::Error::msg))
+                .collect::<anyhow::Result<_>>()?,
+        };
+        if let Some(twice) = algos
+            .iter()
+            .enumerate()
+            .find_map(|(i, a)| algos[..i].contains(a).then_some(a))
+        {
+            bail!("--algos names `{twice}` twice; name each learner once");
+        }
+        Ok(algos)
+    }
+
+    /// The environment every cell trains and is evaluated in: the options with the
+    /// budget's horizon.
+    pub fn env(&self) -> EnvOptions {
+        self.budget.env_options(&self.env_options)
+    }
+
+    /// Every cell, in index order.
+    pub fn cells(&self) -> Vec<CellId> {
+        self.algos
+            .iter()
+            .flat_map(|&algo| (0..self.seeds).map(move |seed| CellId { algo, seed }))
+            .collect()
+    }
+
+    /// The cell at `index`, or a line saying how many cells there are.
+    pub fn cell(&self, index: u64) -> anyhow::Result<CellId> {
+        let cells = self.cells();
+        usize::try_from(index)
+            .ok()
+            .and_then(|i| cells.get(i).copied())
+            .with_context(|| {
+                format!(
+                    "cell index {index} is outside the plan, which has {} cells (0 to {})",
+                    cells.len(),
+                    cells.len().saturating_sub(1)
+                )
+            })
+    }
+
+    pub fn save(&self, out: &Path) -> anyhow::Result<()> {
+        let file = PlanFile {
+            env: self.kind.name().to_string(),
+            preset: self.preset.name().to_string(),
+            algos: self.algos.iter().map(|a| a.name().to_string()).collect(),
+            seeds: self.seeds,
+            budget: self.budget.clone(),
+            env_options: self.env_options.clone(),
+            expert: self.expert.clone(),
+            subset: self.subset,
+            command: self.command.clone(),
+            commit: COMMIT.to_string(),
+        };
+        Ok(save_json(&out.join(PLAN_FILE), &file)?)
+    }
+
+    /// The plan a bench wrote into `out`.
+    pub fn load(out: &Path) -> anyhow::Result<Plan> {
+        let path = out.join(PLAN_FILE);
+        if !path.exists() {
+            bail!(
+                "{} holds no plan.json; run `deconfound bench` with this --out first",
+                out.display()
+            );
+        }
+        let file: PlanFile = load_json(&path)?;
+        let bad = |e: String| anyhow::anyhow!("{}: {e}", path.display());
+        let kind: EnvKind = file.env.parse().map_err(bad)?;
+        Ok(Plan {
+            kind,
+            preset: file.preset.parse().map_err(bad)?,
+            algos: Plan::algos_for(kind, Some(file.algos.as_slice())).map_err(|e| bad(e.to_string()))?,
+            seeds: file.seeds,
+            budget: file.budget,
+            env_options: file.env_options,
+            expert: file.expert,
+            subset: file.subset,
+            command: file.command,
+        })
+    }
+
+    /// Refuses a plan whose summary would silently drop finished cells of `cells_dir`
+    /// (`<algo>-seed<S>.json`) that it does not name, unless it is a subset.
+    pub fn check_nothing_left_out(&self, cells_dir: &Path) -> anyhow::Result<()> {
+        let Ok(entries) = std::fs::read_dir(cells_dir) else {
+            return Ok(());
+        };
+        let cells = self.cells();
+        let mut outside: Vec<String> = entries
+            .flatten()
+            .filter_map(|e| {
+                let name = e.file_name().to_string_lossy().into_owned();
+                let (algo, seed) = name.strip_suffix(".json")?.rsplit_once("-seed")?;
+                let asked = cells
+                    .iter()
+                    .any(|c| c.algo.name() == algo && c.seed.to_string() == seed);
+                (!asked).then(|| format!("{algo}/{seed}"))
+            })
+            .collect();
+        outside.sort();
+        if !outside.is_empty() && !self.subset {
+            bail!(
+                "{} holds finished cells this bench leaves out ({}); name the same --algos and --seeds, pass --subset to summarise only these, or use another --out",
+                cells_dir.display(),
+                outside.join(", ")
+            );
+        }
+        Ok(())
+    }
+
+    /// The finished cell `id` in `cells_dir`, checked to belong to this plan (same env,
+    /// learner, seed, preset, budget, options and expert, with a checkpoint that loads and
+    /// agrees); `None` when it has not finished.
+    pub fn finished(&self, cells_dir: &Path, id: CellId) -> anyhow::Result<Option<Cell>> {
+        let path = id.file(cells_dir);
+        if !path.exists() {
+            return Ok(None);
+        }
+        let cell: Cell = load_json(&path)
+            .with_context(|| format!("cannot reuse the finished cell {}; delete it to rerun", path.display()))?;
+        let foreign = |what: String| {
+            anyhow::anyhow!(
+                "{} belongs to another bench ({what}); use another --out, or delete the cell to retrain it",
+                path.display()
+            )
+        };
+        if !cell.env.is_empty() && cell.env != self.kind.name() {
+            return Err(foreign(format!("env {}", cell.env)));
+        }
+        if cell.preset != self.preset.name() || cell.algo != id.algo.name() || cell.seed != id.seed {
+            return Err(foreign(format!(
+                "{} seed {}, preset {}",
+                cell.algo, cell.seed, cell.preset
+            )));
+        }
+        let same_budget =
+            cell.budget.as_ref().map(|cb| cb.of_learner(id.algo)) == Some(self.budget.of_learner(id.algo));
+        if !same_budget || cell.env_options != self.env_options {
+            return Err(foreign("another budget or other environment options".into()));
+        }
+        if cell.expert != self.expert {
+            return Err(foreign(match &cell.expert {
+                Some(dir) => format!("the expert in {}", dir.display()),
+                None => "the shipped expert".into(),
+            }));
+        }
+        // Every checkpoint is checked now rather than after hours of training: it must
+        // load, and say the same env, learner, seed and preset as its cell.
+        let (_, meta) = learners::load(&id.dir(cells_dir), Some(self.kind)).with_context(|| {
+            format!(
+                "{} is finished but its checkpoint is unusable; delete the cell to retrain it",
+                path.display()
+            )
+        })?;
+        if meta.algo != cell.algo || meta.seed != cell.seed || meta.preset != cell.preset {
+            bail!(
+                "{} and its checkpoint disagree (the checkpoint is {} seed {}, preset {}); delete both to retrain the cell",
+                path.display(),
+                meta.algo,
+                meta.seed,
+                meta.preset
+            );
+        }
+        Ok(Some(cell))
+    }
+
+    /// Every finished cell (checked), and the indices of the cells still to train.
+    pub fn progress(&self, cells_dir: &Path) -> anyhow::Result<(Vec<Cell>, Vec<usize>)> {
+        let mut done = Vec::new();
+        let mut todo = Vec::new();
+        for (index, id) in self.cells().into_iter().enumerate() {
+            match self.finished(cells_dir, id)? {
+                Some(cell) => done.push(cell),
+                None => todo.push(index),
+            }
+        }
+        Ok((done, todo))
+    }
+
+    /// One line naming the unfinished cells at `todo`, with the log of the task that last
+    /// tried each (when a Slurm task did).
+    pub fn describe_unfinished(&self, cells_dir: &Path, todo: &[usize]) -> String {
+        let cells = self.cells();
+        let described: Vec<String> = todo
+            .iter()
+            .filter_map(|&i| cells.get(i))
+            .map(|&id| match TaskRecord::read(&id.dir(cells_dir)) {
+                Some(task) => format!("{id} ({}, log {})", task.state(), task.log.display()),
+                None => id.to_string(),
+            })
+            .collect();
+        described.join(", ")
+    }
+}
