@@ -45,6 +45,24 @@ alive() {
   [ -f "$1" ] && kill -0 "$(cat "$1")" 2>/dev/null
 }
 
+# Fails unless daemon $1 (PID file $2, log $3) runs and its log says nothing fatal: a
+# daemon forks before it binds its port, and may end just after.
+check_running() {
+  if ! alive "$2" || grep -q "fatal" "$3" 2>/dev/null; then
+    fail "$1 did not start: $(last_error "$3")"
+  fi
+}
+
+# Waits up to 10 s for daemon $1 to write its PID file, then checks it.
+wait_started() {
+  for _ in $(seq 50); do
+    alive "$2" && break
+    grep -q "fatal" "$3" 2>/dev/null && break
+    sleep 0.2
+  done
+  check_running "$@"
+}
+
 write_conf() {
   local host cpus
   host="$(hostname -s)"
@@ -98,25 +116,30 @@ up() {
   else
     down_daemons
     write_conf
-    export SLURM_CONF="$conf"
+    : >"$dir/log/slurmctld.log"
+    : >"$dir/log/slurmd.log"
     # -i: ignore the state of an earlier run. Both fork into daemons and write their PID files.
     $sudo env SLURM_CONF="$conf" slurmctld -i || fail "slurmctld did not start: $(last_error "$dir/log/slurmctld.log")"
+    wait_started slurmctld "$dir/slurmctld.pid" "$dir/log/slurmctld.log"
     $sudo env SLURM_CONF="$conf" slurmd || fail "slurmd did not start: $(last_error "$dir/log/slurmd.log")"
+    wait_started slurmd "$dir/slurmd.pid" "$dir/log/slurmd.log"
   fi
   export SLURM_CONF="$conf"
   # The node answers idle within seconds.
   local state=""
   for _ in $(seq 60); do
+    check_running slurmctld "$dir/slurmctld.pid" "$dir/log/slurmctld.log"
+    check_running slurmd "$dir/slurmd.pid" "$dir/log/slurmd.log"
     state="$(sinfo --noheader --format=%T 2>/dev/null | head -n 1 || true)"
-    [ "$state" = "idle" ] || [ "$state" = "mixed" ] || [ "$state" = "allocated" ] && break
-    alive "$dir/slurmctld.pid" || fail "slurmctld stopped: $(last_error "$dir/log/slurmctld.log")"
-    alive "$dir/slurmd.pid" || fail "slurmd stopped: $(last_error "$dir/log/slurmd.log")"
+    case "$state" in idle | mixed | allocated) break ;; esac
     sleep 0.5
   done
   case "$state" in
     idle | mixed | allocated) ;;
     *) fail "the node is '${state:-unknown}' after 30 s: $(last_error "$dir/log/slurmd.log")" ;;
   esac
+  check_running slurmctld "$dir/slurmctld.pid" "$dir/log/slurmctld.log"
+  check_running slurmd "$dir/slurmd.pid" "$dir/log/slurmd.log"
   echo "the cluster is up: export SLURM_CONF=$conf" >&2
 }
 

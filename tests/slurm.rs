@@ -121,62 +121,36 @@ fn read_json(path: &Path) -> Value {
 const ALGOS: [&str; 2] = ["naive-bc", "deconfounded"];
 const SEEDS: u64 = 2;
 
-#[test]
-fn a_slurm_bench_equals_the_local_bench_and_names_its_failed_cells() {
-    let cluster = Cluster::up();
-    let root = std::env::temp_dir().join(format!("deconfound-slurm-bench-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&root);
-    let (on_slurm, here) = (root.join("slurm"), root.join("local"));
-    let bench = |out: &Path, extra: &[&str]| -> Vec<String> {
-        let mut args: Vec<String> = [
-            "bench",
-            "--env",
-            "bandit",
-            "--preset",
-            "smoke",
-            "--algos",
-            &ALGOS.join(","),
-            "--seeds",
-            &SEEDS.to_string(),
-            "--out",
-            out.to_str().unwrap(),
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-        args.extend(extra.iter().map(|s| s.to_string()));
-        args
-    };
-    let run = |args: Vec<String>| cluster.deconfound(&args.iter().map(String::as_str).collect::<Vec<_>>());
-    let logs = on_slurm.join("slurm");
+/// A smoke bench of `ALGOS` × `SEEDS` on `env` into `out`, with `extra` flags.
+fn bench(env: &str, out: &Path, extra: &[&str]) -> Vec<String> {
+    let seeds = SEEDS.to_string();
+    let algos = ALGOS.join(",");
+    let mut args = vec![
+        "bench",
+        "--env",
+        env,
+        "--preset",
+        "smoke",
+        "--algos",
+        &algos,
+        "--seeds",
+        &seeds,
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    args.into_iter().map(String::from).collect()
+}
 
-    let submitted: Value = serde_json::from_str(&succeeded(
-        "bench --launcher slurm",
-        &run(bench(
-            &on_slurm,
-            &["--launcher", "slurm", "--max-parallel", "2", "--json"],
-        )),
-    ))
-    .unwrap();
-    assert_eq!(submitted["tasks"], serde_json::json!([0, 1, 2, 3]));
-    let collect = submitted["collect_job"].as_str().unwrap().to_string();
-    // While they are queued or running, a resubmission would train the same cells twice.
-    let twice = run(bench(&on_slurm, &["--launcher", "slurm"]));
-    let said = String::from_utf8_lossy(&twice.stderr);
-    assert!(
-        !twice.status.success() && said.trim_end().lines().count() == 1 && said.contains("still queued or running"),
-        "{said}"
-    );
-    assert_eq!(cluster.wait_for(&collect, &logs), "COMPLETED", "{}", read_logs(&logs));
-    succeeded("local bench", &run(bench(&here, &[])));
-
-    // The numbers that must match; wall times and the command line differ.
+/// The numbers the two benches must share: every return and score, per learner and per
+/// cell, and the trained weights byte for byte (wall times and command lines differ).
+fn assert_same_results(env: &str, on_slurm: &Path, here: &Path) {
     let (a, b) = (
         read_json(&on_slurm.join("summary.json")),
         read_json(&here.join("summary.json")),
     );
     for key in ["random_return", "expert_return", "expert_metric", "budget", "seeds"] {
-        assert_eq!(a[key], b[key], "{key}");
+        assert_eq!(a[key], b[key], "{env}: {key}");
     }
     for algo in ALGOS {
         for key in [
@@ -187,7 +161,7 @@ fn a_slurm_bench_equals_the_local_bench_and_names_its_failed_cells() {
             "best_arm_online",
             "gap_to_true_interventional",
         ] {
-            assert_eq!(a["algos"][algo][key], b["algos"][algo][key], "{algo}.{key}");
+            assert_eq!(a["algos"][algo][key], b["algos"][algo][key], "{env}: {algo}.{key}");
         }
         for seed in 0..SEEDS {
             let cell = format!("cells/{algo}-seed{seed}");
@@ -195,30 +169,74 @@ fn a_slurm_bench_equals_the_local_bench_and_names_its_failed_cells() {
                 read_json(&on_slurm.join(format!("{cell}.json"))),
                 read_json(&here.join(format!("{cell}.json"))),
             );
-            assert_eq!(x["online_return"], y["online_return"], "{cell}");
+            assert_eq!(x["online_return"], y["online_return"], "{env}: {cell}");
             let weights = |dir: &Path| std::fs::read(dir.join(&cell).join("imitator.safetensors")).unwrap();
-            assert!(weights(&on_slurm) == weights(&here), "{cell}: other weights");
+            assert!(weights(on_slurm) == weights(here), "{env}: {cell}: other weights");
         }
     }
+    if env != "bandit" {
+        let ablation = |dir: &Path| read_json(&dir.join("belief_ablation.json"))["cells"].clone();
+        assert_eq!(ablation(on_slurm), ablation(here), "{env}: belief ablation");
+    }
     for file in ["summary.md", "curves.png", "recording.rrd", "plan.json"] {
-        assert!(on_slurm.join(file).is_file(), "{file} missing");
+        assert!(on_slurm.join(file).is_file(), "{env}: {file} missing");
+    }
+}
+
+#[test]
+fn a_slurm_bench_equals_the_local_bench_and_names_its_failed_cells() {
+    let cluster = Cluster::up();
+    let root = std::env::temp_dir().join(format!("deconfound-slurm-bench-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let run = |args: Vec<String>| cluster.deconfound(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let envs = ["bandit", "halfcheetah-speed"];
+    let mut collects = Vec::new();
+    for env in envs {
+        let on_slurm = root.join(format!("{env}-slurm"));
+        let submitted: Value = serde_json::from_str(&succeeded(
+            "bench --launcher slurm",
+            &run(bench(
+                env,
+                &on_slurm,
+                &["--launcher", "slurm", "--max-parallel", "2", "--json"],
+            )),
+        ))
+        .unwrap();
+        assert_eq!(submitted["tasks"], serde_json::json!([0, 1, 2, 3]), "{env}");
+        // While they are queued or running, a resubmission would train the same cells twice.
+        let twice = run(bench(env, &on_slurm, &["--launcher", "slurm"]));
+        let said = String::from_utf8_lossy(&twice.stderr);
+        assert!(
+            !twice.status.success() && said.trim_end().lines().count() == 1 && said.contains("still queued or running"),
+            "{said}"
+        );
+        collects.push(submitted["collect_job"].as_str().unwrap().to_string());
+    }
+    for (env, collect) in envs.iter().zip(&collects) {
+        let (on_slurm, here) = (root.join(format!("{env}-slurm")), root.join(format!("{env}-local")));
+        succeeded("local bench", &run(bench(env, &here, &[])));
+        let logs = on_slurm.join("slurm");
+        assert_eq!(cluster.wait_for(collect, &logs), "COMPLETED", "{}", read_logs(&logs));
+        assert_same_results(env, &on_slurm, &here);
     }
 
     // A cell that fails: its curve cannot be written (a folder stands at its path). The
     // rerun submits only that cell; its folder names the task's log, and the collect job
     // fails saying which cell did not finish.
+    let on_slurm = root.join("bandit-slurm");
+    let logs = on_slurm.join("slurm");
     let failing = "naive-bc-seed1";
     std::fs::remove_file(on_slurm.join(format!("cells/{failing}.json"))).unwrap();
     std::fs::remove_file(on_slurm.join(format!("curves/{failing}.csv"))).unwrap();
-    std::fs::create_dir_all(on_slurm.join(format!("curves/{failing}.csv/blocked"))).unwrap();
+    std::fs::create_dir_all(on_slurm.join(format!("curves/{failing}.csv"))).unwrap();
     let dry = succeeded(
         "bench --dry-run",
-        &run(bench(&on_slurm, &["--launcher", "slurm", "--dry-run"])),
+        &run(bench("bandit", &on_slurm, &["--launcher", "slurm", "--dry-run"])),
     );
     assert!(dry.contains("#SBATCH --array=1\n"), "{dry}");
     let resubmitted: Value = serde_json::from_str(&succeeded(
         "bench --launcher slurm (rerun)",
-        &run(bench(&on_slurm, &["--launcher", "slurm", "--json"])),
+        &run(bench("bandit", &on_slurm, &["--launcher", "slurm", "--json"])),
     ))
     .unwrap();
     assert_eq!(resubmitted["tasks"], serde_json::json!([1]));

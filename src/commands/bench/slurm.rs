@@ -282,7 +282,7 @@ pub fn launch(plan: &Plan, out: &Path, args: &SlurmArgs, json: bool) -> anyhow::
     plan.save(&out)?;
     write_atomic(&cells_path, scripts.cells.as_bytes())?;
     write_atomic(&collect_path, scripts.collect.as_bytes())?;
-    if !done.is_empty() {
+    if !done.is_empty() && !todo.is_empty() {
         eprintln!(
             "{} of {} cells have finished; submitting the others",
             done.len(),
