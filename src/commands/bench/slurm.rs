@@ -17,7 +17,7 @@ use std::process::Command;
 /// How a bench's cells run.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Launcher {
-    /// In this process, two at a time on two cores.
+    /// In this process, as many cells at once as there are cores.
     #[default]
     Local,
     /// As a Slurm job array, submitted with sbatch.
