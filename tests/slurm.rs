@@ -314,6 +314,8 @@ fn cell_and_collect_refuse_bad_input_in_one_line() {
     ]);
     let e = one_line_error(&["cell", "--out", out, "--index", "1"]);
     assert!(e.contains("outside the plan"), "{e}");
+    let e = one_line_error(&["cell", "--out", out]);
+    assert!(e.contains("--index"), "{e}");
     std::fs::remove_file(dir.join("cells/naive-bc-seed0.json")).unwrap();
     let e = one_line_error(&["collect", "--out", out]);
     assert!(e.contains("1 of 1 cells have not finished: naive-bc/0"), "{e}");
