@@ -202,15 +202,24 @@ fn bandit_smoke_bench_writes_a_summary_and_resumes_without_redoing_cells() {
         "gail",
     ] {
         let a = &first["algos"][algo];
-        for key in ["mean_return", "sem_return", "normalized", "wall_s"] {
+        for key in ["mean_return", "sem_return", "normalized", "iqm", "wall_s"] {
             assert!(a[key].is_f64(), "{algo}.{key}: {a}");
         }
+        let (lo, hi) = (a["ci95"][0].as_f64().unwrap(), a["ci95"][1].as_f64().unwrap());
+        let mean = a["normalized"].as_f64().unwrap();
+        assert!(
+            lo <= mean && mean <= hi,
+            "{algo}: {mean} outside its interval [{lo}, {hi}]"
+        );
         for key in ["best_arm_online", "best_arm_expert"] {
             let curve = a[key].as_array().unwrap_or_else(|| panic!("{algo}.{key} missing"));
             assert_eq!(curve.len(), 100, "one probability per step of the horizon");
             assert!(curve.iter().all(|p| (0.0..=1.0).contains(&p.as_f64().unwrap())));
         }
     }
+    let p = first["p_deconfounded_beats_naive"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&p), "{p}");
+    assert!(first["statistics"].as_str().unwrap().contains("bootstrap"));
     let late = |algo: &str| first["algos"][algo]["best_arm_online"][99].as_f64().unwrap();
     assert!(late("true-interventional") > 0.55 && late("true-conditional") < 0.45);
     for f in ["summary.json", "summary.md", "cells/naive-bc-seed1.json"] {
@@ -249,6 +258,75 @@ fn bandit_smoke_bench_writes_a_summary_and_resumes_without_redoing_cells() {
     std::fs::write(dir.join("cells/naive-bc-seed0.json"), "{ broken").unwrap();
     let e = one_line_error(&args);
     assert!(e.contains("naive-bc-seed0.json"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_smoke_sweep_benches_each_strength_and_summarises_them() {
+    let dir = std::env::temp_dir().join(format!("deconfound-cli-sweep-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = dir.to_str().unwrap();
+    let args = [
+        "sweep",
+        "--env",
+        "halfcheetah-speed",
+        "--values",
+        "0.5,0",
+        "--algos",
+        "naive-bc,deconfounded",
+        "--seeds",
+        "2",
+        "--preset",
+        "smoke",
+        "--out",
+        out,
+        "--json",
+    ];
+    let s = json(&args);
+    assert_eq!(s["env"], "halfcheetah-speed");
+    assert_eq!(s["knob"], "indicator_noise");
+    assert_eq!(s["values"], serde_json::json!([0.0, 0.5]), "sorted");
+    let points = s["points"].as_array().unwrap();
+    assert_eq!(points.len(), 2);
+    for (p, value) in points.iter().zip([0.0, 0.5]) {
+        assert_eq!(p["value"], value);
+        for algo in ["naive-bc", "deconfounded"] {
+            let a = &p["algos"][algo];
+            for key in ["mean_return", "normalized", "mean_metric", "iqm"] {
+                assert!(a[key].is_f64(), "{algo}.{key}: {a}");
+            }
+            assert!(a["ci95"][0].as_f64().unwrap() <= a["ci95"][1].as_f64().unwrap());
+        }
+        assert!(p["p_deconfounded_beats_naive"].is_f64());
+        // Each strength is a bench whose cells record the option they were trained with.
+        let cell: Value = serde_json::from_slice(
+            &std::fs::read(dir.join(format!("indicator-noise-{value}/cells/naive-bc-seed1.json"))).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(cell["env_options"]["indicator_noise"], value);
+    }
+    for f in ["summary.json", "summary.md", "sweep.png"] {
+        assert!(dir.join(f).is_file(), "{f} missing");
+    }
+    // The strengths must differ in what they train: the noisier indicator moves naive BC.
+    assert_ne!(
+        points[0]["algos"]["naive-bc"]["mean_return"],
+        points[1]["algos"]["naive-bc"]["mean_return"]
+    );
+    // A rerun reuses every cell and gives the same summary.
+    let again = deconfound(&args);
+    assert!(again.status.success());
+    let log = String::from_utf8_lossy(&again.stderr);
+    assert!(!log.contains("training "), "{log}");
+    let second: Value = serde_json::from_slice(&again.stdout).unwrap();
+    assert_eq!(s["points"], second["points"]);
+
+    let e = one_line_error(&["sweep", "--env", "bandit", "--out", out]);
+    assert!(e.contains("bandit"), "{e}");
+    let e = one_line_error(&["sweep", "--env", "ant-goal", "--values", "1,1", "--out", out]);
+    assert!(e.contains("twice"), "{e}");
+    let e = one_line_error(&["sweep", "--env", "halfcheetah-speed", "--values", "0,1.5", "--out", out]);
+    assert!(e.contains("1.5"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -7,9 +7,11 @@ mod collect;
 mod plan;
 mod report;
 mod slurm;
+mod sweep;
 
 pub use cells::{run as run_cell, CellArgs};
 pub use collect::{run as run_collect, CollectArgs};
+pub use sweep::{run as run_sweep, SweepArgs};
 
 use super::support::{command_line, expert_for, print_json, progress_bar, take_output_folder};
 use super::COMMIT;

@@ -9,6 +9,7 @@ mod perf;
 mod plot;
 mod review;
 mod rollout;
+mod stats;
 mod support;
 mod train;
 
@@ -43,6 +44,8 @@ enum Command {
     Cell(bench::CellArgs),
     /// Write a bench's summary, table, figure and recording from its finished cells.
     Collect(bench::CollectArgs),
+    /// Run the bench at several confounding strengths and summarise how each learner degrades.
+    Sweep(bench::SweepArgs),
     /// Train or evaluate the PPO experts.
     Expert(expert::ExpertArgs),
     /// Run episodes of a policy and report returns and the task metric.
@@ -59,6 +62,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bench(args) => bench::run(args),
         Command::Cell(args) => bench::run_cell(args),
         Command::Collect(args) => bench::run_collect(args),
+        Command::Sweep(args) => bench::run_sweep(args),
         Command::Train(args) => train::run(args),
         Command::Envs(args) => envs_cmd::run(args),
         Command::Expert(args) => expert::run(args),

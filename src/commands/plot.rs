@@ -13,6 +13,8 @@ pub struct Series {
     pub color: usize,
     /// Drawn thin (a secondary view of a learner that also has a bold line).
     pub thin: bool,
+    /// A shaded interval around the line: (low, high) at each of `points`' x.
+    pub band: Option<Vec<(f64, f64)>>,
 }
 
 /// One chart of a figure.
@@ -96,8 +98,15 @@ fn draw(path: &Path, title: &str, panels: &[Panel]) -> Result<(), Box<dyn std::e
     let areas = root.split_evenly((1, panels.len()));
     for (panel, area) in panels.iter().zip(&areas) {
         let all = || panel.series.iter().flat_map(|s| s.points.iter());
+        let band_ends = || {
+            panel
+                .series
+                .iter()
+                .flat_map(|s| s.band.iter().flatten())
+                .flat_map(|&(lo, hi)| [lo, hi])
+        };
         let (x0, x1) = range(all().map(|p| p.0));
-        let (y0, y1) = range(all().map(|p| p.1));
+        let (y0, y1) = range(all().map(|p| p.1).chain(band_ends()));
         let mut chart = ChartBuilder::on(area)
             .caption(&panel.title, ("sans-serif", 18))
             .margin(12)
@@ -111,6 +120,15 @@ fn draw(path: &Path, title: &str, panels: &[Panel]) -> Result<(), Box<dyn std::e
             .label_style(("sans-serif", 13))
             .draw()?;
         for s in &panel.series {
+            if let Some(band) = &s.band {
+                let upper = s.points.iter().zip(band).map(|(p, b)| (p.0, b.1));
+                let lower = s.points.iter().zip(band).rev().map(|(p, b)| (p.0, b.0));
+                let fill = Palette99::pick(s.color).mix(0.18).filled();
+                chart.draw_series(std::iter::once(Polygon::new(
+                    upper.chain(lower).collect::<Vec<_>>(),
+                    fill,
+                )))?;
+            }
             let style = Palette99::pick(s.color)
                 .to_rgba()
                 .stroke_width(if s.thin { 1 } else { 3 });

@@ -93,6 +93,8 @@ pub struct BestArmCurves {
     pub expert: Vec<f64>,
     /// Mean episode return of the policy on its own rollouts.
     pub online_return: f64,
+    /// The return of each of those episodes.
+    pub online_returns: Vec<f64>,
     /// Mean episode return of the expert on the same seeds.
     pub expert_return: f64,
 }
@@ -180,6 +182,7 @@ where
     let expert = BanditExpert(params.clone());
     let mut curves = Vec::with_capacity(2);
     let mut returns = Vec::with_capacity(2);
+    let mut online_returns = Vec::new();
     for acting_expert in [false, true] {
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x00B4_DB17 ^ u64::from(acting_expert));
         let mut policy = policy_for(seeds.len())?;
@@ -208,6 +211,9 @@ where
             Ok(actions)
         })?;
         returns.push(rollouts.results.iter().map(|r| r.ret).sum::<f64>() / n);
+        if !acting_expert {
+            online_returns = rollouts.results.iter().map(|r| r.ret).collect();
+        }
         curves.push(curve);
     }
     let expert_curve = curves.pop().unwrap_or_default();
@@ -216,6 +222,7 @@ where
         online,
         expert: expert_curve,
         online_return: returns[0],
+        online_returns,
         expert_return: returns[1],
     })
 }

@@ -32,6 +32,10 @@ pub struct Cell {
     /// Mean task metric over the evaluation episodes.
     #[serde(default)]
     pub metric: f64,
+    /// The return of every evaluation episode, in the order of the evaluation seeds (cells
+    /// written before it was recorded get it when a bench collects them).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub episode_returns: Vec<f64>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub best_arm_online: Vec<f64>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -81,6 +85,7 @@ fn run_cell(setup: &Setup, id: CellId, dir: &Path) -> anyhow::Result<Cell> {
         preset: preset.name().to_string(),
         online_return: 0.0,
         metric: 0.0,
+        episode_returns: Vec::new(),
         best_arm_online: Vec::new(),
         best_arm_expert: Vec::new(),
         curve: trained.curve,
@@ -90,17 +95,27 @@ fn run_cell(setup: &Setup, id: CellId, dir: &Path) -> anyhow::Result<Cell> {
         env_options: plan.env_options.clone(),
         expert: plan.expert.clone(),
     };
-    if kind == EnvKind::Bandit {
-        let curves = best_arm_curves(|n| trained.imitator.actor(n), b.eval_episodes as u64, EVAL_SEED_BASE)?;
+    score(plan, &trained.imitator, &mut cell)?;
+    cell.wall_s = start.elapsed().as_secs_f64();
+    Ok(cell)
+}
+
+/// Evaluates `imitator` on the plan's evaluation seeds into `cell`: mean return and
+/// metric, every episode's return, and on the bandit its best-arm curves.
+fn score(plan: &Plan, imitator: &learners::Imitator, cell: &mut Cell) -> anyhow::Result<()> {
+    let b = &plan.budget;
+    if plan.kind == EnvKind::Bandit {
+        let curves = best_arm_curves(|n| imitator.actor(n), b.eval_episodes as u64, EVAL_SEED_BASE)?;
         cell.online_return = curves.online_return;
         cell.metric = curves.online.iter().sum::<f64>() / curves.online.len().max(1) as f64;
+        cell.episode_returns = curves.online_returns;
         cell.best_arm_online = curves.online;
         cell.best_arm_expert = curves.expert;
     } else {
         let seeds = eval_seeds(b.eval_episodes);
         let r = evaluate(
-            trained.imitator.actor(seeds.len())?.as_mut(),
-            kind,
+            imitator.actor(seeds.len())?.as_mut(),
+            plan.kind,
             &plan.env(),
             &seeds,
             EVAL_SEED_BASE,
@@ -108,8 +123,36 @@ fn run_cell(setup: &Setup, id: CellId, dir: &Path) -> anyhow::Result<Cell> {
         let n = r.results.len().max(1) as f64;
         cell.online_return = r.results.iter().map(|e| e.ret).sum::<f64>() / n;
         cell.metric = r.results.iter().map(|e| e.metric).sum::<f64>() / n;
+        cell.episode_returns = r.results.iter().map(|e| e.ret).collect();
     }
-    cell.wall_s = start.elapsed().as_secs_f64();
+    Ok(())
+}
+
+/// A finished cell with its per-episode returns: a cell written before they were recorded
+/// is evaluated again from its checkpoint (evaluation is deterministic, so its mean must
+/// come out as recorded) and saved with them.
+pub fn with_episode_returns(plan: &Plan, cells_dir: &Path, mut cell: Cell) -> anyhow::Result<Cell> {
+    if !cell.episode_returns.is_empty() {
+        return Ok(cell);
+    }
+    let id = CellId {
+        algo: learners::Algo::parse_for(&cell.algo, plan.kind).map_err(anyhow::Error::msg)?,
+        seed: cell.seed,
+    };
+    let (imitator, _) = learners::load(&id.dir(cells_dir), Some(plan.kind))?;
+    let recorded = (cell.online_return, cell.metric);
+    score(plan, &imitator, &mut cell)?;
+    if (cell.online_return - recorded.0).abs() > 1e-9 * recorded.0.abs().max(1.0) {
+        anyhow::bail!(
+            "cells/{}: evaluating its checkpoint again gives a mean return of {} where the cell recorded {}; \
+             retrain it (remove cells/{0}.json and rerun the bench)",
+            id.name(),
+            cell.online_return,
+            recorded.0
+        );
+    }
+    (cell.online_return, cell.metric) = recorded;
+    save_json(&id.file(cells_dir), &cell)?;
     Ok(cell)
 }
 

@@ -2,10 +2,11 @@
 //! the figure, the recording and the belief ablation; `deconfound collect` does it for a
 //! plan whose cells ran elsewhere, and refuses while cells are missing.
 
-use super::cells::{Cell, Setup};
+use super::cells::{with_episode_returns, Cell, Setup};
 use super::plan::Plan;
 use super::report::{markdown, panels, record};
 use super::{print_json, take_output_folder, COMMIT};
+use crate::commands::stats::{probability_of_improvement, score_stats};
 use agents::acting::eval::{eval_seeds, mean_sem, run_lockstep, EVAL_SEED_BASE};
 use agents::bandit::bench::return_at_best_arm_rate;
 use agents::bandit::truth::best_arm_curves;
@@ -33,6 +34,10 @@ pub struct AlgoSummary {
     /// Standard error over training seeds.
     pub sem_return: f64,
     pub normalized: f64,
+    /// Percentile-bootstrap 95% interval of `normalized` over seeds × evaluation episodes.
+    pub ci95: [f64; 2],
+    /// Interquartile mean of the normalised episode scores.
+    pub iqm: f64,
     pub mean_metric: f64,
     /// Training and evaluation time, summed over seeds.
     pub wall_s: f64,
@@ -63,6 +68,12 @@ pub struct Summary {
     /// The environment's options beside the budget's horizon (empty: its defaults).
     pub env_options: EnvOptions,
     pub algos: BTreeMap<String, AlgoSummary>,
+    /// P(the deconfounded imitator scores above naive BC on the same evaluation episode),
+    /// over all pairs of their seeds (ties count half); when the bench has both.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub p_deconfounded_beats_naive: Option<f64>,
+    /// How `ci95`, `iqm` and `p_deconfounded_beats_naive` are computed.
+    pub statistics: &'static str,
     /// Elapsed time of this invocation (a resumed bench does not redo finished cells).
     pub wall_s: f64,
     /// Sum of every cell's training and evaluation time, whichever run trained it.
@@ -175,6 +186,9 @@ fn references(setup: &Setup) -> anyhow::Result<(f64, f64, f64)> {
     ))
 }
 
+/// The method of a summary's statistics, as it says in docs/learners.md.
+pub const STATISTICS: &str = "normalised score of an episode = (return - random) / (expert - random); ci95: percentile bootstrap of the mean (2000 resamples: seeds with replacement, then each drawn seed's evaluation episodes with replacement); iqm: mean of the middle half of all seed x episode scores; p_deconfounded_beats_naive: share of (deconfounded seed, naive seed, evaluation episode) triples where the deconfounded episode scores higher, ties half";
+
 /// The summary of `cells` (every cell of the plan, finished), `start` being when this
 /// invocation began.
 fn summarise(setup: &Setup, cells: &[Cell], start: Instant) -> anyhow::Result<Summary> {
@@ -191,14 +205,26 @@ fn summarise(setup: &Setup, cells: &[Cell], start: Instant) -> anyhow::Result<Su
     } else {
         None
     };
+    let normalize = |r: f64| (r - random_return) / (expert_return - random_return);
+    // Per learner, the normalised score of every (seed, evaluation episode).
+    let scores_of = |algo: Algo| -> Vec<Vec<f64>> {
+        cells
+            .iter()
+            .filter(|c| c.algo == algo.name())
+            .map(|c| c.episode_returns.iter().map(|&r| normalize(r)).collect())
+            .collect()
+    };
     let mut summary_algos = BTreeMap::new();
     for algo in &plan.algos {
         let mine: Vec<&Cell> = cells.iter().filter(|c| c.algo == algo.name()).collect();
         let (mean_return, sem_return) = mean_sem(&mine.iter().map(|c| c.online_return).collect::<Vec<_>>());
+        let stats = score_stats(&scores_of(*algo));
         let mut summary = AlgoSummary {
             mean_return,
             sem_return,
-            normalized: (mean_return - random_return) / (expert_return - random_return),
+            normalized: normalize(mean_return),
+            ci95: stats.ci95,
+            iqm: stats.iqm,
             mean_metric: mine.iter().map(|c| c.metric).sum::<f64>() / mine.len().max(1) as f64,
             wall_s: mine.iter().map(|c| c.wall_s).sum(),
             best_arm_online: None,
@@ -222,6 +248,9 @@ fn summarise(setup: &Setup, cells: &[Cell], start: Instant) -> anyhow::Result<Su
         }
         summary_algos.insert(algo.name().to_string(), summary);
     }
+    let has = |a: Algo| plan.algos.contains(&a);
+    let p_deconfounded_beats_naive = (has(Algo::Deconfounded) && has(Algo::NaiveBc))
+        .then(|| probability_of_improvement(&scores_of(Algo::Deconfounded), &scores_of(Algo::NaiveBc)));
     let spec = kind.spec(&plan.env())?;
     Ok(Summary {
         env: kind.name().to_string(),
@@ -238,6 +267,8 @@ fn summarise(setup: &Setup, cells: &[Cell], start: Instant) -> anyhow::Result<Su
         budget: b.clone(),
         env_options: plan.env_options.clone(),
         algos: summary_algos,
+        p_deconfounded_beats_naive,
+        statistics: STATISTICS,
         wall_s: start.elapsed().as_secs_f64(),
         cells_wall_s: cells.iter().map(|c| c.wall_s).sum(),
         cell_commits: cells.iter().fold(BTreeMap::new(), |mut m, c| {
@@ -253,6 +284,10 @@ pub fn write_outputs(setup: &Setup, out: &Path, mut cells: Vec<Cell>, start: Ins
     let plan = setup.plan;
     let cells_dir = out.join("cells");
     cells.sort_by_key(|c| c.seed);
+    let cells: Vec<Cell> = cells
+        .into_iter()
+        .map(|c| with_episode_returns(plan, &cells_dir, c))
+        .collect::<anyhow::Result<_>>()?;
     let summary = summarise(setup, &cells, start)?;
     if plan.kind.is_mujoco() && plan.algos.contains(&Algo::Deconfounded) {
         let ablation = belief_ablation(plan, &cells_dir, summary.random_return, summary.expert_return)?;

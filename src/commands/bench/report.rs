@@ -76,7 +76,7 @@ fn mean_series(cells: &[&Cell], value: &str, x: fn(&CurvePoint) -> f64) -> Vec<(
 /// A learner's (or reference's) colour, the same in every panel and every env's figure:
 /// its slot in plotters' Palette99, in the order expert, random, then `Algo::ALL`. GAIL
 /// skips slot 8 (lime), too close to true-conditional's yellow, for 12 (brown).
-fn color_of(name: &str) -> usize {
+pub(super) fn color_of(name: &str) -> usize {
     const SLOTS: [usize; Algo::ALL.len() + 2] = [0, 1, 2, 3, 4, 5, 6, 7, 12];
     ["expert", "random"]
         .into_iter()
@@ -107,6 +107,7 @@ pub(super) fn panels(s: &Summary, cells: &[Cell], algos: &[Algo]) -> Vec<super::
                     points,
                     color: color_of(a.name()),
                     thin: false,
+                    band: None,
                 })
             })
             .collect(),
@@ -126,6 +127,7 @@ pub(super) fn panels(s: &Summary, cells: &[Cell], algos: &[Algo]) -> Vec<super::
                         points: c.iter().enumerate().map(|(t, p)| (t as f64, *p)).collect(),
                         color: color_of(name),
                         thin: false,
+                        band: None,
                     })
                 })
                 .collect(),
@@ -137,6 +139,7 @@ pub(super) fn panels(s: &Summary, cells: &[Cell], algos: &[Algo]) -> Vec<super::
             points: vec![(0.0, y), (iterations - 1.0, y)],
             color,
             thin: false,
+            band: None,
         };
         let mut series = vec![
             flat("expert".into(), color_of("expert"), s.expert_return),
@@ -153,6 +156,7 @@ pub(super) fn panels(s: &Summary, cells: &[Cell], algos: &[Algo]) -> Vec<super::
                     points,
                     color: color_of(a.name()),
                     thin: true,
+                    band: None,
                 });
             }
         }
@@ -179,22 +183,25 @@ pub(super) fn markdown(s: &Summary) -> String {
     ));
     let bandit = s.algos.values().any(|a| a.gap_to_true_conditional.is_some());
     if bandit {
-        md.push_str("| learner | return (mean ± sem) | normalised | best arm online, t = 99 | gap to true-conditional (online / expert) | gap to true-interventional (online / expert) | wall s |\n");
-        md.push_str("| --- | --- | --- | --- | --- | --- | --- |\n");
+        md.push_str("| learner | return (mean ± sem) | normalised [95% CI] | IQM | best arm online, t = 99 | gap to true-conditional (online / expert) | gap to true-interventional (online / expert) | wall s |\n");
+        md.push_str("| --- | --- | --- | --- | --- | --- | --- | --- |\n");
     } else {
         md.push_str(&format!(
-            "| learner | return (mean ± sem over seeds) | normalised | {} | wall s (all seeds) |\n",
+            "| learner | return (mean ± sem over seeds) | normalised [95% CI] | IQM | {} | wall s (all seeds) |\n",
             s.metric_name
         ));
-        md.push_str("| --- | --- | --- | --- | --- |\n");
+        md.push_str("| --- | --- | --- | --- | --- | --- |\n");
     }
     for (name, a) in &s.algos {
         match (&a.gap_to_true_conditional, &a.gap_to_true_interventional) {
             (Some(c), Some(i)) => md.push_str(&format!(
-                "| {name} | {:.2} ± {:.2} | {:.3} | {:.3} | {:.3} / {:.3} | {:.3} / {:.3} | {:.1} |\n",
+                "| {name} | {:.2} ± {:.2} | {:.3} [{:.3}, {:.3}] | {:.3} | {:.3} | {:.3} / {:.3} | {:.3} / {:.3} | {:.1} |\n",
                 a.mean_return,
                 a.sem_return,
                 a.normalized,
+                a.ci95[0],
+                a.ci95[1],
+                a.iqm,
                 a.best_arm_online
                     .as_ref()
                     .and_then(|c| c.last())
@@ -207,10 +214,19 @@ pub(super) fn markdown(s: &Summary) -> String {
                 a.wall_s
             )),
             _ => md.push_str(&format!(
-                "| {name} | {:.2} ± {:.2} | {:.3} | {:.3} | {:.1} |\n",
-                a.mean_return, a.sem_return, a.normalized, a.mean_metric, a.wall_s
+                "| {name} | {:.2} ± {:.2} | {:.3} [{:.3}, {:.3}] | {:.3} | {:.3} | {:.1} |\n",
+                a.mean_return, a.sem_return, a.normalized, a.ci95[0], a.ci95[1], a.iqm, a.mean_metric, a.wall_s
             )),
         }
     }
+    if let Some(p) = s.p_deconfounded_beats_naive {
+        md.push_str(&format!(
+            "\nP(deconfounded beats naive BC on the same evaluation episode) = {p:.3}.\n"
+        ));
+    }
+    md.push_str(&format!(
+        "\nStatistics: {}. With {} seeds the intervals rest on few training runs.\n",
+        s.statistics, s.seeds
+    ));
     md
 }

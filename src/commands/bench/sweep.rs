@@ -1,0 +1,339 @@
+//! `deconfound sweep`: the bench over a list of confounding strengths (values of
+//! `--indicator-noise`), one bench folder per strength, and a summary of how each
+//! learner's normalised score moves with the strength.
+
+use super::slurm::{Launcher, SlurmArgs};
+use super::{print_json, take_output_folder, BenchArgs, COMMIT};
+use crate::commands::options::{EnvArgs, LearnerArgs};
+use crate::commands::plot::{write_png, Panel, Series};
+use crate::commands::support::command_line;
+use agents::orchestration::checkpoint::{load_json, save_json, write_atomic};
+use agents::orchestration::learners::Algo;
+use agents::orchestration::presets::Preset;
+use anyhow::{bail, Context};
+use clap::Args;
+use envs::{AntIndicator, EnvKind};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// The learners a sweep compares unless told otherwise.
+const DEFAULT_ALGOS: [Algo; 4] = [Algo::OracleBc, Algo::NaiveBc, Algo::Dagger, Algo::Deconfounded];
+
+#[derive(Args, Debug)]
+pub struct SweepArgs {
+    #[arg(long)]
+    env: EnvKind,
+    /// Confounding strengths, comma-separated values of --indicator-noise (default:
+    /// 0,0.1,0.2,0.35,0.5 on halfcheetah-speed, the probability that the indicator is a
+    /// random sign; 0,2.5,5,10,20 on ant-goal, the indicator noise's standard deviation in m).
+    #[arg(long, value_delimiter = ',', value_name = "V1,V2,...")]
+    values: Option<Vec<f64>>,
+    /// Comma-separated learners (default: oracle-bc, naive-bc, dagger, deconfounded).
+    #[arg(long, value_delimiter = ',')]
+    algos: Option<Vec<String>>,
+    /// Training seeds per learner and strength.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    seeds: u64,
+    #[arg(long, default_value = "cpu")]
+    preset: Preset,
+    /// Output folder (default: results/sweeps/<env>). Each strength is a bench folder in it,
+    /// `indicator-noise-<value>`; a rerun reuses their finished cells.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// ant-goal only: the indicator's encoding, as for `bench`.
+    #[arg(long, value_name = "ENCODING")]
+    indicator: Option<AntIndicator>,
+    #[command(flatten)]
+    learner: LearnerArgs,
+    /// Where the cells run, as for `bench`. With `slurm` every strength is submitted; rerun
+    /// the sweep once their collect jobs have finished to write its summary.
+    #[arg(long, value_enum, default_value_t)]
+    launcher: Launcher,
+    #[command(flatten)]
+    slurm: SlurmArgs,
+    /// Also print the sweep's summary.json on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// What a learner scored at one strength (from that bench's summary.json).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct PointScore {
+    mean_return: f64,
+    normalized: f64,
+    ci95: [f64; 2],
+    iqm: f64,
+    mean_metric: f64,
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+struct Point {
+    value: f64,
+    /// The strength's bench folder, relative to the sweep's.
+    bench: String,
+    algos: BTreeMap<String, PointScore>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    p_deconfounded_beats_naive: Option<f64>,
+}
+
+#[derive(Debug, Serialize)]
+struct SweepSummary {
+    env: String,
+    preset: String,
+    seeds: u64,
+    knob: &'static str,
+    /// What the knob means on this env.
+    knob_meaning: String,
+    values: Vec<f64>,
+    points: Vec<Point>,
+    /// The metric of `mean_metric`.
+    metric_name: String,
+    statistics: String,
+    commit: &'static str,
+    command: String,
+    /// Elapsed time of this invocation.
+    wall_s: f64,
+    /// Training and evaluation time of every cell of every strength.
+    cells_wall_s: f64,
+}
+
+/// The part of a bench's summary.json a sweep reads.
+#[derive(Deserialize)]
+struct LevelSummary {
+    algos: BTreeMap<String, PointScore>,
+    #[serde(default)]
+    p_deconfounded_beats_naive: Option<f64>,
+    metric_name: String,
+    statistics: String,
+    cells_wall_s: f64,
+}
+
+fn default_values(kind: EnvKind) -> anyhow::Result<Vec<f64>> {
+    Ok(match kind {
+        EnvKind::HalfCheetahSpeed => vec![0.0, 0.1, 0.2, 0.35, 0.5],
+        EnvKind::AntGoal => vec![0.0, 2.5, 5.0, 10.0, 20.0],
+        EnvKind::Bandit => bail!(
+            "the bandit has no confounding-strength option (its confounding is exact); sweep halfcheetah-speed or ant-goal"
+        ),
+    })
+}
+
+fn knob_meaning(kind: EnvKind, indicator: Option<AntIndicator>) -> String {
+    match (kind, indicator) {
+        (EnvKind::HalfCheetahSpeed, _) => "probability that the indicator is replaced by a random sign".into(),
+        (_, Some(AntIndicator::Polar)) => {
+            "standard deviation of the noise on the polar indicator (distance m, heading rad)".into()
+        }
+        _ => "standard deviation (m) of the noise on the cartesian indicator".into(),
+    }
+}
+
+/// `indicator-noise-<value>`: a strength's bench folder.
+fn level_dir(value: f64) -> String {
+    format!("indicator-noise-{value}")
+}
+
+pub fn run(args: SweepArgs) -> anyhow::Result<()> {
+    let start = Instant::now();
+    let kind = args.env;
+    let mut values = match &args.values {
+        Some(v) => v.clone(),
+        None => default_values(kind)?,
+    };
+    if kind == EnvKind::Bandit {
+        default_values(kind)?;
+    }
+    if values.iter().any(|v| !v.is_finite()) {
+        bail!("--values must be finite numbers");
+    }
+    values.sort_by(f64::total_cmp);
+    if let Some(w) = values.windows(2).find(|w| w[0] == w[1]) {
+        bail!("--values names {} twice; name each strength once", w[0]);
+    }
+    let algos: Vec<String> = match &args.algos {
+        Some(a) => a.clone(),
+        None => DEFAULT_ALGOS.iter().map(|a| a.name().to_string()).collect(),
+    };
+    let root = args
+        .out
+        .clone()
+        .unwrap_or_else(|| Path::new("results").join("sweeps").join(kind.name()));
+    // Every strength's bench, checked (options, learners, budget) before any work starts.
+    let levels: Vec<(f64, BenchArgs)> = values
+        .iter()
+        .map(|&value| {
+            let bench = BenchArgs {
+                env: kind,
+                algos: Some(algos.clone()),
+                seeds: args.seeds,
+                preset: args.preset,
+                out: Some(root.join(level_dir(value))),
+                env_args: EnvArgs {
+                    indicator_noise: Some(value),
+                    indicator: args.indicator,
+                },
+                learner: args.learner.clone(),
+                subset: false,
+                launcher: args.launcher,
+                slurm: args.slurm.clone(),
+                json: false,
+            };
+            bench
+                .plan()
+                .with_context(|| format!("--values {value}"))
+                .map(|_| (value, bench))
+        })
+        .collect::<anyhow::Result<_>>()?;
+    let _lock = take_output_folder(&root)?;
+    for (value, bench) in levels {
+        eprintln!("sweep {}: --indicator-noise {value}", kind.name());
+        super::run(bench).with_context(|| format!("--indicator-noise {value}"))?;
+    }
+    let pending: Vec<String> = values
+        .iter()
+        .map(|&v| level_dir(v))
+        .filter(|d| !root.join(d).join("summary.json").is_file())
+        .collect();
+    if !pending.is_empty() {
+        eprintln!(
+            "submitted; {} have no summary yet: rerun this sweep when their collect jobs have finished",
+            pending.join(", ")
+        );
+        return Ok(());
+    }
+    let summary = gather(kind, &args, &values, &root, start)?;
+    save_json(&root.join("summary.json"), &summary)?;
+    write_atomic(&root.join("summary.md"), markdown(&summary).as_bytes())?;
+    write_png(
+        &root.join("sweep.png"),
+        &format!(
+            "{} — confounding sweep, {} preset, {} seeds",
+            summary.env, summary.preset, summary.seeds
+        ),
+        &[panel(&summary)],
+    )?;
+    eprintln!("wrote {}/summary.json, summary.md and sweep.png", root.display());
+    if args.json {
+        print_json(&summary)?;
+    }
+    Ok(())
+}
+
+/// The sweep's summary from its strengths' bench summaries.
+fn gather(
+    kind: EnvKind,
+    args: &SweepArgs,
+    values: &[f64],
+    root: &Path,
+    start: Instant,
+) -> anyhow::Result<SweepSummary> {
+    let mut points = Vec::new();
+    let (mut metric_name, mut statistics, mut cells_wall_s) = (String::new(), String::new(), 0.0);
+    for &value in values {
+        let dir = level_dir(value);
+        let level: LevelSummary = load_json(&root.join(&dir).join("summary.json"))
+            .with_context(|| format!("the bench of --indicator-noise {value}"))?;
+        metric_name = level.metric_name;
+        statistics = level.statistics;
+        cells_wall_s += level.cells_wall_s;
+        points.push(Point {
+            value,
+            bench: dir,
+            algos: level.algos,
+            p_deconfounded_beats_naive: level.p_deconfounded_beats_naive,
+        });
+    }
+    Ok(SweepSummary {
+        env: kind.name().to_string(),
+        preset: args.preset.name().to_string(),
+        seeds: args.seeds,
+        knob: "indicator_noise",
+        knob_meaning: knob_meaning(kind, args.indicator),
+        values: values.to_vec(),
+        points,
+        metric_name,
+        statistics,
+        commit: COMMIT,
+        command: command_line(),
+        wall_s: start.elapsed().as_secs_f64(),
+        cells_wall_s,
+    })
+}
+
+fn markdown(s: &SweepSummary) -> String {
+    let algos: Vec<&String> = s.points.first().map(|p| p.algos.keys().collect()).unwrap_or_default();
+    let mut md = format!(
+        "# {} — confounding sweep, {} preset, {} seeds\n\nCommand: `{}`  \nCommit: `{}`  \nKnob: `--indicator-noise`, the {}. Each row is the bench in its folder; cells: {:.0} s in all.\n\nNormalised score [95% CI]:\n\n| indicator noise | {} | P(deconfounded > naive BC) |\n| --- |{} --- |\n",
+        s.env,
+        s.preset,
+        s.seeds,
+        s.command,
+        s.commit,
+        s.knob_meaning,
+        s.cells_wall_s,
+        algos.iter().map(|a| a.as_str()).collect::<Vec<_>>().join(" | "),
+        " --- |".repeat(algos.len()),
+    );
+    for p in &s.points {
+        let cells: Vec<String> = algos
+            .iter()
+            .map(|a| match p.algos.get(*a) {
+                Some(x) => format!("{:.3} [{:.3}, {:.3}]", x.normalized, x.ci95[0], x.ci95[1]),
+                None => "—".into(),
+            })
+            .collect();
+        let p_beats = p.p_deconfounded_beats_naive.map_or("—".into(), |v| format!("{v:.3}"));
+        md.push_str(&format!(
+            "| [{}]({}/summary.md) | {} | {p_beats} |\n",
+            p.value,
+            p.bench,
+            cells.join(" | ")
+        ));
+    }
+    md.push_str(&format!(
+        "\nStatistics: {}. With {} seeds per strength the intervals rest on few training runs.\n",
+        s.statistics, s.seeds
+    ));
+    md
+}
+
+/// Pairs of numbers: (x, y) points, (low, high) band ends.
+type XY = (f64, f64);
+
+/// Normalised score against strength, one line per learner with its 95% band.
+fn panel(s: &SweepSummary) -> Panel {
+    let algos: Vec<String> = s
+        .points
+        .first()
+        .map(|p| p.algos.keys().cloned().collect())
+        .unwrap_or_default();
+    let series = algos
+        .iter()
+        .map(|name| {
+            let (points, band): (Vec<XY>, Vec<XY>) = s
+                .points
+                .iter()
+                .filter_map(|p| {
+                    p.algos
+                        .get(name)
+                        .map(|x| ((p.value, x.normalized), (x.ci95[0], x.ci95[1])))
+                })
+                .unzip();
+            Series {
+                name: name.clone(),
+                points,
+                color: super::report::color_of(name),
+                thin: false,
+                band: Some(band),
+            }
+        })
+        .collect();
+    Panel {
+        title: "normalised score against confounding strength".into(),
+        x_label: format!("indicator noise: {}", s.knob_meaning),
+        y_label: "normalised score (95% CI)".into(),
+        series,
+    }
+}
