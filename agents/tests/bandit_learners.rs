@@ -36,7 +36,7 @@ fn naive_bc_converges_to_the_conditional_policy() {
         ..cpu.bc
     };
     let t = Instant::now();
-    let losses = naive_bc::train(&policy, &demos, &bc, 2).unwrap();
+    let losses = naive_bc::train(&policy, &demos, &bc, 2, &mut |_| {}).unwrap();
     eprintln!(
         "naive BC: {} steps in {:.1} s, loss {:.4} -> {:.4}",
         bc.grad_steps,
@@ -78,7 +78,7 @@ fn deconfounded_imitator_escapes_the_conditional_plateau() {
         agents::algorithms::deconfounded::DeconfoundedImitator::new(1, shapes.head, &[1], config, 1).unwrap();
     let t = Instant::now();
     let curve = imitator
-        .train(&demos, EnvKind::Bandit, &EnvOptions::default(), 3)
+        .train(&demos, EnvKind::Bandit, &EnvOptions::default(), 3, &mut |_| {})
         .unwrap();
     for p in &curve {
         eprintln!("iter {} {:?}", p.iteration, p.values);
@@ -129,7 +129,8 @@ fn every_learner_trains_and_round_trips_on_every_env_at_smoke_size() {
     for algo in Algo::for_env(EnvKind::Bandit) {
         let b = budget(EnvKind::Bandit, Preset::Smoke);
         let env = EnvOptions::default();
-        let trained = agents::orchestration::learners::train(EnvKind::Bandit, algo, &b, &env, 0, &expert).unwrap();
+        let trained =
+            agents::orchestration::learners::train(EnvKind::Bandit, algo, &b, &env, 0, &expert, &mut |_| {}).unwrap();
         let meta = agents::orchestration::learners::ImitatorMeta::new(
             EnvKind::Bandit,
             algo,

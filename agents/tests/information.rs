@@ -84,8 +84,8 @@ fn the_deconfounded_imitator_never_reads_theta() {
     let groups: Vec<usize> = shapes.obs_groups.iter().map(|g| g.1).collect();
     let make = || DeconfoundedImitator::new(shapes.obs_dim, shapes.head, &groups, b.deconfounded.clone(), 3).unwrap();
     let (told, blind) = (make(), make());
-    let curve_told = told.train(&demos, kind, &env, 5).unwrap();
-    let curve_blind = blind.train(&poisoned(&demos), kind, &env, 5).unwrap();
+    let curve_told = told.train(&demos, kind, &env, 5, &mut |_| {}).unwrap();
+    let curve_blind = blind.train(&poisoned(&demos), kind, &env, 5, &mut |_| {}).unwrap();
     let weights = |d: &DeconfoundedImitator| -> Vec<Vec<f32>> {
         let mut all = d.encoder.params.vars();
         all.extend(d.model_params.vars());
@@ -157,8 +157,8 @@ fn the_deconfounded_encoder_never_trains_on_expert_data() {
     let groups: Vec<usize> = shapes.obs_groups.iter().map(|g| g.1).collect();
     let make = || DeconfoundedImitator::new(shapes.obs_dim, shapes.head, &groups, config.clone(), 3).unwrap();
     let (a, c) = (make(), make());
-    a.train(&demos, kind, &env, 5).unwrap();
-    c.train(&other, kind, &env, 5).unwrap();
+    a.train(&demos, kind, &env, 5, &mut |_| {}).unwrap();
+    c.train(&other, kind, &env, 5, &mut |_| {}).unwrap();
     let model = |d: &DeconfoundedImitator| -> Vec<Vec<f32>> {
         let mut all = d.encoder.params.vars();
         all.extend(d.model_params.vars());
@@ -201,7 +201,16 @@ fn dagger_learns_the_experts_labels_on_its_own_states() {
         },
     };
     let expert = Constant;
-    agents::algorithms::dagger::train(&policy, &config, kind, &env, |obs, rng| expert.act(obs, rng), 2).unwrap();
+    agents::algorithms::dagger::train(
+        &policy,
+        &config,
+        kind,
+        &env,
+        |obs, rng| expert.act(obs, rng),
+        2,
+        &mut |_| {},
+    )
+    .unwrap();
     let rollouts = agents::acting::policy::evaluate(
         &mut agents::acting::recurrent::RecurrentActor::batched(&policy, 2).unwrap(),
         kind,

@@ -1,7 +1,8 @@
 //! The viewer layout shipped in every recording (a rerun blueprint): an "episodes" tab
 //! with one 3D view per recorded run and plots of the task quantity (speed against target
 //! speed, arm against best arm, belief against θ), and a "training" tab with one plot per
-//! learning-curve value comparing every run. It opens on the `step` timeline.
+//! learning-curve value comparing every run. It opens on the `step` timeline (on
+//! `iteration` when there are no episodes).
 
 use rerun::blueprint::{
     Blueprint, ContainerLike, Grid, Spatial3DView, Tabs, TextDocumentView, TimePanel, TimeSeriesView,
@@ -9,7 +10,7 @@ use rerun::blueprint::{
 use std::collections::{BTreeMap, BTreeSet};
 
 /// What was logged for one run (`<algo>/seed<S>` in a bench, `seed<S>` in a rollout).
-#[derive(Debug, Default, Clone)]
+#[derive(Debug, Default, Clone, PartialEq)]
 pub struct RunLog {
     /// The learning-curve values logged under `train/<run>/`.
     pub values: BTreeSet<String>,
@@ -96,6 +97,8 @@ pub fn blueprint(runs: &BTreeMap<String, RunLog>, summary: bool) -> Blueprint {
         })
         .collect();
 
+    // A recording of curves alone (a live one) opens on their timeline.
+    let timeline = if episodes.is_empty() { "iteration" } else { "step" };
     let mut tabs: Vec<ContainerLike> = Vec::new();
     if !episodes.is_empty() {
         tabs.push(Grid::new(episodes).with_name("episodes (timeline: step)").into());
@@ -104,5 +107,5 @@ pub fn blueprint(runs: &BTreeMap<String, RunLog>, summary: bool) -> Blueprint {
         // Plots follow the time panel's timeline: the curves are on `iteration`.
         tabs.push(Grid::new(training).with_name("training (timeline: iteration)").into());
     }
-    Blueprint::new(Tabs::new(tabs)).with_time_panel(TimePanel::new().with_timeline("step"))
+    Blueprint::new(Tabs::new(tabs)).with_time_panel(TimePanel::new().with_timeline(timeline))
 }

@@ -7,7 +7,8 @@
 //! `eval/<run>/speed`, `eval/<run>/target_speed`, `eval/<run>/belief/…` on the `step`
 //! timeline. The recording is kept in memory and written at [`Recording::finish`], under a
 //! temporary name and renamed when complete (the SDK's file sink blocks forever when the
-//! disk is full; this way a full disk is an error like any other write's).
+//! disk is full; this way a full disk is an error like any other write's). [`live`]
+//! streams the same curves while a run trains.
 
 use agents::acting::policy::BatchPolicy;
 use agents::orchestration::curve::CurvePoint;
@@ -33,14 +34,31 @@ pub type Result<T> = std::result::Result<T, RecordingError>;
 pub const RERUN_VERSION: &str = "0.36.3";
 
 mod layout;
+pub mod live;
+
+/// Where a recording goes.
+enum Target {
+    /// A file, written whole (after the bytes `before`, a recording the file held already)
+    /// from the memory sink's `storage`.
+    File {
+        path: PathBuf,
+        storage: rerun::sink::MemorySinkStorage,
+        before: Vec<u8>,
+    },
+    /// A viewer, over gRPC.
+    Viewer,
+}
 
 /// An open recording; [`Recording::finish`] makes the file appear at its path.
 pub struct Recording {
     stream: RecordingStream,
-    storage: rerun::sink::MemorySinkStorage,
-    path: PathBuf,
+    target: Target,
+    /// The file or viewer, in messages.
+    place: String,
     /// What each run logged, for the layout written at [`Recording::finish`].
     runs: std::sync::Mutex<BTreeMap<String, layout::RunLog>>,
+    /// The runs as the layout sent last showed them (live recordings resend it on change).
+    laid_out: BTreeMap<String, layout::RunLog>,
     /// Each run's label and colour, in plots and scenes alike.
     styles: BTreeMap<String, (String, [u8; 3])>,
     kind: EnvKind,
@@ -49,10 +67,24 @@ pub struct Recording {
 }
 
 fn io_err(path: &Path, detail: impl std::fmt::Display) -> RecordingError {
+    place_err(&path.display().to_string(), detail)
+}
+
+fn place_err(place: &str, detail: impl std::fmt::Display) -> RecordingError {
     RecordingError::Io {
-        path: path.display().to_string(),
+        path: place.to_string(),
         detail: detail.to_string(),
     }
+}
+
+/// A stream of `kind`'s application (each env has its own, so the viewer keeps a layout
+/// per env), named `name`, with recording id `id`; `place` names it in errors.
+fn builder(kind: EnvKind, name: &str, id: &str, place: &str) -> Result<RecordingStreamBuilder> {
+    let app_id = rerun::ApplicationId::try_new(format!("deconfound-{kind}"))
+        .map_err(|e| place_err(place, format!("cannot start: {e}")))?;
+    Ok(RecordingStreamBuilder::new(app_id)
+        .recording_name(name)
+        .recording_id(id.to_string()))
 }
 
 impl Recording {
@@ -61,22 +93,29 @@ impl Recording {
     pub fn create(path: &Path, kind: EnvKind, name: &str) -> Result<Recording> {
         // Before any work: the target must be one this process may replace.
         agents::orchestration::checkpoint::check_replaceable(path)?;
+        let place = path.display().to_string();
         // A fixed recording id keeps the file's contents a function of the run alone.
-        let app_id = rerun::ApplicationId::try_new(format!("deconfound-{kind}"))
-            .map_err(|e| io_err(path, format!("cannot start: {e}")))?;
-        let (stream, storage) = RecordingStreamBuilder::new(app_id)
-            .recording_name(name)
-            .recording_id(name.to_string())
+        let (stream, storage) = builder(kind, name, name, &place)?
             .memory()
             .map_err(|e| io_err(path, format!("cannot start: {e}")))?;
+        let target = Target::File {
+            path: path.to_path_buf(),
+            storage,
+            before: Vec::new(),
+        };
+        Recording::open(stream, target, kind, name, &place)
+    }
+
+    fn open(stream: RecordingStream, target: Target, kind: EnvKind, name: &str, place: &str) -> Result<Recording> {
         stream
             .send_recording_name(name)
-            .map_err(|e| io_err(path, format!("cannot start: {e}")))?;
+            .map_err(|e| place_err(place, format!("cannot start: {e}")))?;
         Ok(Recording {
             stream,
-            storage,
-            path: path.to_path_buf(),
+            target,
+            place: place.to_string(),
             runs: Default::default(),
+            laid_out: BTreeMap::new(),
             styles: BTreeMap::new(),
             kind,
             summary: false,
@@ -91,7 +130,7 @@ impl Recording {
     }
 
     fn err(&self, e: impl std::fmt::Display) -> RecordingError {
-        io_err(&self.path, e)
+        place_err(&self.place, e)
     }
 
     /// Recording properties (shown by the viewer beside the recording's name): what made
@@ -413,14 +452,8 @@ impl Recording {
     }
 
     /// Writes the viewer layout, flushes the recording and moves it to its final path.
-    pub fn finish(self) -> Result<()> {
-        let runs = self.runs.lock().unwrap_or_else(|p| p.into_inner()).clone();
-        layout::blueprint(&runs, self.summary)
-            .send(&self.stream, rerun::blueprint::BlueprintActivation::default())
-            .map_err(|e| self.err(e))?;
-        let bytes = self.storage.drain_as_bytes().map_err(|e| self.err(e))?;
-        drop(self.stream);
-        Ok(agents::orchestration::checkpoint::write_atomic(&self.path, &bytes)?)
+    pub fn finish(mut self) -> Result<()> {
+        self.flush(true)
     }
 }
 
@@ -455,6 +488,8 @@ pub struct Contents {
     pub application_id: Option<String>,
     /// The timelines each entity was logged on (none for static data).
     pub timelines: std::collections::BTreeMap<String, std::collections::BTreeSet<String>>,
+    /// The first and last `iteration` each entity was logged at.
+    pub iterations: std::collections::BTreeMap<String, (i64, i64)>,
 }
 
 /// Reads an `.rrd` file back and lists its entity paths (a check that it is readable).
@@ -506,6 +541,14 @@ fn decode(path: &Path, bytes: &[u8]) -> Result<Contents> {
                 .entry(entity.clone())
                 .or_default()
                 .extend(chunk.timelines().keys().map(|t| t.to_string()));
+            let iterations = chunk
+                .timelines()
+                .get(&rerun::TimelineName::from_static_str("iteration"));
+            let times = iterations.map(|t| t.times_buffer().iter().copied());
+            if let Some((first, last)) = times.and_then(|t| Some((t.clone().min()?, t.max()?))) {
+                let range = contents.iterations.entry(entity.clone()).or_insert((first, last));
+                *range = (range.0.min(first), range.1.max(last));
+            }
             contents.entities.insert(entity);
         }
     }

@@ -2,6 +2,7 @@
 //! summarise them; `report` writes the table, the figure and the recording.
 
 mod report;
+pub(crate) use report::{run_style, scores};
 
 use super::{command_line, expert_for, print_json, take_output_folder, COMMIT};
 use agents::acting::eval::{eval_seeds, mean_sem, run_lockstep, EVAL_SEED_BASE};
@@ -43,6 +44,8 @@ pub struct BenchArgs {
     env_args: super::EnvArgs,
     #[command(flatten)]
     learner: super::LearnerArgs,
+    #[command(flatten)]
+    rerun: super::RerunArgs,
     /// Write the summary of only the learners and seeds asked for, though --out holds other
     /// finished cells (without it such a bench is refused: its summary would replace the
     /// fuller one).
@@ -173,13 +176,18 @@ struct Setup<'a> {
     env_options: EnvOptions,
     expert: &'a dyn ExpertPolicy,
     expert_dir: Option<PathBuf>,
+    /// Where the cells' curves stream (`--rerun`).
+    live: &'a recording::live::LiveLog,
 }
 
 /// Trains and scores one (learner, seed) cell; its imitator is saved under `dir`.
 fn run_cell(setup: &Setup, algo: Algo, seed: u64, dir: &Path) -> anyhow::Result<Cell> {
     let start = Instant::now();
     let (kind, preset, b) = (setup.kind, setup.preset, &setup.budget);
-    let trained = learners::train(kind, algo, b, &setup.env_options, seed, setup.expert)?;
+    let (run, label, color) = run_style(algo.name(), seed);
+    setup.live.begin(&run, &label, color);
+    let mut stream = |p: &CurvePoint| setup.live.point(&run, p);
+    let trained = learners::train(kind, algo, b, &setup.env_options, seed, setup.expert, &mut stream)?;
     let meta = ImitatorMeta::new(kind, algo, preset, seed, COMMIT, trained.wall_s, b, &setup.env_options)?;
     learners::save(dir, &trained.imitator, &meta)?;
     let mut cell = Cell {
@@ -218,6 +226,9 @@ fn run_cell(setup: &Setup, algo: Algo, seed: u64, dir: &Path) -> anyhow::Result<
         cell.metric = r.results.iter().map(|e| e.metric).sum::<f64>() / n;
     }
     cell.wall_s = start.elapsed().as_secs_f64();
+    setup
+        .live
+        .curve(&run, &[scores(&cell.curve, cell.online_return, cell.metric)]);
     Ok(cell)
 }
 
@@ -383,6 +394,11 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     std::fs::create_dir_all(&cells_dir).with_context(|| format!("cannot create {}", cells_dir.display()))?;
     super::plot::ensure_font()?;
     let expert = expert_for(kind, args.learner.expert.as_deref())?;
+    let live = args.rerun.start(
+        kind,
+        &format!("deconfound bench {kind} {}", args.preset),
+        Some(args.preset.name()),
+    );
     let setup = Setup {
         kind,
         preset: args.preset,
@@ -390,6 +406,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         env_options: env_options.clone(),
         expert: expert.as_ref(),
         expert_dir: args.learner.expert.clone(),
+        live: &live,
     };
 
     let start = Instant::now();
@@ -460,6 +477,13 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
             done.push(cell);
         }
     }
+    // A resumed bench's live recording starts with the cells it reuses.
+    for cell in &done {
+        let (run, label, color) = run_style(&cell.algo, cell.seed);
+        live.begin(&run, &label, color);
+        live.curve(&run, &cell.curve);
+        live.curve(&run, &[scores(&cell.curve, cell.online_return, cell.metric)]);
+    }
     if !done.is_empty() {
         let names: Vec<String> = done.iter().map(|c| format!("{}/{}", c.algo, c.seed)).collect();
         eprintln!(
@@ -504,7 +528,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
 
     let (random_return, expert_return, expert_metric) = references(&setup)?;
     let truth = |a: Algo| -> anyhow::Result<(Vec<f64>, Vec<f64>)> {
-        let trained = learners::train(kind, a, &b, &env_options, 0, expert.as_ref())?;
+        let trained = learners::train(kind, a, &b, &env_options, 0, expert.as_ref(), &mut |_| {})?;
         let c = best_arm_curves(|n| trained.imitator.actor(n), b.eval_episodes as u64, EVAL_SEED_BASE)?;
         Ok((c.online, c.expert))
     };

@@ -1,4 +1,5 @@
 use super::{print_json, COMMIT};
+use agents::orchestration::curve::CurvePoint;
 use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
 use envs::{EnvKind, EnvOptions};
@@ -50,6 +51,8 @@ struct TrainArgs {
     /// Stop after N iterations of this call, leaving a checkpoint to resume from.
     #[arg(long, hide = true)]
     max_iterations: Option<u64>,
+    #[command(flatten)]
+    rerun: super::RerunArgs,
 }
 
 #[derive(Args, Debug)]
@@ -98,11 +101,18 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         extend: a.extend,
         commit: COMMIT.to_string(),
     };
+    // A resumed run streams a recording of its own, from the checkpoint's iteration on.
+    let live = a
+        .rerun
+        .start(a.env, &format!("deconfound expert {} seed {}", a.env, a.seed), None);
+    let (run, label, color) = super::bench::run_style("expert", a.seed);
+    live.begin(&run, &label, color);
     let bar = super::progress_bar(
         config.total_steps,
         "{elapsed_precise} [{bar:30}] {pos}/{len} steps {per_sec} {msg}",
     );
     let meta = experts::train(a.env, &opts, |s, _| {
+        live.point(&run, &curve_point(s));
         bar.set_position(s.env_steps);
         bar.set_message(format!("return {:.1} metric {:.3}", s.mean_return, s.mean_metric));
         if s.iteration % 10 == 0 {
@@ -129,6 +139,24 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// An iteration's statistics as a learning-curve row (the columns of the expert's
+/// `curve.csv`).
+pub(super) fn curve_point(s: &agents::algorithms::ppo::IterationStats) -> CurvePoint {
+    CurvePoint::new(s.iteration as usize, 0)
+        .with("env_steps", s.env_steps as f64)
+        .with("mean_return", s.mean_return)
+        .with("mean_metric", s.mean_metric)
+        .with("policy_loss", s.policy_loss)
+        .with("value_loss", s.value_loss)
+        .with("entropy", s.entropy)
+        .with("approx_kl", s.approx_kl)
+        .with("clip_fraction", s.clip_fraction)
+        .with("lr", s.lr)
+        .with("physics_s", s.physics_s)
+        .with("inference_s", s.inference_s)
+        .with("update_s", s.update_s)
 }
 
 #[derive(Serialize)]

@@ -89,6 +89,30 @@ pub fn report_usage_error(e: clap::Error) -> ExitCode {
     }
 }
 
+/// `--rerun`, on every command that trains: where its learning curves stream while it runs.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RerunArgs {
+    /// Stream the learning curves to rerun while training: save:FILE.rrd (rewritten every
+    /// 2 s; a recording already there is kept, the new one after it), connect[:HOST:PORT]
+    /// (a running viewer; default 127.0.0.1:9876) or spawn (start the `rerun` viewer).
+    #[arg(long, value_name = "SINK")]
+    rerun: Option<recording::live::Sink>,
+}
+
+impl RerunArgs {
+    /// The live recording of a run of `kind` named `name` (with `preset` among its
+    /// properties); without `--rerun`, one that drops what it is given.
+    pub fn start(&self, kind: envs::EnvKind, name: &str, preset: Option<&str>) -> recording::live::LiveLog {
+        let Some(sink) = &self.rerun else {
+            return recording::live::LiveLog::off();
+        };
+        let mut properties = vec![("env", kind.name().to_string())];
+        properties.extend(preset.map(|p| ("preset", p.to_string())));
+        properties.extend([("commit", COMMIT.to_string()), ("command", command_line())]);
+        recording::live::LiveLog::start(sink.clone(), kind, name, properties)
+    }
+}
+
 /// The command as typed (arguments that are not UTF-8 written lossily).
 pub fn command_line() -> String {
     std::iter::once("deconfound".to_string())

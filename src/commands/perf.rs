@@ -24,6 +24,11 @@ pub struct PerfArgs {
     /// Skip the environment step measurement.
     #[arg(long)]
     skip_env: bool,
+    /// Measure only what streaming the learning curves costs (`--rerun save:`): the PPO
+    /// loop of each env trained alternately without and with streaming to a temporary
+    /// file, the same iterations each time.
+    #[arg(long)]
+    rerun_overhead: bool,
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -67,6 +72,77 @@ fn measure_ppo(kind: EnvKind, budget: Duration) -> anyhow::Result<PpoThroughput>
     })
 }
 
+/// Rounds of the streaming measurement, each one run without and one with streaming.
+const STREAMING_ROUNDS: usize = 2;
+
+/// The PPO loop's rate without and with its curve streaming to an `.rrd` file.
+#[derive(Serialize)]
+struct StreamingCost {
+    plain_env_steps_per_s: f64,
+    streamed_env_steps_per_s: f64,
+    /// 1 − streamed / plain.
+    overhead: f64,
+    rounds: usize,
+    iterations_per_run: u64,
+}
+
+/// Trains `kind`'s expert from seed 0 for `iterations` (or, without, for `budget`),
+/// streaming every iteration's point to `file` when given; (iterations, env steps/s). The
+/// live log's last flush is inside the time.
+fn ppo_run(
+    kind: EnvKind,
+    iterations: Option<u64>,
+    budget: Duration,
+    file: Option<&std::path::Path>,
+) -> anyhow::Result<(u64, f64)> {
+    use recording::live::{LiveLog, Sink};
+    let config = experts::ppo_config(kind)?;
+    let mut trainer = agents::algorithms::ppo::PpoTrainer::new(kind, &envs::EnvOptions::default(), config, 0)?;
+    let start = std::time::Instant::now();
+    let live = match file {
+        Some(f) => LiveLog::start(Sink::Save(f.to_path_buf()), kind, "perf", Vec::new()),
+        None => LiveLog::off(),
+    };
+    let more = |t: &agents::algorithms::ppo::PpoTrainer| match iterations {
+        Some(n) => t.iteration < n,
+        None => t.iteration == 0 || start.elapsed() < budget,
+    };
+    while more(&trainer) {
+        let s = trainer.iterate()?;
+        live.point("expert/seed0", &super::expert::curve_point(&s));
+    }
+    drop(live);
+    Ok((
+        trainer.iteration,
+        trainer.env_steps as f64 / start.elapsed().as_secs_f64(),
+    ))
+}
+
+/// Alternates plain and streamed runs of the same iterations.
+fn measure_streaming(kind: EnvKind, budget: Duration) -> anyhow::Result<StreamingCost> {
+    let dir = std::env::temp_dir().join(format!("deconfound-perf-{}", std::process::id()));
+    let file = dir.join("live.rrd");
+    // A first plain run, not counted, warms up and sets the iterations of the others.
+    let (iterations, _) = ppo_run(kind, None, budget, None)?;
+    let (mut plain, mut streamed) = (Vec::new(), Vec::new());
+    for _ in 0..STREAMING_ROUNDS {
+        plain.push(ppo_run(kind, Some(iterations), budget, None)?.1);
+        let _ = std::fs::remove_file(&file);
+        streamed.push(ppo_run(kind, Some(iterations), budget, Some(&file))?.1);
+    }
+    recording::read_back(&file)?;
+    let _ = std::fs::remove_dir_all(&dir);
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let (plain, streamed) = (mean(&plain), mean(&streamed));
+    Ok(StreamingCost {
+        plain_env_steps_per_s: plain,
+        streamed_env_steps_per_s: streamed,
+        overhead: 1.0 - streamed / plain,
+        rounds: STREAMING_ROUNDS,
+        iterations_per_run: iterations,
+    })
+}
+
 #[derive(Serialize)]
 struct PerfOut {
     envs: BTreeMap<&'static str, EnvThroughput>,
@@ -86,6 +162,9 @@ pub fn run(args: PerfArgs) -> anyhow::Result<()> {
         Some(k) => vec![k],
         None => EnvKind::ALL.into_iter().filter(|k| k.is_mujoco()).collect(),
     };
+    if args.rerun_overhead {
+        return rerun_overhead(&kinds, budget, args.json);
+    }
     let mut envs = BTreeMap::new();
     let mut ppo = BTreeMap::new();
     for kind in kinds {
@@ -173,6 +252,47 @@ pub fn run(args: PerfArgs) -> anyhow::Result<()> {
             100.0 * p.inference_share,
             100.0 * p.update_share,
             fraction
+        );
+    }
+    Ok(())
+}
+
+/// `perf --rerun-overhead`: the PPO loop of each env without and with streaming.
+fn rerun_overhead(kinds: &[EnvKind], budget: Duration, json: bool) -> anyhow::Result<()> {
+    let mut costs = BTreeMap::new();
+    for &kind in kinds {
+        eprintln!(
+            "measuring PPO training on {kind} without and with --rerun save:, {} runs of about {:.1} s ...",
+            1 + 2 * STREAMING_ROUNDS,
+            budget.as_secs_f64()
+        );
+        costs.insert(kind.name(), measure_streaming(kind, budget)?);
+    }
+    if json {
+        #[derive(Serialize)]
+        struct Out<'a> {
+            rerun_overhead: &'a BTreeMap<&'static str, StreamingCost>,
+            commit: &'static str,
+            threads: usize,
+        }
+        return print_json(&Out {
+            rerun_overhead: &costs,
+            commit: COMMIT,
+            threads: rayon::current_num_threads(),
+        });
+    }
+    println!(
+        "{:<18} {:>18} {:>18} {:>9} {:>11}",
+        "PPO training", "plain steps/s", "streamed steps/s", "overhead", "iterations"
+    );
+    for (name, c) in &costs {
+        println!(
+            "{:<18} {:>18.0} {:>18.0} {:>8.2}% {:>11}",
+            name,
+            c.plain_env_steps_per_s,
+            c.streamed_env_steps_per_s,
+            100.0 * c.overhead,
+            c.iterations_per_run
         );
     }
     Ok(())

@@ -29,6 +29,8 @@ pub struct TrainArgs {
     env_args: super::EnvArgs,
     #[command(flatten)]
     learner: super::LearnerArgs,
+    #[command(flatten)]
+    rerun: super::RerunArgs,
     /// Replace the imitator already in --out (without it, an existing one is kept).
     #[arg(long)]
     overwrite: bool,
@@ -78,7 +80,23 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         "training {algo} on {} ({} preset, seed {}) ...",
         args.env, args.preset, args.seed
     );
-    let trained = learners::train(args.env, algo, &b, &env_options, args.seed, expert.as_ref())?;
+    let live = args.rerun.start(
+        args.env,
+        &format!("deconfound train {} {algo} seed {}", args.env, args.seed),
+        Some(args.preset.name()),
+    );
+    let (run, label, color) = super::bench::run_style(algo.name(), args.seed);
+    live.begin(&run, &label, color);
+    let mut stream = |p: &agents::orchestration::curve::CurvePoint| live.point(&run, p);
+    let trained = learners::train(
+        args.env,
+        algo,
+        &b,
+        &env_options,
+        args.seed,
+        expert.as_ref(),
+        &mut stream,
+    )?;
     let meta = ImitatorMeta::new(
         args.env,
         algo,
@@ -124,6 +142,15 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         commit: COMMIT,
     };
     agents::orchestration::checkpoint::save_json(&out.join("eval.json"), &result)?;
+    live.curve(
+        &run,
+        &[super::bench::scores(
+            &trained.curve,
+            result.mean_return,
+            result.mean_metric,
+        )],
+    );
+    drop(live);
     if args.json {
         return print_json(&result);
     }

@@ -27,7 +27,8 @@ pub struct DaggerConfig {
 }
 
 /// Trains `policy` by DAgger in `kind`'s environment. `expert` returns the expert's action
-/// for each observation of a batch (it sees the expert view, θ included).
+/// for each observation of a batch (it sees the expert view, θ included). `on_point` sees
+/// each round's row of the curve as it is computed.
 pub fn train<X>(
     policy: &RecurrentPolicy,
     config: &DaggerConfig,
@@ -35,6 +36,7 @@ pub fn train<X>(
     options: &EnvOptions,
     mut expert: X,
     seed: u64,
+    on_point: &mut dyn FnMut(&CurvePoint),
 ) -> Result<Vec<CurvePoint>>
 where
     X: FnMut(&[Observation], &mut ChaCha8Rng) -> Result<Vec<OwnedAction>>,
@@ -77,18 +79,25 @@ where
         let mean_return = rollouts.results.iter().map(|r| r.ret).sum::<f64>() / n as f64;
         episodes.extend(rollouts.episodes);
         labels.extend(round_labels);
-        let losses = fit(&mut opt, &config.fit, episodes.len(), &mut rng, |idx| {
-            let batch: Vec<&Episode> = idx.iter().map(|&j| &episodes[j]).collect();
-            let targets: Vec<&[OwnedAction]> = idx.iter().map(|&j| labels[j].as_slice()).collect();
-            policy.labelled_loss(&batch, &targets)
-        })?;
+        let losses = fit(
+            &mut opt,
+            &config.fit,
+            episodes.len(),
+            &mut rng,
+            |idx| {
+                let batch: Vec<&Episode> = idx.iter().map(|&j| &episodes[j]).collect();
+                let targets: Vec<&[OwnedAction]> = idx.iter().map(|&j| labels[j].as_slice()).collect();
+                policy.labelled_loss(&batch, &targets)
+            },
+            &mut |_| {},
+        )?;
         let loss = losses.iter().sum::<f64>() / losses.len().max(1) as f64;
-        curve.push(
-            CurvePoint::new(i, (i + 1) * config.fit.grad_steps)
-                .with("loss", loss)
-                .with("beta", beta)
-                .with("rollout_return", mean_return),
-        );
+        let point = CurvePoint::new(i, (i + 1) * config.fit.grad_steps)
+            .with("loss", loss)
+            .with("beta", beta)
+            .with("rollout_return", mean_return);
+        on_point(&point);
+        curve.push(point);
     }
     Ok(curve)
 }

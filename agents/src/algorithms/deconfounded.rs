@@ -367,8 +367,16 @@ impl DeconfoundedImitator {
     }
 
     /// Trains for `config.iterations` rounds of (own rollouts in `kind`'s environment →
-    /// encoder/decoder → policy); returns one curve row per round.
-    pub fn train(&self, demos: &[Episode], kind: EnvKind, options: &EnvOptions, seed: u64) -> Result<Vec<CurvePoint>> {
+    /// encoder/decoder → policy); returns one curve row per round, each also handed to
+    /// `on_point` as it is computed.
+    pub fn train(
+        &self,
+        demos: &[Episode],
+        kind: EnvKind,
+        options: &EnvOptions,
+        seed: u64,
+        on_point: &mut dyn FnMut(&CurvePoint),
+    ) -> Result<Vec<CurvePoint>> {
         let c = &self.config;
         if demos.is_empty() || c.batch_episodes == 0 || c.episodes_per_iteration == 0 {
             return Err(AgentError::Config(
@@ -445,6 +453,7 @@ impl DeconfoundedImitator {
             if c.policy_steps > 0 {
                 point = point.with("policy_nll", nll_sum / c.policy_steps as f64);
             }
+            on_point(&point);
             curve.push(point);
         }
         Ok(curve)

@@ -181,8 +181,16 @@ impl GailImitator {
         })
     }
 
-    /// Trains against `demos` in `kind`'s environment; one curve row per iteration.
-    pub fn train(&self, demos: &[Episode], kind: EnvKind, options: &EnvOptions, seed: u64) -> Result<Vec<CurvePoint>> {
+    /// Trains against `demos` in `kind`'s environment; one curve row per iteration, each
+    /// also handed to `on_point` as it is computed.
+    pub fn train(
+        &self,
+        demos: &[Episode],
+        kind: EnvKind,
+        options: &EnvOptions,
+        seed: u64,
+        on_point: &mut dyn FnMut(&CurvePoint),
+    ) -> Result<Vec<CurvePoint>> {
         let c = &self.config;
         let n = c.ppo.num_envs;
         let horizon = demos.first().map_or(0, |d| d.actions.len());
@@ -257,18 +265,19 @@ impl GailImitator {
             let k = c.discriminator_steps.max(1) as f64;
             let env_return = rollouts.results.iter().map(|r| r.ret).sum::<f64>() / n as f64;
             let ppo_steps = c.ppo.epochs * (n / episodes_per_minibatch(&c.ppo, horizon, n));
-            curve.push(
-                CurvePoint::new(iteration, (iteration + 1) * (c.discriminator_steps + ppo_steps))
-                    .with("rollout_return", env_return)
-                    .with("disc_loss", disc_loss / k)
-                    .with("disc_expert_accuracy", expert_acc / k)
-                    .with("disc_generator_accuracy", own_acc / k)
-                    .with("gail_reward", mean_reward)
-                    .with("policy_loss", stats.policy_loss)
-                    .with("value_loss", stats.value_loss)
-                    .with("entropy", stats.entropy)
-                    .with("approx_kl", stats.approx_kl),
-            );
+            let point = CurvePoint::new(iteration, (iteration + 1) * (c.discriminator_steps + ppo_steps))
+                .with("rollout_return", env_return)
+                .with("disc_loss", disc_loss / k)
+                .with("disc_expert_accuracy", expert_acc / k)
+                .with("disc_generator_accuracy", own_acc / k)
+                .with("gail_reward", mean_reward)
+                .with("policy_loss", stats.policy_loss)
+                .with("value_loss", stats.value_loss)
+                .with("entropy", stats.entropy)
+                .with("approx_kl", stats.approx_kl)
+                .with("lr", lr);
+            on_point(&point);
+            curve.push(point);
         }
         Ok(curve)
     }

@@ -6,6 +6,7 @@
 use crate::acting::recurrent::{Episode, RecurrentPolicy};
 use crate::numerics::nn::Params;
 use crate::numerics::optim::{AdamW, AdamWConfig};
+use crate::orchestration::curve::{Chunks, CurvePoint, LOSS_CURVE_POINTS};
 use crate::{AgentError, Result};
 use candle_core::Tensor;
 use rand::seq::index::sample;
@@ -23,8 +24,16 @@ pub struct BcConfig {
     pub max_grad_norm: f64,
 }
 
-/// Fits `policy` to `demos`; returns the loss of every gradient step.
-pub fn train(policy: &RecurrentPolicy, demos: &[Episode], config: &BcConfig, seed: u64) -> Result<Vec<f64>> {
+/// Fits `policy` to `demos`; returns the loss of every gradient step, and hands out the
+/// curve's rows ([`chunked`](crate::orchestration::curve::chunked) of the losses) as they
+/// complete.
+pub fn train(
+    policy: &RecurrentPolicy,
+    demos: &[Episode],
+    config: &BcConfig,
+    seed: u64,
+    on_point: &mut dyn FnMut(&CurvePoint),
+) -> Result<Vec<f64>> {
     if demos.is_empty() || config.batch_episodes == 0 {
         return Err(AgentError::Config(
             "behavioural cloning needs demonstrations and a positive batch".into(),
@@ -32,10 +41,23 @@ pub fn train(policy: &RecurrentPolicy, demos: &[Episode], config: &BcConfig, see
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut opt = adamw(&policy.params, config);
-    fit(&mut opt, config, demos.len(), &mut rng, |idx| {
-        let picked: Vec<&Episode> = idx.iter().map(|&i| &demos[i]).collect();
-        policy.bc_loss(&picked)
-    })
+    let mut chunks = Chunks::new(config.grad_steps, LOSS_CURVE_POINTS, "loss");
+    let mut on_loss = |loss: f64| {
+        if let Some(row) = chunks.push(loss) {
+            on_point(&row);
+        }
+    };
+    fit(
+        &mut opt,
+        config,
+        demos.len(),
+        &mut rng,
+        |idx| {
+            let picked: Vec<&Episode> = idx.iter().map(|&i| &demos[i]).collect();
+            policy.bc_loss(&picked)
+        },
+        &mut on_loss,
+    )
 }
 
 /// AdamW over `params` with the config's learning rate and weight decay.
@@ -52,8 +74,16 @@ pub fn adamw(params: &Params, config: &BcConfig) -> AdamW {
 
 /// The supervised loop shared by the cloning learners: `config.grad_steps` steps, each on
 /// `batch_episodes` of the `n` items drawn without replacement; `loss` builds a batch's
-/// loss from the drawn indices. Returns the loss of every step.
-pub fn fit<F>(opt: &mut AdamW, config: &BcConfig, n: usize, rng: &mut ChaCha8Rng, mut loss: F) -> Result<Vec<f64>>
+/// loss from the drawn indices; `on_loss` sees each step's loss. Returns the loss of every
+/// step.
+pub fn fit<F>(
+    opt: &mut AdamW,
+    config: &BcConfig,
+    n: usize,
+    rng: &mut ChaCha8Rng,
+    mut loss: F,
+    on_loss: &mut dyn FnMut(f64),
+) -> Result<Vec<f64>>
 where
     F: FnMut(&[usize]) -> Result<Tensor>,
 {
@@ -63,7 +93,9 @@ where
         let idx = sample(rng, n, batch).into_vec();
         let l = loss(&idx)?;
         opt.step(&l.backward()?, Some(config.max_grad_norm))?;
-        losses.push(f64::from(l.to_scalar::<f32>()?));
+        let l = f64::from(l.to_scalar::<f32>()?);
+        on_loss(l);
+        losses.push(l);
     }
     Ok(losses)
 }

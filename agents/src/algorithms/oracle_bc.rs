@@ -6,6 +6,7 @@ use crate::acting::recurrent::{action_log_prob, distributions, ActionHead, Episo
 use crate::algorithms::naive_bc::{adamw, fit, BcConfig};
 use crate::numerics::nn::{Mlp, Params};
 use crate::numerics::normalizer::RunningNorm;
+use crate::orchestration::curve::{Chunks, CurvePoint, LOSS_CURVE_POINTS};
 use crate::{AgentError, Result};
 use candle_core::{Device, Tensor};
 use envs::OwnedAction;
@@ -71,8 +72,15 @@ impl OracleBc {
         self.norm = norm;
     }
 
-    /// Fits the policy to the demonstrations (each carrying its θ); returns the losses.
-    pub fn train(&self, demos: &[Episode], config: &BcConfig, seed: u64) -> Result<Vec<f64>> {
+    /// Fits the policy to the demonstrations (each carrying its θ); returns the losses,
+    /// and hands out the curve's rows as naive BC does.
+    pub fn train(
+        &self,
+        demos: &[Episode],
+        config: &BcConfig,
+        seed: u64,
+        on_point: &mut dyn FnMut(&CurvePoint),
+    ) -> Result<Vec<f64>> {
         if demos.is_empty() || config.batch_episodes == 0 {
             return Err(AgentError::Config(
                 "oracle BC needs demonstrations and a positive batch".into(),
@@ -80,18 +88,31 @@ impl OracleBc {
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut opt = adamw(&self.params, config);
-        fit(&mut opt, config, demos.len(), &mut rng, |idx| {
-            let picked: Vec<&Episode> = idx.iter().map(|&i| &demos[i]).collect();
-            let steps: Vec<(&[f64], &[f64])> = picked
-                .iter()
-                .flat_map(|e| e.obs.iter().map(move |o| (o.as_slice(), e.latent.as_slice())))
-                .collect();
-            let actions: Vec<&OwnedAction> = picked.iter().flat_map(|e| e.actions.iter()).collect();
-            let out = self.net.forward(&self.rows(&steps)?)?;
-            Ok(action_log_prob(self.head, &out, &actions, self.log_std.as_ref())?
-                .mean_all()?
-                .neg()?)
-        })
+        let mut chunks = Chunks::new(config.grad_steps, LOSS_CURVE_POINTS, "loss");
+        let mut on_loss = |loss: f64| {
+            if let Some(row) = chunks.push(loss) {
+                on_point(&row);
+            }
+        };
+        fit(
+            &mut opt,
+            config,
+            demos.len(),
+            &mut rng,
+            |idx| {
+                let picked: Vec<&Episode> = idx.iter().map(|&i| &demos[i]).collect();
+                let steps: Vec<(&[f64], &[f64])> = picked
+                    .iter()
+                    .flat_map(|e| e.obs.iter().map(move |o| (o.as_slice(), e.latent.as_slice())))
+                    .collect();
+                let actions: Vec<&OwnedAction> = picked.iter().flat_map(|e| e.actions.iter()).collect();
+                let out = self.net.forward(&self.rows(&steps)?)?;
+                Ok(action_log_prob(self.head, &out, &actions, self.log_std.as_ref())?
+                    .mean_all()?
+                    .neg()?)
+            },
+            &mut on_loss,
+        )
     }
 }
 

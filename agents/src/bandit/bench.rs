@@ -16,7 +16,15 @@ pub fn run_cell(algo: Algo, preset: Preset, seed: u64) -> Result<(BestArmCurves,
     let start = Instant::now();
     let expert = BanditExpert(BanditParams::default());
     let b = budget(EnvKind::Bandit, preset);
-    let trained = train(EnvKind::Bandit, algo, &b, &EnvOptions::default(), seed, &expert)?;
+    let trained = train(
+        EnvKind::Bandit,
+        algo,
+        &b,
+        &EnvOptions::default(),
+        seed,
+        &expert,
+        &mut |_| {},
+    )?;
     let eval = b.eval_episodes as u64;
     let curves = best_arm_curves(|b| trained.imitator.actor(b), eval, EVAL_SEED_BASE)?;
     Ok((curves, start.elapsed().as_secs_f64()))

@@ -31,17 +31,60 @@ impl CurvePoint {
     }
 }
 
+/// Rows of the cloning learners' curves: their loss traces are averaged into this many.
+pub const LOSS_CURVE_POINTS: usize = 20;
+
 /// Averages a loss trace into about `points` rows (mean loss of each chunk of steps).
 pub fn chunked(losses: &[f64], points: usize, name: &str) -> Vec<CurvePoint> {
-    let chunk = losses.len().div_ceil(points.max(1)).max(1);
-    losses
-        .chunks(chunk)
-        .enumerate()
-        .map(|(i, c)| {
-            CurvePoint::new(i, (i * chunk + c.len()).min(losses.len()))
-                .with(name, c.iter().sum::<f64>() / c.len() as f64)
-        })
-        .collect()
+    let mut chunks = Chunks::new(losses.len(), points, name);
+    let mut rows: Vec<CurvePoint> = losses.iter().filter_map(|&l| chunks.push(l)).collect();
+    rows.extend(chunks.rest());
+    rows
+}
+
+/// [`chunked`] as the losses come: a trace of `len` losses in about `points` rows, each
+/// row handed out as soon as its chunk is complete.
+pub struct Chunks {
+    name: String,
+    len: usize,
+    chunk: usize,
+    /// Losses seen, and the sum and count of the open chunk's.
+    seen: usize,
+    sum: f64,
+    count: usize,
+}
+
+impl Chunks {
+    pub fn new(len: usize, points: usize, name: &str) -> Chunks {
+        Chunks {
+            name: name.to_string(),
+            len,
+            chunk: len.div_ceil(points.max(1)).max(1),
+            seen: 0,
+            sum: 0.0,
+            count: 0,
+        }
+    }
+
+    /// Adds the next loss; returns the row its chunk makes when it completes the chunk.
+    pub fn push(&mut self, loss: f64) -> Option<CurvePoint> {
+        self.seen += 1;
+        self.sum += loss;
+        self.count += 1;
+        (self.count == self.chunk || self.seen == self.len).then(|| self.close())
+    }
+
+    /// The row of a last chunk left open (a trace shorter than `len`).
+    pub fn rest(&mut self) -> Option<CurvePoint> {
+        (self.count > 0).then(|| self.close())
+    }
+
+    fn close(&mut self) -> CurvePoint {
+        let row =
+            CurvePoint::new((self.seen - 1) / self.chunk, self.seen).with(&self.name, self.sum / self.count as f64);
+        (self.sum, self.count) = (0.0, 0);
+        row
+    }
 }
 
 /// CSV text: `iteration,grad_steps` and then every value name that occurs (empty where a
@@ -85,6 +128,26 @@ mod tests {
             CurvePoint::new(1, 20).with("loss", 1.0).with("kl", 0.25),
         ];
         assert_eq!(to_csv(&curve), "iteration,grad_steps,kl,loss\n0,10,,1.5\n1,20,0.25,1\n");
+    }
+
+    #[test]
+    fn chunks_as_they_come_are_the_chunks_of_the_whole_trace() {
+        for (len, points) in [(5, 2), (7, 3), (20, 20), (3, 20), (41, 20)] {
+            let losses: Vec<f64> = (0..len).map(|i| (i * i) as f64).collect();
+            let mut chunks = Chunks::new(len, points, "loss");
+            let streamed: Vec<CurvePoint> = losses.iter().filter_map(|&l| chunks.push(l)).collect();
+            assert!(chunks.rest().is_none());
+            // The rows of the whole trace, cut into chunks at once.
+            let chunk = len.div_ceil(points);
+            let whole: Vec<CurvePoint> = losses
+                .chunks(chunk)
+                .enumerate()
+                .map(|(i, c)| {
+                    CurvePoint::new(i, i * chunk + c.len()).with("loss", c.iter().sum::<f64>() / c.len() as f64)
+                })
+                .collect();
+            assert_eq!(streamed, whole, "{len} in {points}");
+        }
     }
 
     #[test]

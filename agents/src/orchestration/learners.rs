@@ -14,7 +14,7 @@ use crate::algorithms::ppo::{mix_seed, PpoConfig};
 use crate::bandit::truth::{Evidence, ExactActor};
 use crate::numerics::normalizer::RunningNorm;
 use crate::orchestration::checkpoint::{load_json, load_tensors, restore_vars, save_json, save_tensors};
-use crate::orchestration::curve::{chunked, CurvePoint};
+use crate::orchestration::curve::{chunked, CurvePoint, LOSS_CURVE_POINTS};
 use crate::orchestration::presets::Preset;
 use crate::{AgentError, Result};
 use candle_core::Tensor;
@@ -627,7 +627,8 @@ pub struct Trained {
 }
 
 /// Trains `algo` on `kind` with `budget`, in the environment `env` (options beside the
-/// budget's horizon), with training seed `seed`, from `expert`.
+/// budget's horizon), with training seed `seed`, from `expert`. `on_point` sees every row
+/// of the curve as it is computed (the rows [`Trained::curve`] returns).
 pub fn train(
     kind: EnvKind,
     algo: Algo,
@@ -635,6 +636,7 @@ pub fn train(
     env: &EnvOptions,
     seed: u64,
     expert: &dyn ExpertPolicy,
+    on_point: &mut dyn FnMut(&CurvePoint),
 ) -> Result<Trained> {
     if !algo.applies_to(kind) {
         return Err(AgentError::Config(format!("`{algo}` does not run on {kind}")));
@@ -662,7 +664,8 @@ pub fn train(
     let curve = match &imitator {
         Imitator::Exact(_) => Vec::new(),
         Imitator::Recurrent(p) if algo == Algo::NaiveBc => {
-            chunked(&naive_bc::train(p, &demos, &budget.bc, train_seed)?, 20, "loss")
+            let losses = naive_bc::train(p, &demos, &budget.bc, train_seed, on_point)?;
+            chunked(&losses, LOSS_CURVE_POINTS, "loss")
         }
         Imitator::Recurrent(p) => dagger::train(
             p,
@@ -671,10 +674,15 @@ pub fn train(
             &options,
             |obs, rng| expert.act(obs, rng),
             train_seed,
+            on_point,
         )?,
-        Imitator::Oracle(p) => chunked(&p.train(&demos, &budget.bc, train_seed)?, 20, "loss"),
-        Imitator::Deconfounded(d) => d.train(&demos, kind, &options, train_seed)?,
-        Imitator::Gail(g) => g.train(&demos, kind, &options, train_seed)?,
+        Imitator::Oracle(p) => chunked(
+            &p.train(&demos, &budget.bc, train_seed, on_point)?,
+            LOSS_CURVE_POINTS,
+            "loss",
+        ),
+        Imitator::Deconfounded(d) => d.train(&demos, kind, &options, train_seed, on_point)?,
+        Imitator::Gail(g) => g.train(&demos, kind, &options, train_seed, on_point)?,
     };
     if let Some(bad) = curve.iter().flat_map(|p| p.values.iter()).find(|(_, v)| !v.is_finite()) {
         return Err(AgentError::Diverged(format!("{} became {}", bad.0, bad.1)));

@@ -25,26 +25,10 @@ pub(super) fn record(path: &Path, summary: &Summary, cells: &[Cell], cells_dir: 
     ])?;
     rec.summary(&markdown(summary))?;
     for cell in cells {
-        let run = format!("{}/seed{}", cell.algo, cell.seed);
-        rec.style(
-            &run,
-            &format!("{} seed {}", cell.algo, cell.seed),
-            super::super::plot::rgb(color_of(&cell.algo)),
-        );
+        let (run, label, color) = run_style(&cell.algo, cell.seed);
+        rec.style(&run, &label, color);
         rec.curve(&run, &cell.curve)?;
-        // The cell's score on the evaluation seeds, at the iteration training ended.
-        let last = cell.curve.last();
-        rec.curve(
-            &run,
-            &[CurvePoint {
-                iteration: last.map_or(0, |p| p.iteration),
-                grad_steps: last.map_or(0, |p| p.grad_steps),
-                values: BTreeMap::from([
-                    ("eval_return".to_string(), cell.online_return),
-                    ("eval_metric".to_string(), cell.metric),
-                ]),
-            }],
-        )?;
+        rec.curve(&run, &[scores(&cell.curve, cell.online_return, cell.metric)])?;
         if cell.seed == 0 {
             let (imitator, meta) = learners::load(&cells_dir.join(format!("{}-seed0", cell.algo)), Some(kind))?;
             let seeds = eval_seeds(RECORDED_EPISODES);
@@ -68,6 +52,29 @@ fn mean_series(cells: &[&Cell], value: &str, x: fn(&CurvePoint) -> f64) -> Vec<(
                 .then(|| (x(&cells[0].curve[i]), ys.iter().sum::<f64>() / ys.len() as f64))
         })
         .collect()
+}
+
+/// A run's name in recordings (`<learner>/seed<S>`, the entity path under `train/`), its
+/// label and its colour: the same in a bench's recording and in the live ones.
+pub(crate) fn run_style(learner: &str, seed: u64) -> (String, String, [u8; 3]) {
+    (
+        format!("{learner}/seed{seed}"),
+        format!("{learner} seed {seed}"),
+        super::super::plot::rgb(color_of(learner)),
+    )
+}
+
+/// A run's score on the evaluation seeds, as a point at the iteration its `curve` ended.
+pub(crate) fn scores(curve: &[CurvePoint], eval_return: f64, eval_metric: f64) -> CurvePoint {
+    let last = curve.last();
+    CurvePoint {
+        iteration: last.map_or(0, |p| p.iteration),
+        grad_steps: last.map_or(0, |p| p.grad_steps),
+        values: BTreeMap::from([
+            ("eval_return".to_string(), eval_return),
+            ("eval_metric".to_string(), eval_metric),
+        ]),
+    }
 }
 
 /// A learner's (or reference's) colour, the same in every panel and every env's figure:
