@@ -39,7 +39,16 @@ fn finishes_within(mut child: Child, limit: Duration) -> std::process::Output {
 }
 
 fn spawn(args: &[&str]) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_deconfound"))
+    spawn_with_path(args, None)
+}
+
+/// Starts the binary (with `PATH` set to `path` when given).
+fn spawn_with_path(args: &[&str], path: Option<&str>) -> Child {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_deconfound"));
+    if let Some(path) = path {
+        command.env("PATH", path);
+    }
+    command
         .args(args)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -213,10 +222,16 @@ fn a_viewer_that_is_not_there_or_an_unwritable_file_is_one_warning_and_training_
     let dir = temp("gone");
     std::fs::write(dir.join("a-file"), b"").unwrap();
     let under_a_file = format!("save:{}/a-file/live.rrd", dir.display());
-    for (i, sink) in ["connect:127.0.0.1:1", under_a_file.as_str()].into_iter().enumerate() {
+    // Nothing listens on port 1; `spawn` with no viewer on PATH; a folder that is a file.
+    let cases = [
+        ("connect:127.0.0.1:1", None),
+        ("spawn", Some("/nonexistent")),
+        (under_a_file.as_str(), None),
+    ];
+    for (i, (sink, path)) in cases.into_iter().enumerate() {
         let out = dir.join(format!("run{i}"));
         let output = finishes_within(
-            spawn(&smoke_train(out.to_str().unwrap(), &["--rerun", sink])),
+            spawn_with_path(&smoke_train(out.to_str().unwrap(), &["--rerun", sink]), path),
             Duration::from_secs(90),
         );
         let err = String::from_utf8_lossy(&output.stderr);

@@ -431,6 +431,36 @@ fn a_full_disk_is_a_one_line_error_and_leaves_no_temporary_file() {
 }
 
 #[test]
+fn a_full_disk_under_a_live_recording_is_one_warning_and_training_goes_on() {
+    let out = temp("live-full");
+    let out = out.to_str().unwrap();
+    let args = [
+        "train",
+        "--env",
+        "bandit",
+        "--algo",
+        "naive-bc",
+        "--preset",
+        "smoke",
+        "--out",
+        out,
+        "--rerun",
+        "save:{dir}/live.rrd",
+    ];
+    let (code, err, left) = on_a_full_disk("8k", &args);
+    assert_eq!(code, 0, "{err}");
+    let warnings: Vec<&str> = err.lines().filter(|l| l.starts_with("warning: ")).collect();
+    assert_eq!(warnings.len(), 1, "{err}");
+    assert!(
+        warnings[0].starts_with("warning: rerun: ") && warnings[0].contains("No space left"),
+        "{err}"
+    );
+    assert!(!left.contains(".tmp"), "temporary files left: {left}");
+    assert!(Path::new(out).join("imitator.safetensors").exists());
+    let _ = std::fs::remove_dir_all(out);
+}
+
+#[test]
 fn outputs_never_replace_devices_links_or_folders() {
     let dir = std::env::temp_dir().join(format!("deconfound-cli-special-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);

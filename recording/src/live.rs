@@ -77,8 +77,19 @@ impl Recording {
             .unwrap_or_default();
         let id = format!("{name} {}.{}", since_epoch.as_millis(), std::process::id());
         let builder = crate::builder(kind, name, &id, &sink.to_string())?;
-        let started =
-            |e: rerun::RecordingStreamError| crate::place_err(&sink.to_string(), format!("cannot start: {e}"));
+        // The SDK's messages may run over several lines (install hints): the first says it.
+        let started = |e: rerun::RecordingStreamError| {
+            let text = e.to_string();
+            let first = text.lines().next().unwrap_or_default().trim().to_string();
+            let hint = match sink {
+                Sink::Spawn => format!(
+                    " (the viewer comes with `pip install rerun-sdk=={}`)",
+                    crate::RERUN_VERSION
+                ),
+                _ => String::new(),
+            };
+            crate::place_err(&sink.to_string(), format!("cannot start: {first}{hint}"))
+        };
         let (stream, target) = match sink {
             Sink::Save(path) => {
                 agents::orchestration::checkpoint::check_replaceable(path)?;
@@ -160,7 +171,12 @@ pub struct LiveLog {
 
 /// One warning line: streaming stops, training goes on.
 fn warn(e: impl std::fmt::Display) {
-    eprintln!("warning: rerun: {e}; training goes on without streaming");
+    let text = e.to_string();
+    let lines: Vec<&str> = text.lines().map(str::trim).filter(|l| !l.is_empty()).collect();
+    eprintln!(
+        "warning: rerun: {}; training goes on without streaming",
+        lines.join(" ")
+    );
 }
 
 impl LiveLog {
