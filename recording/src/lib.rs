@@ -38,12 +38,17 @@ pub mod live;
 
 /// Where a recording goes.
 enum Target {
-    /// A file, written whole (after the bytes `before`, a recording the file held already)
-    /// from the memory sink's `storage`.
+    /// A file written whole, at [`Recording::finish`], from the memory sink's `storage`.
     File {
         path: PathBuf,
         storage: rerun::sink::MemorySinkStorage,
-        before: Vec<u8>,
+    },
+    /// A file that every flush extends by a whole stream (header to footer) of what was
+    /// logged since the last one (a live `save:`): it always ends complete, and each flush
+    /// costs what it adds, however long the run.
+    Appended {
+        path: PathBuf,
+        storage: rerun::sink::MemorySinkStorage,
     },
     /// A viewer, over gRPC.
     Viewer,
@@ -101,7 +106,6 @@ impl Recording {
         let target = Target::File {
             path: path.to_path_buf(),
             storage,
-            before: Vec::new(),
         };
         Recording::open(stream, target, kind, name, &place)
     }

@@ -1,5 +1,6 @@
-//! Recordings that stream while a run trains (`--rerun`): to an `.rrd` file rewritten
-//! whole at every flush, to a running viewer, or to a viewer started for the run. The
+//! Recordings that stream while a run trains (`--rerun`): to an `.rrd` file that every
+//! flush extends by a whole stream of what was logged since (rerun reads concatenated
+//! streams as one recording), to a running viewer, or to a viewer started for the run. The
 //! curves are logged on the same entity paths, timelines, styles and layout as the
 //! recordings written after the fact, so a live recording and a final one look alike.
 //!
@@ -15,7 +16,7 @@ use std::path::PathBuf;
 use std::sync::{mpsc, Mutex};
 use std::time::{Duration, Instant};
 
-/// How often a live recording reaches its sink (the file rewritten, the viewer flushed).
+/// How often a live recording reaches its sink (the file extended, the viewer flushed).
 pub const FLUSH_EVERY: Duration = Duration::from_secs(2);
 /// The longest a flush to a viewer may take before the viewer counts as gone.
 const VIEWER_FLUSH_TIMEOUT: Duration = Duration::from_secs(10);
@@ -25,8 +26,8 @@ const CLOSE_TIMEOUT: Duration = Duration::from_secs(15);
 /// Where `--rerun` streams.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Sink {
-    /// `save:FILE.rrd`: the file, rewritten at every flush. A file that is there already
-    /// is kept: the new recording follows it (a resumed run appends).
+    /// `save:FILE.rrd`: the file, extended at every flush. A recording that is there
+    /// already is kept: the new one follows it (a resumed run appends).
     Save(PathBuf),
     /// `connect[:HOST:PORT]`: a running viewer, by the URL of its gRPC proxy.
     Connect(String),
@@ -94,18 +95,13 @@ impl Recording {
             Sink::Save(path) => {
                 agents::orchestration::checkpoint::check_replaceable(path)?;
                 // Never replaced: a recording there is kept and followed; anything else is refused.
-                let before = match std::fs::symlink_metadata(path) {
-                    Ok(_) => {
-                        crate::read_back(path)?;
-                        std::fs::read(path).map_err(|e| crate::io_err(path, format!("cannot read: {e}")))?
-                    }
-                    Err(_) => Vec::new(),
-                };
+                if std::fs::symlink_metadata(path).is_ok() {
+                    crate::read_back(path)?;
+                }
                 let (stream, storage) = builder.memory().map_err(started)?;
-                let target = Target::File {
+                let target = Target::Appended {
                     path: path.clone(),
                     storage,
-                    before,
                 };
                 (stream, target)
             }
@@ -127,11 +123,15 @@ impl Recording {
             self.laid_out = runs;
         }
         match &self.target {
-            Target::File { path, storage, before } => {
-                let recorded = rerun::sink::MemorySinkStorage::concat_memory_sinks_as_bytes(&[storage])
-                    .map_err(|e| self.err(e))?;
-                let whole = [before.as_slice(), &recorded].concat();
-                Ok(agents::orchestration::checkpoint::write_atomic(path, &whole)?)
+            Target::File { path, storage } => {
+                let bytes = storage.drain_as_bytes().map_err(|e| self.err(e))?;
+                Ok(agents::orchestration::checkpoint::write_atomic(path, &bytes)?)
+            }
+            Target::Appended { path, storage } => {
+                if storage.num_msgs() == 0 {
+                    return Ok(());
+                }
+                append(path, &storage.drain_as_bytes().map_err(|e| self.err(e))?)
             }
             Target::Viewer => self
                 .stream
@@ -139,6 +139,26 @@ impl Recording {
                 .map_err(|e| self.err(e)),
         }
     }
+}
+
+/// Appends `bytes` to the file at `path` (created with its folder if need be); a write
+/// that fails part way is cut off again, leaving the file as it was.
+fn append(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
+    use std::io::Write;
+    let failed = |what: &str, e: std::io::Error| crate::io_err(path, format!("{what}: {e}"));
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| failed("cannot create its folder", e))?;
+    }
+    let mut file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .map_err(|e| failed("cannot open", e))?;
+    let whole = file.metadata().map_err(|e| failed("cannot read", e))?.len();
+    file.write_all(bytes).map_err(|e| {
+        let _ = file.set_len(whole);
+        failed("cannot write", e)
+    })
 }
 
 enum Message {

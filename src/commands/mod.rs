@@ -92,7 +92,7 @@ pub fn report_usage_error(e: clap::Error) -> ExitCode {
 /// `--rerun`, on every command that trains: where its learning curves stream while it runs.
 #[derive(clap::Args, Debug, Clone)]
 pub struct RerunArgs {
-    /// Stream the learning curves to rerun while training: save:FILE.rrd (rewritten every
+    /// Stream the learning curves to rerun while training: save:FILE.rrd (extended every
     /// 2 s; a recording already there is kept, the new one after it), connect[:HOST:PORT]
     /// (a running viewer; default 127.0.0.1:9876) or spawn (start the `rerun` viewer).
     #[arg(long, value_name = "SINK")]
