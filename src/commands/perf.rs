@@ -73,15 +73,18 @@ fn measure_ppo(kind: EnvKind, budget: Duration) -> anyhow::Result<PpoThroughput>
 }
 
 /// Rounds of the streaming measurement, each one run without and one with streaming.
-const STREAMING_ROUNDS: usize = 2;
+const STREAMING_ROUNDS: usize = 3;
 
 /// The PPO loop's rate without and with its curve streaming to an `.rrd` file.
 #[derive(Serialize)]
 struct StreamingCost {
+    /// Means over the rounds.
     plain_env_steps_per_s: f64,
     streamed_env_steps_per_s: f64,
-    /// 1 − streamed / plain.
+    /// The median over the rounds of 1 − streamed / plain (a pair of runs shares the
+    /// machine's load, which drifts between rounds).
     overhead: f64,
+    overhead_per_round: Vec<f64>,
     rounds: usize,
     iterations_per_run: u64,
 }
@@ -133,11 +136,14 @@ fn measure_streaming(kind: EnvKind, budget: Duration) -> anyhow::Result<Streamin
     recording::read_back(&file)?;
     let _ = std::fs::remove_dir_all(&dir);
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
-    let (plain, streamed) = (mean(&plain), mean(&streamed));
+    let per_round: Vec<f64> = plain.iter().zip(&streamed).map(|(p, s)| 1.0 - s / p).collect();
+    let mut sorted = per_round.clone();
+    sorted.sort_by(f64::total_cmp);
     Ok(StreamingCost {
-        plain_env_steps_per_s: plain,
-        streamed_env_steps_per_s: streamed,
-        overhead: 1.0 - streamed / plain,
+        plain_env_steps_per_s: mean(&plain),
+        streamed_env_steps_per_s: mean(&streamed),
+        overhead: sorted[sorted.len() / 2],
+        overhead_per_round: per_round,
         rounds: STREAMING_ROUNDS,
         iterations_per_run: iterations,
     })
