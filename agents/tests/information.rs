@@ -36,7 +36,7 @@ fn learners_ask_the_expert_only_where_their_algorithm_says() {
         let expert = CountingExpert {
             calls: AtomicUsize::new(0),
         };
-        train(EnvKind::AntGoal, algo, &b, &env, 0, &expert).unwrap();
+        train(EnvKind::AntGoal, algo, &b, &env, 0, &expert, &mut |_| {}).unwrap();
         let calls = expert.calls.load(Ordering::SeqCst);
         // The demonstrations are one lockstep batch: one call per step.
         if queries_on_own_states {
