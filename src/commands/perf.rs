@@ -87,6 +87,34 @@ struct StreamingCost {
     overhead_per_round: Vec<f64>,
     rounds: usize,
     iterations_per_run: u64,
+    /// Seconds the log's thread spends per point, flushes included: points of the
+    /// expert's shape queued as fast as they go, until the log's last flush.
+    logging_s_per_point: f64,
+    /// Points the PPO loop hands out per second (one per iteration).
+    points_per_s: f64,
+    /// logging_s_per_point × points_per_s: the share of one core streaming takes, a bound
+    /// that the machine's drifting load does not blur.
+    core_share: f64,
+}
+
+/// Points of the logging measurement.
+const LOGGED_POINTS: usize = 2000;
+
+fn logging_cost(kind: EnvKind, file: &std::path::Path) -> f64 {
+    use recording::live::{LiveLog, Sink};
+    let start = std::time::Instant::now();
+    let live = LiveLog::start(Sink::Save(file.to_path_buf()), kind, "perf", Vec::new());
+    for i in 0..LOGGED_POINTS {
+        let stats = agents::algorithms::ppo::IterationStats {
+            iteration: i as u64,
+            env_steps: 16_000 * i as u64,
+            mean_return: i as f64,
+            ..Default::default()
+        };
+        live.point("expert/seed0", &super::expert::curve_point(&stats));
+    }
+    drop(live);
+    start.elapsed().as_secs_f64() / LOGGED_POINTS as f64
 }
 
 /// Trains `kind`'s expert from seed 0 for `iterations` (or, without, for `budget`),
@@ -126,13 +154,18 @@ fn measure_streaming(kind: EnvKind, budget: Duration) -> anyhow::Result<Streamin
     let dir = std::env::temp_dir().join(format!("deconfound-perf-{}", std::process::id()));
     let file = dir.join("live.rrd");
     // A first plain run, not counted, warms up and sets the iterations of the others.
+    let clock = std::time::Instant::now();
     let (iterations, _) = ppo_run(kind, None, budget, None)?;
+    let points_per_s = iterations as f64 / clock.elapsed().as_secs_f64();
     let (mut plain, mut streamed) = (Vec::new(), Vec::new());
     for _ in 0..STREAMING_ROUNDS {
         plain.push(ppo_run(kind, Some(iterations), budget, None)?.1);
         let _ = std::fs::remove_file(&file);
         streamed.push(ppo_run(kind, Some(iterations), budget, Some(&file))?.1);
     }
+    recording::read_back(&file)?;
+    let _ = std::fs::remove_file(&file);
+    let logging_s_per_point = logging_cost(kind, &file);
     recording::read_back(&file)?;
     let _ = std::fs::remove_dir_all(&dir);
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
@@ -144,6 +177,9 @@ fn measure_streaming(kind: EnvKind, budget: Duration) -> anyhow::Result<Streamin
         streamed_env_steps_per_s: mean(&streamed),
         overhead: sorted[sorted.len() / 2],
         overhead_per_round: per_round,
+        logging_s_per_point,
+        points_per_s,
+        core_share: logging_s_per_point * points_per_s,
         rounds: STREAMING_ROUNDS,
         iterations_per_run: iterations,
     })
@@ -288,17 +324,24 @@ fn rerun_overhead(kinds: &[EnvKind], budget: Duration, json: bool) -> anyhow::Re
         });
     }
     println!(
-        "{:<18} {:>18} {:>18} {:>9} {:>11}",
-        "PPO training", "plain steps/s", "streamed steps/s", "overhead", "iterations"
+        "{:<18} {:>16} {:>18} {:>16} {:>11} {:>16}",
+        "PPO training", "plain steps/s", "streamed steps/s", "median overhead", "iterations", "logging/point"
     );
     for (name, c) in &costs {
         println!(
-            "{:<18} {:>18.0} {:>18.0} {:>8.2}% {:>11}",
+            "{:<18} {:>16.0} {:>18.0} {:>15.2}% {:>11} {:>13.0} µs",
             name,
             c.plain_env_steps_per_s,
             c.streamed_env_steps_per_s,
             100.0 * c.overhead,
-            c.iterations_per_run
+            c.iterations_per_run,
+            1e6 * c.logging_s_per_point
+        );
+        println!(
+            "{:<18} streaming takes {:.4}% of one core at {:.2} points/s",
+            "",
+            100.0 * c.core_share,
+            c.points_per_s
         );
     }
     Ok(())
