@@ -390,6 +390,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         .clone()
         .unwrap_or_else(|| Path::new("results").join(kind.name()));
     let cells_dir = out.join("cells");
+    args.rerun.check_not(&out.join("recording.rrd"))?;
     let _lock = take_output_folder(&out)?;
     std::fs::create_dir_all(&cells_dir).with_context(|| format!("cannot create {}", cells_dir.display()))?;
     super::plot::ensure_font()?;

@@ -100,6 +100,20 @@ pub struct RerunArgs {
 }
 
 impl RerunArgs {
+    /// Refuses a `save:` file that is `path`, a file the command writes itself.
+    pub fn check_not(&self, path: &std::path::Path) -> anyhow::Result<()> {
+        if let Some(recording::live::Sink::Save(file)) = &self.rerun {
+            let same = |p: &std::path::Path| std::path::absolute(p).ok();
+            if same(file) == same(path) {
+                anyhow::bail!(
+                    "--rerun save:{} is the recording this command writes at the end; save the live one elsewhere",
+                    file.display()
+                );
+            }
+        }
+        Ok(())
+    }
+
     /// The live recording of a run of `kind` named `name` (with `preset` among its
     /// properties); without `--rerun`, one that drops what it is given.
     pub fn start(&self, kind: envs::EnvKind, name: &str, preset: Option<&str>) -> recording::live::LiveLog {
