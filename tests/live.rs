@@ -254,7 +254,17 @@ fn a_sink_that_is_not_one_is_a_one_line_error_and_a_file_that_is_not_a_recording
     }
     let bench = dir.join("b");
     let own = format!("save:{}/recording.rrd", bench.display());
-    let err = one_line_error(&["bench", "--env", "bandit", "--preset", "smoke", "--out", bench.to_str().unwrap(), "--rerun", &own]);
+    let err = one_line_error(&[
+        "bench",
+        "--env",
+        "bandit",
+        "--preset",
+        "smoke",
+        "--out",
+        bench.to_str().unwrap(),
+        "--rerun",
+        &own,
+    ]);
     assert!(err.contains("save the live one elsewhere"), "{err}");
     let notes = dir.join("notes.rrd");
     std::fs::write(&notes, b"my notes").unwrap();
