@@ -37,7 +37,7 @@ fn learners_ask_the_expert_only_where_their_algorithm_says() {
         let expert = CountingExpert {
             calls: AtomicUsize::new(0),
         };
-        train(EnvKind::AntGoal, algo, &b, &env, 0, &expert).unwrap();
+        train(EnvKind::AntGoal, algo, &b, &env, 0, &expert, &mut |_| {}).unwrap();
         let calls = expert.calls.load(Ordering::SeqCst);
         // The demonstrations are one lockstep batch: one call per step.
         if queries_on_own_states {
@@ -85,8 +85,8 @@ fn the_deconfounded_imitator_never_reads_theta() {
     let groups: Vec<usize> = shapes.obs_groups.iter().map(|g| g.1).collect();
     let make = || DeconfoundedImitator::new(shapes.obs_dim, shapes.head, &groups, b.deconfounded.clone(), 3).unwrap();
     let (told, blind) = (make(), make());
-    let curve_told = told.train(&demos, kind, &env, 5).unwrap();
-    let curve_blind = blind.train(&poisoned(&demos), kind, &env, 5).unwrap();
+    let curve_told = told.train(&demos, kind, &env, 5, &mut |_| {}).unwrap();
+    let curve_blind = blind.train(&poisoned(&demos), kind, &env, 5, &mut |_| {}).unwrap();
     let weights = |d: &DeconfoundedImitator| -> Vec<Vec<f32>> {
         let mut all = d.encoder.params.vars();
         all.extend(d.model_params.vars());
@@ -158,8 +158,8 @@ fn the_deconfounded_encoder_never_trains_on_expert_data() {
     let groups: Vec<usize> = shapes.obs_groups.iter().map(|g| g.1).collect();
     let make = || DeconfoundedImitator::new(shapes.obs_dim, shapes.head, &groups, config.clone(), 3).unwrap();
     let (a, c) = (make(), make());
-    a.train(&demos, kind, &env, 5).unwrap();
-    c.train(&other, kind, &env, 5).unwrap();
+    a.train(&demos, kind, &env, 5, &mut |_| {}).unwrap();
+    c.train(&other, kind, &env, 5, &mut |_| {}).unwrap();
     let model = |d: &DeconfoundedImitator| -> Vec<Vec<f32>> {
         let mut all = d.encoder.params.vars();
         all.extend(d.model_params.vars());
@@ -202,7 +202,16 @@ fn dagger_learns_the_experts_labels_on_its_own_states() {
         },
     };
     let expert = Constant;
-    agents::algorithms::dagger::train(&policy, &config, kind, &env, |obs, rng| expert.act(obs, rng), 2).unwrap();
+    agents::algorithms::dagger::train(
+        &policy,
+        &config,
+        kind,
+        &env,
+        |obs, rng| expert.act(obs, rng),
+        2,
+        &mut |_| {},
+    )
+    .unwrap();
     let rollouts = agents::acting::policy::evaluate(
         &mut agents::acting::recurrent::RecurrentActor::batched(&policy, 2).unwrap(),
         kind,

@@ -8,6 +8,7 @@ mod plan;
 mod report;
 mod slurm;
 mod sweep;
+pub(crate) use report::{run_style, scores};
 
 pub use cells::{run as run_cell, CellArgs};
 pub use collect::{run as run_collect, CollectArgs};
@@ -44,6 +45,8 @@ pub struct BenchArgs {
     env_args: super::options::EnvArgs,
     #[command(flatten)]
     learner: super::options::LearnerArgs,
+    #[command(flatten)]
+    rerun: super::options::RerunArgs,
     /// Write the summary of only the learners and seeds asked for, though --out holds other
     /// finished cells (without it such a bench is refused: its summary would replace the
     /// fuller one).
@@ -85,29 +88,49 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         .clone()
         .unwrap_or_else(|| Path::new("results").join(plan.kind.name()));
     match args.launcher {
-        slurm::Launcher::Slurm => slurm::launch(&plan, &out, &args.slurm, args.json),
+        slurm::Launcher::Slurm => {
+            if args.rerun.given() {
+                bail!("--rerun streams from this process, but with --launcher slurm the cells train in the job array; leave --rerun out");
+            }
+            slurm::launch(&plan, &out, &args.slurm, args.json)
+        }
         slurm::Launcher::Local => {
             if let Some(flag) = args.slurm.first_given() {
                 bail!("{flag} is for --launcher slurm; add it, or leave {flag} out");
             }
-            run_here(&plan, &out, args.json)
+            run_here(&plan, &out, &args.rerun, args.json)
         }
     }
 }
 
 /// The local bench: the plan's unfinished cells trained in this process, then collected.
-fn run_here(plan: &Plan, out: &Path, json: bool) -> anyhow::Result<()> {
+fn run_here(plan: &Plan, out: &Path, rerun: &super::options::RerunArgs, json: bool) -> anyhow::Result<()> {
     let cells_dir = out.join("cells");
+    rerun.check_not(&out.join("recording.rrd"))?;
     let _lock = take_output_folder(out)?;
     std::fs::create_dir_all(&cells_dir).with_context(|| format!("cannot create {}", cells_dir.display()))?;
     super::plot::ensure_font()?;
-    let setup = Setup::new(plan)?;
+    let mut setup = Setup::new(plan)?;
+    setup.live = rerun.start(
+        plan.kind,
+        &format!("deconfound bench {} {}", plan.kind, plan.preset),
+        Some(plan.preset.name()),
+    );
     let start = Instant::now();
     // Finished cells are read (and checked) before any work starts, so a corrupt or
     // foreign output folder fails at once with one line.
     plan.check_nothing_left_out(&cells_dir)?;
     let (done, todo) = plan.progress(&cells_dir)?;
     plan.save(out)?;
+    // A resumed bench's live recording starts with the cells it reuses.
+    for cell in &done {
+        let (run, label, color) = run_style(&cell.algo, cell.seed);
+        setup.live.begin(&run, &label, color);
+        setup.live.curve(&run, &cell.curve);
+        setup
+            .live
+            .curve(&run, &[scores(&cell.curve, cell.online_return, cell.metric)]);
+    }
     if !done.is_empty() {
         let names: Vec<String> = done.iter().map(|c| format!("{}/{}", c.algo, c.seed)).collect();
         eprintln!(

@@ -1,5 +1,5 @@
-//! The flags `train`, `bench` and `rollout` share: the environment's options and what a
-//! learner trains from.
+//! The flags the subcommands share: the environment's options, what a learner trains
+//! from, and where live learning curves stream (`--rerun`).
 
 /// The environment options of `train`, `bench` and `rollout`.
 #[derive(clap::Args, Debug, Clone, Default)]
@@ -88,5 +88,50 @@ impl LearnerArgs {
         d.act_on = self.act_on.unwrap_or(d.act_on);
         d.decoder = self.decoder.unwrap_or(d.decoder);
         Ok(budget)
+    }
+}
+
+/// `--rerun`, on every command that trains: where its learning curves stream while it runs.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RerunArgs {
+    /// Stream the learning curves to rerun while training: save:FILE.rrd (extended every
+    /// 2 s; a recording already there is kept, the new one after it), connect[:HOST:PORT]
+    /// (a running viewer; default 127.0.0.1:9876) or spawn (start the `rerun` viewer).
+    #[arg(long, value_name = "SINK")]
+    rerun: Option<recording::live::Sink>,
+}
+
+impl RerunArgs {
+    pub fn given(&self) -> bool {
+        self.rerun.is_some()
+    }
+
+    /// Refuses a `save:` file that is `path`, a file the command writes itself.
+    pub fn check_not(&self, path: &std::path::Path) -> anyhow::Result<()> {
+        if let Some(recording::live::Sink::Save(file)) = &self.rerun {
+            let same = |p: &std::path::Path| std::path::absolute(p).ok();
+            if same(file) == same(path) {
+                anyhow::bail!(
+                    "--rerun save:{} is the recording this command writes at the end; save the live one elsewhere",
+                    file.display()
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// The live recording of a run of `kind` named `name` (with `preset` among its
+    /// properties); without `--rerun`, one that drops what it is given.
+    pub fn start(&self, kind: envs::EnvKind, name: &str, preset: Option<&str>) -> recording::live::LiveLog {
+        let Some(sink) = &self.rerun else {
+            return recording::live::LiveLog::off();
+        };
+        let mut properties = vec![("env", kind.name().to_string())];
+        properties.extend(preset.map(|p| ("preset", p.to_string())));
+        properties.extend([
+            ("commit", super::COMMIT.to_string()),
+            ("command", super::support::command_line()),
+        ]);
+        recording::live::LiveLog::start(sink.clone(), kind, name, properties)
     }
 }

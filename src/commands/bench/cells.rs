@@ -58,6 +58,8 @@ pub struct Cell {
 pub struct Setup<'a> {
     pub plan: &'a Plan,
     pub expert: Box<dyn ExpertPolicy>,
+    /// Where the cells' curves stream (`--rerun`; off unless the bench sets it).
+    pub live: recording::live::LiveLog,
 }
 
 impl<'a> Setup<'a> {
@@ -65,6 +67,7 @@ impl<'a> Setup<'a> {
         Ok(Setup {
             plan,
             expert: expert_for(plan.kind, plan.expert.as_deref())?,
+            live: recording::live::LiveLog::off(),
         })
     }
 }
@@ -75,7 +78,18 @@ fn run_cell(setup: &Setup, id: CellId, dir: &Path) -> anyhow::Result<Cell> {
     let plan = setup.plan;
     let (kind, preset, b) = (plan.kind, plan.preset, &plan.budget);
     let (algo, seed) = (id.algo, id.seed);
-    let trained = learners::train(kind, algo, b, &plan.env_options, seed, setup.expert.as_ref())?;
+    let (run, label, color) = super::run_style(algo.name(), seed);
+    setup.live.begin(&run, &label, color);
+    let mut stream = |p: &CurvePoint| setup.live.point(&run, p);
+    let trained = learners::train(
+        kind,
+        algo,
+        b,
+        &plan.env_options,
+        seed,
+        setup.expert.as_ref(),
+        &mut stream,
+    )?;
     let meta = ImitatorMeta::new(kind, algo, preset, seed, COMMIT, trained.wall_s, b, &plan.env_options)?;
     learners::save(dir, &trained.imitator, &meta)?;
     let mut cell = Cell {
@@ -97,6 +111,9 @@ fn run_cell(setup: &Setup, id: CellId, dir: &Path) -> anyhow::Result<Cell> {
     };
     score(plan, &trained.imitator, &mut cell)?;
     cell.wall_s = start.elapsed().as_secs_f64();
+    setup
+        .live
+        .curve(&run, &[super::scores(&cell.curve, cell.online_return, cell.metric)]);
     Ok(cell)
 }
 

@@ -196,7 +196,7 @@ fn summarise(setup: &Setup, cells: &[Cell], start: Instant) -> anyhow::Result<Su
     let (kind, b) = (plan.kind, &plan.budget);
     let (random_return, expert_return, expert_metric) = references(setup)?;
     let truth = |a: Algo| -> anyhow::Result<(Vec<f64>, Vec<f64>)> {
-        let trained = learners::train(kind, a, b, &plan.env_options, 0, setup.expert.as_ref())?;
+        let trained = learners::train(kind, a, b, &plan.env_options, 0, setup.expert.as_ref(), &mut |_| {})?;
         let c = best_arm_curves(|n| trained.imitator.actor(n), b.eval_episodes as u64, EVAL_SEED_BASE)?;
         Ok((c.online, c.expert))
     };

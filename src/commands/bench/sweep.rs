@@ -4,7 +4,7 @@
 
 use super::slurm::{Launcher, SlurmArgs};
 use super::{print_json, take_output_folder, BenchArgs, COMMIT};
-use crate::commands::options::{EnvArgs, LearnerArgs};
+use crate::commands::options::{EnvArgs, LearnerArgs, RerunArgs};
 use crate::commands::plot::{write_png, Panel, Series};
 use crate::commands::support::command_line;
 use agents::orchestration::checkpoint::{load_json, save_json, write_atomic};
@@ -47,6 +47,8 @@ pub struct SweepArgs {
     indicator: Option<AntIndicator>,
     #[command(flatten)]
     learner: LearnerArgs,
+    #[command(flatten)]
+    rerun: RerunArgs,
     /// Where the cells run, as for `bench`. With `slurm` every strength is submitted; rerun
     /// the sweep once their collect jobs have finished to write its summary.
     #[arg(long, value_enum, default_value_t)]
@@ -175,6 +177,7 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
                     indicator: args.indicator,
                 },
                 learner: args.learner.clone(),
+                rerun: args.rerun.clone(),
                 subset: false,
                 launcher: args.launcher,
                 slurm: args.slurm.clone(),
