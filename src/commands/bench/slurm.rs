@@ -265,7 +265,11 @@ pub fn launch(plan: &Plan, out: &Path, args: &SlurmArgs, json: bool) -> anyhow::
     let scripts = scripts(&out, &todo, args, &binary, &cwd)?;
     let (cells_path, collect_path) = (cells_script(&out), collect_script(&out));
     if args.dry_run {
-        println!("# {}\n{}", cells_path.display(), scripts.cells);
+        if todo.is_empty() {
+            println!("# every cell has finished: no job array, only the collect job");
+        } else {
+            println!("# {}\n{}", cells_path.display(), scripts.cells);
+        }
         println!("# {}\n{}", collect_path.display(), scripts.collect);
         println!("# submitted with:");
         if !todo.is_empty() {
@@ -280,7 +284,9 @@ pub fn launch(plan: &Plan, out: &Path, args: &SlurmArgs, json: bool) -> anyhow::
         return Ok(());
     }
     plan.save(&out)?;
-    write_atomic(&cells_path, scripts.cells.as_bytes())?;
+    if !todo.is_empty() {
+        write_atomic(&cells_path, scripts.cells.as_bytes())?;
+    }
     write_atomic(&collect_path, scripts.collect.as_bytes())?;
     if !done.is_empty() && !todo.is_empty() {
         eprintln!(
