@@ -68,13 +68,7 @@ pub fn train(
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut opt = adamw(&policy.params, config);
-    let mut chunks = Chunks::new(config.grad_steps, LOSS_CURVE_POINTS, "loss");
-    let mut on_loss = |loss: f64| {
-        if let Some(row) = chunks.push(loss) {
-            on_point(&row);
-        }
-    };
-    fit(
+    fit_with_curve(
         &mut opt,
         config,
         demos.len(),
@@ -83,8 +77,30 @@ pub fn train(
             let picked: Vec<&Episode> = idx.iter().map(|&i| &demos[i]).collect();
             policy.bc_loss(&picked)
         },
-        &mut on_loss,
+        on_point,
     )
+}
+
+/// [`fit`], handing out the learning curve's rows (the losses averaged over
+/// `LOSS_CURVE_POINTS` chunks of steps) as each chunk completes: naive and oracle BC.
+pub fn fit_with_curve<F>(
+    opt: &mut AdamW,
+    config: &BcConfig,
+    n: usize,
+    rng: &mut ChaCha8Rng,
+    loss: F,
+    on_point: &mut dyn FnMut(&CurvePoint),
+) -> Result<Vec<f64>>
+where
+    F: FnMut(&[usize]) -> Result<Tensor>,
+{
+    let mut chunks = Chunks::new(config.grad_steps, LOSS_CURVE_POINTS, "loss");
+    let mut on_loss = |loss: f64| {
+        if let Some(row) = chunks.push(loss) {
+            on_point(&row);
+        }
+    };
+    fit(opt, config, n, rng, loss, &mut on_loss)
 }
 
 /// AdamW over `params` with the config's learning rate and weight decay.

@@ -4,10 +4,10 @@
 
 use crate::acting::episode::Episode;
 use crate::acting::head::{ActionHead, PolicyHead, INITIAL_LOG_STD};
-use crate::algorithms::naive_bc::{adamw, fit, BcConfig};
+use crate::algorithms::naive_bc::{adamw, fit_with_curve, BcConfig};
 use crate::numerics::nn::{Mlp, Params};
 use crate::numerics::normalizer::RunningNorm;
-use crate::orchestration::curve::{Chunks, CurvePoint, LOSS_CURVE_POINTS};
+use crate::orchestration::curve::CurvePoint;
 use crate::orchestration::presets::Preset;
 use crate::{AgentError, Result};
 use candle_core::{Device, Tensor};
@@ -95,13 +95,7 @@ impl OracleBc {
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut opt = adamw(&self.params, config);
-        let mut chunks = Chunks::new(config.grad_steps, LOSS_CURVE_POINTS, "loss");
-        let mut on_loss = |loss: f64| {
-            if let Some(row) = chunks.push(loss) {
-                on_point(&row);
-            }
-        };
-        fit(
+        fit_with_curve(
             &mut opt,
             config,
             demos.len(),
@@ -116,7 +110,7 @@ impl OracleBc {
                 let out = self.net.forward(&self.rows(&steps)?)?;
                 Ok(self.head.log_prob(&out, &actions)?.mean_all()?.neg()?)
             },
-            &mut on_loss,
+            on_point,
         )
     }
 }
