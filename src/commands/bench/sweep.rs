@@ -140,13 +140,9 @@ fn level_dir(value: f64) -> String {
 pub fn run(args: SweepArgs) -> anyhow::Result<()> {
     let start = Instant::now();
     let kind = args.env;
-    let mut values = match &args.values {
-        Some(v) => v.clone(),
-        None => default_values(kind)?,
-    };
-    if kind == EnvKind::Bandit {
-        default_values(kind)?;
-    }
+    // Also what refuses the bandit, which has no strength to sweep.
+    let defaults = default_values(kind)?;
+    let mut values = args.values.clone().unwrap_or(defaults);
     if values.iter().any(|v| !v.is_finite()) {
         bail!("--values must be finite numbers");
     }
