@@ -321,6 +321,33 @@ fn a_smoke_sweep_benches_each_strength_and_summarises_them() {
     let second: Value = serde_json::from_slice(&again.stdout).unwrap();
     assert_eq!(s["points"], second["points"]);
 
+    // Cells trained at the env's default serve a bench that names the default value
+    // (the sweep's default strength can reuse the main bench's cells), and no other value.
+    let bench = dir.join("default");
+    let bench_args = |noise: Option<&'static str>| {
+        let mut a = vec![
+            "bench",
+            "--env",
+            "halfcheetah-speed",
+            "--algos",
+            "naive-bc",
+            "--seeds",
+            "1",
+        ];
+        a.extend(["--preset", "smoke", "--out", bench.to_str().unwrap()]);
+        if let Some(n) = noise {
+            a.extend(["--indicator-noise", n]);
+        }
+        a
+    };
+    assert!(deconfound(&bench_args(None)).status.success());
+    let explicit = deconfound(&bench_args(Some("0.2")));
+    assert!(explicit.status.success());
+    let log = String::from_utf8_lossy(&explicit.stderr);
+    assert!(!log.contains("training "), "the default's cell was retrained: {log}");
+    let e = one_line_error(&bench_args(Some("0.35")));
+    assert!(e.contains("environment options"), "{e}");
+
     let e = one_line_error(&["sweep", "--env", "bandit", "--out", out]);
     assert!(e.contains("bandit"), "{e}");
     let e = one_line_error(&["sweep", "--env", "ant-goal", "--values", "1,1", "--out", out]);

@@ -210,6 +210,40 @@ impl EnvKind {
         Ok(self.make(options)?.spec().clone())
     }
 
+    /// `options` with every parameter the env leaves to its default written out, so two
+    /// option sets that build the same environment compare equal (a recorded `{}` and an
+    /// explicit `--indicator-noise 0.2` on halfcheetah-speed). Options the env does not
+    /// have are kept, for [`EnvKind::make`] to refuse.
+    pub fn resolve(self, options: &EnvOptions) -> EnvOptions {
+        let (horizon, indicator_noise, indicator) = match self {
+            EnvKind::HalfCheetahSpeed => {
+                let p = HalfCheetahParams::default();
+                (
+                    p.horizon,
+                    Some(options.indicator_noise.unwrap_or(p.indicator_noise)),
+                    options.indicator,
+                )
+            }
+            EnvKind::AntGoal => {
+                let p = AntParams::default();
+                // An encoding named without a noise brings its own σ.
+                let std = options.indicator.map_or(p.indicator_std, AntIndicator::default_std);
+                let noise = options.indicator_noise.unwrap_or(std);
+                (p.horizon, Some(noise), Some(options.indicator.unwrap_or(p.indicator)))
+            }
+            EnvKind::Bandit => (
+                BanditParams::default().horizon,
+                options.indicator_noise,
+                options.indicator,
+            ),
+        };
+        EnvOptions {
+            horizon: Some(options.horizon.unwrap_or(horizon)),
+            indicator_noise,
+            indicator,
+        }
+    }
+
     /// Builds the environment with its default parameters, with optional overrides.
     pub fn make(self, options: &EnvOptions) -> Result<Box<dyn Env>, EnvError> {
         if let Some(h) = options.horizon.filter(|&h| h > MAX_HORIZON) {
@@ -218,37 +252,25 @@ impl EnvKind {
                 detail: format!("a horizon of {h} steps is above the limit of {MAX_HORIZON}"),
             });
         }
+        let resolved = self.resolve(options);
         Ok(match self {
             EnvKind::HalfCheetahSpeed => {
                 let mut p = HalfCheetahParams::default();
-                if let Some(h) = options.horizon {
-                    p.horizon = h;
-                }
-                if let Some(n) = options.indicator_noise {
-                    p.indicator_noise = n;
-                }
+                p.horizon = resolved.horizon.unwrap_or(p.horizon);
+                p.indicator_noise = resolved.indicator_noise.unwrap_or(p.indicator_noise);
                 options.no_encoding("halfcheetah-speed")?;
                 Box::new(HalfCheetahSpeed::new(p)?)
             }
             EnvKind::AntGoal => {
                 let mut p = AntParams::default();
-                if let Some(h) = options.horizon {
-                    p.horizon = h;
-                }
-                if let Some(encoding) = options.indicator {
-                    p.indicator = encoding;
-                    p.indicator_std = encoding.default_std();
-                }
-                if let Some(n) = options.indicator_noise {
-                    p.indicator_std = n;
-                }
+                p.horizon = resolved.horizon.unwrap_or(p.horizon);
+                p.indicator = resolved.indicator.unwrap_or(p.indicator);
+                p.indicator_std = resolved.indicator_noise.unwrap_or(p.indicator_std);
                 Box::new(AntGoal::new(p)?)
             }
             EnvKind::Bandit => {
                 let mut p = BanditParams::default();
-                if let Some(h) = options.horizon {
-                    p.horizon = h;
-                }
+                p.horizon = resolved.horizon.unwrap_or(p.horizon);
                 if options.indicator_noise.is_some() {
                     return Err(EnvError::BadParameter {
                         env: "bandit",

@@ -318,6 +318,66 @@ fn indicator_options_build_the_environment_they_name() {
 }
 
 #[test]
+fn resolved_options_name_the_environment_they_build() {
+    let opts = |horizon, indicator_noise, indicator| EnvOptions {
+        horizon,
+        indicator_noise,
+        indicator,
+    };
+    let polar = Some(envs::AntIndicator::Polar);
+    let cartesian = Some(envs::AntIndicator::Cartesian);
+    // Left to the default and named explicitly: the same environment, the same resolved options.
+    let same = [
+        (
+            EnvKind::HalfCheetahSpeed,
+            opts(None, None, None),
+            opts(Some(1000), Some(0.2), None),
+        ),
+        (
+            EnvKind::AntGoal,
+            opts(None, None, None),
+            opts(Some(200), Some(CARTESIAN_STD), cartesian),
+        ),
+        (
+            EnvKind::AntGoal,
+            opts(None, None, polar),
+            opts(None, Some(POLAR_STD), polar),
+        ),
+        (EnvKind::Bandit, opts(None, None, None), opts(Some(100), None, None)),
+    ];
+    for (kind, implicit, explicit) in same {
+        assert_eq!(kind.resolve(&implicit), kind.resolve(&explicit), "{kind}");
+        assert_eq!(
+            kind.resolve(&kind.resolve(&implicit)),
+            kind.resolve(&implicit),
+            "{kind}"
+        );
+        let a = episode(kind.make(&implicit).unwrap().as_mut(), 5);
+        let b = episode(kind.make(&kind.resolve(&explicit)).unwrap().as_mut(), 5);
+        assert!(
+            same_bits(&a, &b),
+            "{kind}: the resolved options built another environment"
+        );
+    }
+    let differ = [
+        (
+            EnvKind::HalfCheetahSpeed,
+            opts(None, None, None),
+            opts(None, Some(0.35), None),
+        ),
+        (EnvKind::AntGoal, opts(None, None, None), opts(None, None, polar)),
+        (EnvKind::AntGoal, opts(None, Some(10.0), None), opts(None, None, None)),
+        (EnvKind::Bandit, opts(None, None, None), opts(Some(50), None, None)),
+    ];
+    for (kind, a, b) in differ {
+        assert_ne!(kind.resolve(&a), kind.resolve(&b), "{kind}");
+    }
+    // What an env does not have survives resolving, for `make` to refuse.
+    let foreign = EnvKind::Bandit.resolve(&opts(None, Some(0.1), polar));
+    assert!(EnvKind::Bandit.make(&foreign).is_err());
+}
+
+#[test]
 fn ant_observations_hold_state_contact_forces_and_the_right_extra() {
     let mut env = AntGoal::new(AntParams::default()).unwrap();
     let obs = env.reset(2).unwrap();

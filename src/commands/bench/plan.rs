@@ -224,7 +224,10 @@ impl Plan {
         }
         let same_budget =
             cell.budget.as_ref().map(|cb| cb.of_learner(id.algo)) == Some(self.budget.of_learner(id.algo));
-        if !same_budget || cell.env_options != self.env_options {
+        // Compared as the env builds them: a cell recorded with the default (`{}`) serves a
+        // plan that names the default value, and the other way round.
+        let same_env = self.kind.resolve(&self.budget.env_options(&cell.env_options)) == self.kind.resolve(&self.env());
+        if !same_budget || !same_env {
             return Err(foreign("another budget or other environment options".into()));
         }
         if cell.expert != self.expert {
