@@ -13,7 +13,9 @@ pub struct Series {
     pub color: usize,
     /// Drawn thin (a secondary view of a learner that also has a bold line).
     pub thin: bool,
-    /// A shaded interval around the line: (low, high) at each of `points`' x.
+    /// A shaded interval around the line: (low, high) at each of `points`' x. A line with
+    /// a band joins a few measured points (a sweep's strengths), so each point is marked,
+    /// with a shape per learner, which tells lines of alike colours apart.
     pub band: Option<Vec<(f64, f64)>>,
 }
 
@@ -132,10 +134,18 @@ fn draw(path: &Path, title: &str, panels: &[Panel]) -> Result<(), Box<dyn std::e
             let style = Palette99::pick(s.color)
                 .to_rgba()
                 .stroke_width(if s.thin { 1 } else { 3 });
-            chart
+            let line = chart
                 .draw_series(LineSeries::new(s.points.iter().copied(), style))?
-                .label(s.name.as_str())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], style));
+                .label(s.name.as_str());
+            if s.band.is_none() {
+                line.legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], style));
+                continue;
+            }
+            let shape = s.color % 4;
+            line.legend(move |(x, y)| {
+                EmptyElement::at((x + 9, y)) + PathElement::new(vec![(-9, 0), (9, 0)], style) + marker(shape, style)
+            });
+            chart.draw_series(s.points.iter().map(|&p| EmptyElement::at(p) + marker(shape, style)))?;
         }
         chart
             .configure_series_labels()
@@ -147,4 +157,16 @@ fn draw(path: &Path, title: &str, panels: &[Panel]) -> Result<(), Box<dyn std::e
     }
     root.present()?;
     Ok(())
+}
+
+/// A point's marker of `shape` (0–3: circle, triangle, square, cross), centred on it.
+fn marker<DB: DrawingBackend>(shape: usize, style: ShapeStyle) -> DynElement<'static, DB, (i32, i32)> {
+    const R: i32 = 5;
+    let filled = style.filled();
+    match shape {
+        0 => Circle::new((0, 0), R, filled).into_dyn(),
+        1 => TriangleMarker::new((0, 0), R + 1, filled).into_dyn(),
+        2 => Rectangle::new([(-R + 1, -R + 1), (R - 1, R - 1)], filled).into_dyn(),
+        _ => Cross::new((0, 0), R, style.stroke_width(2)).into_dyn(),
+    }
 }
