@@ -324,7 +324,8 @@ pub fn train(
                 "belongs to another run (env, seed or config differ); remove it or choose another --out".into(),
             ));
         }
-        if state.env_options != opts.env_options {
+        // As the env resolves them: `--horizon 1000` resumes a run left at the env's own 1000.
+        if kind.resolve(&state.env_options) != kind.resolve(&opts.env_options) {
             let horizon = |o: &EnvOptions| o.horizon.map_or("the env's own".to_string(), |h| h.to_string());
             return Err(refuse(format!(
                 "was trained with horizon {}, not {}; resume it with the same --horizon, or choose another --out",

@@ -152,6 +152,29 @@ fn an_interrupted_run_resumes_from_its_checkpoint_and_matches_the_uninterrupted_
 }
 
 #[test]
+fn a_run_at_the_envs_own_horizon_resumes_when_that_horizon_is_named() {
+    agents::configure_threads(0);
+    let dir = temp_dir("resume-default-horizon");
+    let mut opts = options(&dir);
+    opts.env_options.horizon = None;
+    // Rollouts are one episode long: two iterations of 2 envs × 1000 steps.
+    opts.config.total_steps = 2 * 1000 * 2;
+    opts.eval_episodes = 0;
+    opts.max_iterations = Some(1);
+    assert!(experts::train(EnvKind::HalfCheetahSpeed, &opts, |_, _| {}).is_err());
+    // The same environment, named: halfcheetah-speed's own horizon is 1000 steps.
+    opts.env_options.horizon = Some(1000);
+    opts.max_iterations = None;
+    let mut resumed_from = None;
+    experts::train(EnvKind::HalfCheetahSpeed, &opts, |s, _| {
+        resumed_from.get_or_insert(s.iteration);
+    })
+    .unwrap();
+    assert_eq!(resumed_from, Some(1), "resumed, not restarted");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn a_finished_run_is_extended_only_when_asked_and_continues_from_its_last_step() {
     agents::configure_threads(0);
     let dir = temp_dir("extend");
