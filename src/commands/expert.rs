@@ -1,6 +1,5 @@
 use super::support::{print_json, progress_bar, take_output_folder};
 use super::COMMIT;
-use agents::orchestration::curve::CurvePoint;
 use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
 use envs::{EnvKind, EnvOptions};
@@ -113,7 +112,8 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         "{elapsed_precise} [{bar:30}] {pos}/{len} steps {per_sec} {msg}",
     );
     let meta = experts::train(a.env, &opts, |s, _| {
-        live.point(&run, &curve_point(s));
+        // Live rows leave the gradient steps at 0; the final curve.csv has them.
+        live.point(&run, &s.point(0));
         bar.set_position(s.env_steps);
         bar.set_message(format!("return {:.1} metric {:.3}", s.mean_return, s.mean_metric));
         if s.iteration % 10 == 0 {
@@ -140,24 +140,6 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
-}
-
-/// An iteration's statistics as a learning-curve row (the columns of the expert's
-/// `curve.csv`).
-pub(super) fn curve_point(s: &agents::algorithms::ppo::IterationStats) -> CurvePoint {
-    CurvePoint::new(s.iteration as usize, 0)
-        .with("env_steps", s.env_steps as f64)
-        .with("mean_return", s.mean_return)
-        .with("mean_metric", s.mean_metric)
-        .with("policy_loss", s.policy_loss)
-        .with("value_loss", s.value_loss)
-        .with("entropy", s.entropy)
-        .with("approx_kl", s.approx_kl)
-        .with("clip_fraction", s.clip_fraction)
-        .with("lr", s.lr)
-        .with("physics_s", s.physics_s)
-        .with("inference_s", s.inference_s)
-        .with("update_s", s.update_s)
 }
 
 #[derive(Serialize)]

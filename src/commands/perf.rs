@@ -112,7 +112,7 @@ fn logging_cost(kind: EnvKind, file: &std::path::Path) -> f64 {
             mean_return: i as f64,
             ..Default::default()
         };
-        live.point("expert/seed0", &super::expert::curve_point(&stats));
+        live.point("expert/seed0", &stats.point(0));
     }
     drop(live);
     start.elapsed().as_secs_f64() / LOGGED_POINTS as f64
@@ -141,7 +141,7 @@ fn ppo_run(
     };
     while more(&trainer) {
         let s = trainer.iterate()?;
-        live.point("expert/seed0", &super::expert::curve_point(&s));
+        live.point("expert/seed0", &s.point(0));
     }
     drop(live);
     Ok((
