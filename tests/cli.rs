@@ -320,6 +320,19 @@ fn a_smoke_sweep_benches_each_strength_and_summarises_them() {
     assert!(!log.contains("training "), "{log}");
     let second: Value = serde_json::from_slice(&again.stdout).unwrap();
     assert_eq!(s["points"], second["points"]);
+    // A rerun with fewer strengths would shrink the summary: refused unless --subset.
+    let mut fewer = args.to_vec();
+    fewer[4] = "0.5";
+    let e = one_line_error(&fewer);
+    assert!(e.contains("leaves out (0)") && e.contains("--subset"), "{e}");
+    let kept: Value = serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(
+        kept["values"],
+        serde_json::json!([0.0, 0.5]),
+        "the refused sweep kept the summary"
+    );
+    fewer.push("--subset");
+    assert_eq!(json(&fewer)["values"], serde_json::json!([0.5]));
 
     // Cells trained at the env's default serve a bench that names the default value
     // (the sweep's default strength can reuse the main bench's cells), and no other value.
@@ -572,8 +585,10 @@ fn mujoco_smoke_benches_write_summary_plot_and_recording_and_resume() {
         // is left behind. The rerun redoes that cell only and reproduces the summary.
         std::fs::remove_file(dir.join("cells/naive-bc-seed1.json")).unwrap();
         std::fs::remove_dir_all(dir.join("cells/naive-bc-seed1")).unwrap();
-        std::fs::write(dir.join("cells/naive-bc-seed1.json.tmp999"), "{ half").unwrap();
+        let half = common::killed_temporary(&dir.join("cells/naive-bc-seed1.json"));
+        std::fs::write(&half, "{ half").unwrap();
         let out2 = succeeds(&args);
+        assert!(!half.exists(), "the killed run's temporary file is left");
         let log = String::from_utf8_lossy(&out2.stderr);
         assert!(log.contains("reusing 9 finished cells"), "{log}");
         let second: Value = serde_json::from_slice(&out2.stdout).unwrap();

@@ -3,6 +3,7 @@
 
 mod common;
 
+use agents::orchestration::lock::FolderLock;
 use common::{deconfound, json, one_line_error, succeeds};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -14,6 +15,9 @@ fn temp(name: &str) -> PathBuf {
     dir
 }
 
+/// How every temporary file's name starts (`agents::orchestration::temporary`).
+const TEMPORARY: &str = ".deconfound-tmp-";
+
 /// Every file under `dir` whose name marks it temporary.
 fn temporaries(dir: &Path) -> Vec<PathBuf> {
     let mut found = Vec::new();
@@ -21,7 +25,7 @@ fn temporaries(dir: &Path) -> Vec<PathBuf> {
         let path = entry.path();
         if path.is_dir() {
             found.extend(temporaries(&path));
-        } else if entry.file_name().to_string_lossy().contains(".tmp") {
+        } else if entry.file_name().to_string_lossy().starts_with(TEMPORARY) {
             found.push(path);
         }
     }
@@ -35,20 +39,17 @@ fn smoke_bench<'a>(out: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
 }
 
 #[test]
-fn a_second_run_on_one_folder_is_refused_and_a_killed_runs_lock_is_taken_over() {
+fn a_second_run_on_one_folder_is_refused_and_a_killed_runs_folder_is_free() {
     let dir = temp("lock");
     let out = dir.to_str().unwrap();
     let mut first = Command::new(env!("CARGO_BIN_EXE_deconfound"))
         .args(smoke_bench(out, &["--seeds", "200"]))
         .stderr(std::process::Stdio::null())
         .spawn()
+        .map(common::Running)
         .unwrap();
     let lock = dir.join(".deconfound.lock");
-    let start = std::time::Instant::now();
-    while !lock.exists() {
-        assert!(start.elapsed().as_secs() < 60, "the first bench never took its folder");
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
+    wait_for_lock(&dir, &mut first.0);
     for args in [
         smoke_bench(out, &["--seeds", "1"]),
         vec![
@@ -56,14 +57,14 @@ fn a_second_run_on_one_folder_is_refused_and_a_killed_runs_lock_is_taken_over() 
         ],
     ] {
         let e = one_line_error(&args);
-        assert!(e.contains(&format!("in use by process {}", first.id())), "{e}");
+        assert!(e.contains(&format!("in use by process {}", first.0.id())), "{e}");
     }
-    // Killed: its lock and possibly a temporary file stay behind, and are taken over.
-    first.kill().unwrap();
-    first.wait().unwrap();
-    assert!(lock.exists());
+    // Killed: its lock file and possibly a temporary file stay behind; the kernel has
+    // released the lock, and the next run removes the temporary file.
+    drop(first);
+    assert!(lock.exists() && !FolderLock::is_held(&dir));
     succeeds(&smoke_bench(out, &["--seeds", "1", "--subset"]));
-    assert!(!lock.exists(), "the lock is released at the end");
+    assert!(!FolderLock::is_held(&dir), "the lock is released at the end");
     assert_eq!(temporaries(&dir), Vec::<PathBuf>::new());
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -130,7 +131,7 @@ fn a_bench_never_shrinks_or_mixes_a_results_folder() {
         "--budget",
         file.to_str().unwrap(),
     ]);
-    assert!(e.contains("at most"), "{e}");
+    assert!(e.contains("`demos` is 1000000000"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -149,7 +150,7 @@ fn train_keeps_an_existing_imitator_unless_told_to_replace_it() {
     let before = std::fs::read(dir.join("imitator.safetensors")).unwrap();
     let e = String::from_utf8_lossy(&train(&["--seed", "1"]).stderr).to_string();
     assert!(
-        e.contains("already holds a trained imitator") && e.contains("--overwrite"),
+        e.contains("already holds imitator.json, curve.csv, eval.json") && e.contains("--overwrite"),
         "{e}"
     );
     assert_eq!(std::fs::read(dir.join("imitator.safetensors")).unwrap(), before);
@@ -426,7 +427,7 @@ fn a_full_disk_is_a_one_line_error_and_leaves_no_temporary_file() {
             errors[0].starts_with("error: ") && errors[0].contains("No space left"),
             "{args:?}: {err}"
         );
-        assert!(!left.contains(".tmp"), "{args:?} left temporary files: {left}");
+        assert!(!left.contains(TEMPORARY), "{args:?} left temporary files: {left}");
     }
 }
 
@@ -455,7 +456,7 @@ fn a_full_disk_under_a_live_recording_is_one_warning_and_training_goes_on() {
         warnings[0].starts_with("warning: rerun: ") && warnings[0].contains("No space left"),
         "{err}"
     );
-    assert!(!left.contains(".tmp"), "temporary files left: {left}");
+    assert!(!left.contains(TEMPORARY), "temporary files left: {left}");
     assert!(Path::new(out).join("imitator.safetensors").exists());
     let _ = std::fs::remove_dir_all(out);
 }
@@ -551,5 +552,588 @@ fn the_shipped_experts_travel_with_the_binary_and_training_never_touches_them() 
         .join("runs/experts/halfcheetah-speed/checkpoint.safetensors")
         .is_file());
     assert_eq!(std::fs::read(&shipped).unwrap(), before);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A user's files that an older rule took for temporary files (`.tmp<digits>` anywhere in
+/// the name, anywhere below --out), and a name a writer probe once used.
+const USERS_FILES: [&str; 4] = ["draft.tmp3.tex", "backup.tmp1", "x.tmp1", ".write-test"];
+
+fn plant_users_files(dir: &Path) {
+    for f in USERS_FILES {
+        let path = dir.join(f);
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(path, b"the user's").unwrap();
+    }
+    std::fs::create_dir_all(dir.join(".git/objects")).unwrap();
+    std::fs::write(dir.join(".git/objects/pack.tmp42"), b"the user's").unwrap();
+}
+
+fn assert_users_files_kept(dir: &Path, after: &str) {
+    let in_cells = ["cells/x.tmp1", "cells/naive-bc-seed0/x.tmp1"];
+    let in_cells = in_cells.iter().filter(|f| dir.join(f).exists());
+    for f in USERS_FILES.iter().chain(&[".git/objects/pack.tmp42"]).chain(in_cells) {
+        assert_eq!(
+            std::fs::read(dir.join(f)).ok().as_deref(),
+            Some(&b"the user's"[..]),
+            "{after} removed or replaced {f}"
+        );
+    }
+}
+
+/// Waits until a process holds `dir` (the process that takes it has started its work).
+fn wait_for_lock(dir: &Path, child: &mut std::process::Child) {
+    let start = std::time::Instant::now();
+    // Held, and the holder has written its name into the lock file.
+    let named = || std::fs::metadata(dir.join(".deconfound.lock")).is_ok_and(|m| m.len() > 0);
+    while !(FolderLock::is_held(dir) && named()) {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the holder ended before it took {}",
+            dir.display()
+        );
+        assert!(start.elapsed().as_secs() < 60, "{} was never taken", dir.display());
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn a_users_files_under_an_output_folder_survive_every_command() {
+    let dir = temp("users");
+    let out = dir.to_str().unwrap();
+    plant_users_files(&dir);
+    succeeds(&smoke_bench(out, &["--seeds", "1", "--algos", "naive-bc"]));
+    assert_users_files_kept(&dir, "bench");
+    for f in ["cells/x.tmp1", "cells/naive-bc-seed0/x.tmp1"] {
+        std::fs::write(dir.join(f), b"the user's").unwrap();
+    }
+    succeeds(&["collect", "--out", out]);
+    assert_users_files_kept(&dir, "collect");
+    // Killed while it trains, then resumed.
+    let mut first = Command::new(env!("CARGO_BIN_EXE_deconfound"))
+        .args(smoke_bench(out, &["--seeds", "200", "--algos", "naive-bc"]))
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .map(common::Running)
+        .unwrap();
+    wait_for_lock(&dir, &mut first.0);
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    drop(first);
+    succeeds(&smoke_bench(out, &["--seeds", "1", "--algos", "naive-bc", "--subset"]));
+    assert_users_files_kept(&dir, "a killed-then-resumed bench");
+
+    // A linked --out: the folder it points at keeps its files too.
+    let target = dir.join("target");
+    plant_users_files(&target);
+    let link = dir.join("link");
+    std::os::unix::fs::symlink(&target, &link).unwrap();
+    let train = |out: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "train", "--env", "bandit", "--algo", "naive-bc", "--preset", "smoke", "--out",
+        ];
+        args.push(out.to_str().unwrap());
+        args.extend_from_slice(extra);
+        deconfound(&args)
+    };
+    assert!(train(&link, &[]).status.success());
+    assert_users_files_kept(&target, "train through a link");
+
+    // Files that train writes, left in a folder by someone else, are not replaced unasked.
+    let other = dir.join("other");
+    std::fs::create_dir_all(&other).unwrap();
+    std::fs::write(other.join("eval.json"), b"mine").unwrap();
+    std::fs::write(other.join("curve.csv"), b"mine").unwrap();
+    let e = String::from_utf8_lossy(&train(&other, &[]).stderr).to_string();
+    assert!(
+        e.contains("already holds curve.csv, eval.json") && e.contains("--overwrite"),
+        "{e}"
+    );
+    assert_eq!(std::fs::read(other.join("eval.json")).unwrap(), b"mine");
+    // A bench into a folder that is not a bench's but holds a bench's outputs is refused.
+    std::fs::write(other.join("summary.md"), b"mine").unwrap();
+    let e = one_line_error(&smoke_bench(other.to_str().unwrap(), &["--seeds", "1"]));
+    assert!(e.contains("summary.md") && e.contains("not a bench's folder"), "{e}");
+    assert_eq!(std::fs::read(other.join("summary.md")).unwrap(), b"mine");
+
+    // A recording never replaces a file that is not one; a live one never extends one.
+    std::fs::write(dir.join("notes2.txt"), b"mine").unwrap();
+    std::fs::write(dir.join("notes.rrd"), b"mine").unwrap();
+    let live_out = dir.join("live");
+    for (name, says) in [("notes2.txt", "end in .rrd"), ("notes.rrd", "not a rerun recording")] {
+        let record = dir.join(name);
+        let e = one_line_error(&[
+            "rollout",
+            "--env",
+            "bandit",
+            "--episodes",
+            "1",
+            "--record",
+            record.to_str().unwrap(),
+        ]);
+        assert!(e.contains(says), "{e}");
+        assert_eq!(std::fs::read(&record).unwrap(), b"mine");
+        let save = format!("save:{}", record.display());
+        let live = train(&live_out, &["--overwrite", "--rerun", &save]);
+        let said = String::from_utf8_lossy(&live.stderr);
+        if name.ends_with(".rrd") {
+            // Streaming never stops training: one warning, and the file is left alone.
+            assert!(
+                live.status.success() && said.contains("warning: ") && said.contains(name),
+                "{said}"
+            );
+        } else {
+            assert!(!live.status.success() && said.contains("ending in .rrd"), "{said}");
+        }
+        assert_eq!(std::fs::read(&record).unwrap(), b"mine");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_killed_recordings_temporary_file_goes_and_a_long_name_is_recorded() {
+    let dir = temp("record");
+    std::fs::create_dir_all(&dir).unwrap();
+    let record = dir.join(format!("{}.rrd", "r".repeat(250)));
+    let half = common::killed_temporary(&record);
+    std::fs::write(&half, vec![0u8; 1 << 20]).unwrap();
+    let path = record.to_str().unwrap();
+    succeeds(&["rollout", "--env", "bandit", "--episodes", "1", "--record", path]);
+    assert!(record.is_file());
+    assert!(!half.exists(), "the killed write's temporary file is left");
+    // Recorded again: replaced, and said so.
+    let again = succeeds(&["rollout", "--env", "bandit", "--episodes", "1", "--record", path]);
+    assert!(String::from_utf8_lossy(&again.stderr).contains("replaces it"));
+    assert_eq!(temporaries(&dir), Vec::<PathBuf>::new());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn folders_held_by_a_running_bench_are_refused_to_cells_trains_and_other_namespaces() {
+    let dir = temp("held");
+    // The holder runs under another binary's name.
+    std::fs::create_dir_all(&dir).unwrap();
+    let renamed = dir.join("renamed-harness");
+    std::fs::copy(env!("CARGO_BIN_EXE_deconfound"), &renamed).unwrap();
+    let bench_dir = dir.join("bench");
+    let bench_out = bench_dir.to_str().unwrap();
+    succeeds(&smoke_bench(bench_out, &["--seeds", "1", "--algos", "naive-bc"]));
+    let mut holder = Command::new(&renamed)
+        .args(smoke_bench(bench_out, &["--seeds", "200", "--algos", "naive-bc"]))
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .map(common::Running)
+        .unwrap();
+    wait_for_lock(&bench_dir, &mut holder.0);
+    // Its plan is written once it holds the folder.
+    let start = std::time::Instant::now();
+    while !std::fs::read_to_string(bench_dir.join("plan.json"))
+        .unwrap_or_default()
+        .contains("\"seeds\": 200")
+    {
+        assert!(start.elapsed().as_secs() < 60, "the holder never wrote its plan");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let in_use = format!("in use by process {}", holder.0.id());
+    let e = one_line_error(&smoke_bench(bench_out, &["--seeds", "1", "--algos", "naive-bc"]));
+    assert!(e.contains(&in_use), "{e}");
+    // The last cell: still to train while the holder runs.
+    let e = one_line_error(&["cell", "--out", bench_out, "--index", "199"]);
+    assert!(e.contains(&in_use), "cell: {e}");
+    let cell = bench_dir.join("cells/naive-bc-seed0");
+    let e = one_line_error(&[
+        "train",
+        "--env",
+        "bandit",
+        "--algo",
+        "naive-bc",
+        "--preset",
+        "smoke",
+        "--overwrite",
+        "--out",
+        cell.to_str().unwrap(),
+    ]);
+    assert!(
+        e.contains("lies inside") && e.contains(&in_use.replace("in use by ", "")),
+        "train: {e}"
+    );
+    // A second holder in another PID namespace, where the holder's PID means nothing (a
+    // stand-in for another node of a cluster on a shared filesystem).
+    let namespaced = Command::new("unshare")
+        .args(["-r", "-m", "-p", "-f", "--mount-proc"])
+        .arg(env!("CARGO_BIN_EXE_deconfound"))
+        .args(smoke_bench(bench_out, &["--seeds", "1", "--algos", "naive-bc"]))
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&namespaced.stderr);
+    assert!(
+        !namespaced.status.success() && said.contains("in use by process"),
+        "{said}"
+    );
+    drop(holder);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_cell_whose_checkpoint_was_replaced_is_not_reused() {
+    let dir = temp("replaced");
+    let out = dir.to_str().unwrap();
+    let full = json(&smoke_bench(out, &["--seeds", "1", "--algos", "naive-bc", "--json"]));
+    let mut budget = full["budget"].clone();
+    budget["bc"]["lr"] = 0.02.into();
+    let file = dir.join("other-lr.json");
+    std::fs::write(&file, budget.to_string()).unwrap();
+    let cell = dir.join("cells/naive-bc-seed0");
+    succeeds(&[
+        "train",
+        "--env",
+        "bandit",
+        "--algo",
+        "naive-bc",
+        "--preset",
+        "smoke",
+        "--overwrite",
+        "--budget",
+        file.to_str().unwrap(),
+        "--out",
+        cell.to_str().unwrap(),
+    ]);
+    let e = one_line_error(&smoke_bench(out, &["--seeds", "1", "--algos", "naive-bc"]));
+    assert!(e.contains("naive-bc-seed0.json") && e.contains("another budget"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `args` fails within 5 s with one line naming `says`.
+fn refused_quickly(args: &[&str], says: &str) {
+    let start = std::time::Instant::now();
+    let e = one_line_error(args);
+    assert!(
+        start.elapsed().as_secs_f64() < 5.0,
+        "{args:?} took {:?}",
+        start.elapsed()
+    );
+    assert!(e.contains(says), "{args:?}: {e}");
+}
+
+#[test]
+fn every_budget_and_plan_field_is_checked_before_any_work() {
+    let dir = temp("fields");
+    let out = dir.to_str().unwrap();
+    let full = json(&smoke_bench(out, &["--seeds", "1", "--algos", "naive-bc", "--json"]));
+    let budget_file = dir.join("budget.json");
+    let b = budget_file.to_str().unwrap();
+    let train = [
+        "train", "--env", "bandit", "--algo", "naive-bc", "--preset", "smoke", "--budget", b, "--out",
+    ];
+    let train_out = dir.join("train");
+    let train: Vec<&str> = train.iter().copied().chain([train_out.to_str().unwrap()]).collect();
+    for (edit, says) in [
+        (
+            &(|v: &mut Value| v["typo_lr"] = 1.into()) as &dyn Fn(&mut Value),
+            "unknown key `typo_lr`",
+        ),
+        (&|v: &mut Value| v["bc"]["lr"] = (-1.0).into(), "`bc.lr` is -1.0"),
+        (&|v: &mut Value| v["eval_episodes"] = 0.into(), "`eval_episodes` is 0"),
+        (
+            &|v: &mut Value| v["policy"]["gru"] = 1_000_000_000u64.into(),
+            "`policy.gru`",
+        ),
+        (
+            &|v: &mut Value| v["deconfounded"]["latent"] = 10_000_000_000u64.into(),
+            "`deconfounded.latent`",
+        ),
+    ] {
+        let mut budget = full["budget"].clone();
+        edit(&mut budget);
+        std::fs::write(&budget_file, budget.to_string()).unwrap();
+        refused_quickly(&train, says);
+        let mut bench = smoke_bench(out, &["--seeds", "1", "--algos", "naive-bc", "--budget", b]);
+        bench.push("--subset");
+        refused_quickly(&bench, says);
+    }
+    let zero: Vec<&str> = train.iter().map(|a| if *a == b { "/dev/zero" } else { a }).collect();
+    refused_quickly(&zero, "not a regular file");
+    refused_quickly(&["review", "/dev/zero"], "not a regular file");
+    assert!(!train_out.join("imitator.json").exists());
+
+    // plan.json, as `cell` and `collect` read it.
+    let plan_path = dir.join("plan.json");
+    let plan: Value = serde_json::from_slice(&std::fs::read(&plan_path).unwrap()).unwrap();
+    for (key, value, says) in [
+        ("seeds", Value::from(0), "`seeds` is 0"),
+        ("seeds", Value::from(u64::MAX), "`seeds` is 18446744073709551615"),
+        ("algos", serde_json::json!([]), "`algos` is empty"),
+        ("typo", Value::from(1), "unknown key `typo`"),
+    ] {
+        let mut edited = plan.clone();
+        edited[key] = value;
+        std::fs::write(&plan_path, edited.to_string()).unwrap();
+        refused_quickly(&["cell", "--out", out, "--index", "0"], says);
+        refused_quickly(&["collect", "--out", out], says);
+    }
+    let mut edited = plan.clone();
+    edited["budget"]["demos"] = 1_000_000_000_000u64.into();
+    std::fs::write(&plan_path, edited.to_string()).unwrap();
+    refused_quickly(&["collect", "--out", out], "`demos`");
+    std::fs::write(&plan_path, plan.to_string()).unwrap();
+    refused_quickly(&["cell", "--out", out, "--index", "-1"], "negative");
+
+    // Options and seeds out of range, said in few digits.
+    let e = one_line_error(&[
+        "train",
+        "--env",
+        "ant-goal",
+        "--algo",
+        "naive-bc",
+        "--preset",
+        "smoke",
+        "--indicator-noise",
+        "1e300",
+        "--out",
+        out,
+    ]);
+    assert!(e.contains("1e300") && e.contains("1000"), "{e}");
+    let e = one_line_error(&["sweep", "--env", "ant-goal", "--values", "1e308", "--out", out]);
+    assert!(e.contains("1e308") && e.len() < 300, "{e}");
+    let e = one_line_error(&[
+        "rollout",
+        "--env",
+        "bandit",
+        "--seed",
+        "18446744073709551615",
+        "--episodes",
+        "3",
+    ]);
+    assert!(e.contains("--seed"), "{e}");
+    let e = one_line_error(&["sweep", "--env", "halfcheetah-speed", "--values=1e-320", "--out", out]);
+    assert!(e.contains("too many digits") && e.len() < 200, "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_running_cell_is_called_running_and_a_slurm_cpu_count_is_capped_at_the_cores() {
+    let dir = temp("running");
+    let out = dir.to_str().unwrap();
+    succeeds(&smoke_bench(out, &["--seeds", "1", "--algos", "naive-bc"]));
+    // The plan's one cell made long, and unfinished.
+    let plan_path = dir.join("plan.json");
+    let mut plan: Value = serde_json::from_slice(&std::fs::read(&plan_path).unwrap()).unwrap();
+    plan["budget"]["bc"]["grad_steps"] = 10_000_000.into();
+    std::fs::write(&plan_path, plan.to_string()).unwrap();
+    std::fs::remove_file(dir.join("cells/naive-bc-seed0.json")).unwrap();
+    std::fs::remove_dir_all(dir.join("cells/naive-bc-seed0")).unwrap();
+    let mut cell = Command::new(env!("CARGO_BIN_EXE_deconfound"))
+        .args(["cell", "--out", out, "--index", "0"])
+        .env("SLURM_CPUS_PER_TASK", "1024")
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .map(common::Running)
+        .unwrap();
+    wait_for_lock(&dir.join("cells/naive-bc-seed0"), &mut cell.0);
+    let e = one_line_error(&["collect", "--out", out]);
+    assert!(e.contains("naive-bc/0 (running)"), "{e}");
+    // A bench on the folder waits for its cells.
+    let e = one_line_error(&smoke_bench(out, &["--seeds", "1", "--algos", "naive-bc"]));
+    assert!(e.contains("runs that are still going"), "{e}");
+    let status = std::fs::read_to_string(format!("/proc/{}/status", cell.0.id())).unwrap();
+    let threads: usize = status
+        .lines()
+        .find_map(|l| l.strip_prefix("Threads:"))
+        .and_then(|n| n.trim().parse().ok())
+        .unwrap();
+    let cores = std::thread::available_parallelism().unwrap().get();
+    assert!(threads <= cores + 4, "{threads} threads on {cores} cores");
+    drop(cell);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_live_recording_through_a_link_to_the_bench_is_refused() {
+    let dir = temp("live-link");
+    let bench = dir.join("bench");
+    std::fs::create_dir_all(&bench).unwrap();
+    let link = dir.join("link");
+    std::os::unix::fs::symlink(&bench, &link).unwrap();
+    let save = format!("save:{}/recording.rrd", link.display());
+    let e = one_line_error(&smoke_bench(
+        bench.to_str().unwrap(),
+        &["--seeds", "1", "--rerun", &save],
+    ));
+    assert!(e.contains("the recording this command writes"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_train_inside_a_finished_bench_keeps_a_later_bench_and_collect_out() {
+    let dir = temp("inside");
+    let out = dir.to_str().unwrap();
+    let full = json(&smoke_bench(out, &["--seeds", "1", "--algos", "naive-bc", "--json"]));
+    // A train long enough to be caught running, into the finished bench's cell.
+    let mut budget = full["budget"].clone();
+    budget["bc"]["grad_steps"] = 10_000_000.into();
+    let file = dir.join("slow.json");
+    std::fs::write(&file, budget.to_string()).unwrap();
+    let cell = dir.join("cells/naive-bc-seed0");
+    let mut train = Command::new(env!("CARGO_BIN_EXE_deconfound"))
+        .args([
+            "train",
+            "--env",
+            "bandit",
+            "--algo",
+            "naive-bc",
+            "--preset",
+            "smoke",
+            "--overwrite",
+            "--budget",
+        ])
+        .arg(&file)
+        .arg("--out")
+        .arg(&cell)
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .map(common::Running)
+        .unwrap();
+    wait_for_lock(&cell, &mut train.0);
+    for args in [
+        smoke_bench(out, &["--seeds", "1", "--algos", "naive-bc"]),
+        vec!["collect", "--out", out],
+    ] {
+        let e = one_line_error(&args);
+        assert!(e.contains("runs that are still going"), "{args:?}: {e}");
+    }
+    // A refused run creates nothing inside the held folder.
+    let deep = cell.join("deep/deeper");
+    let e = one_line_error(&[
+        "train",
+        "--env",
+        "bandit",
+        "--algo",
+        "naive-bc",
+        "--out",
+        deep.to_str().unwrap(),
+    ]);
+    assert!(e.contains("lies inside"), "{e}");
+    assert!(!cell.join("deep").exists());
+    drop(train);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn someone_elses_experts_curves_summaries_and_plans_are_not_replaced() {
+    let dir = temp("elses");
+    // An expert folder without a checkpoint to resume: its expert and curve are kept.
+    let expert = dir.join("expert");
+    std::fs::create_dir_all(&expert).unwrap();
+    std::fs::write(expert.join("curve.csv"), b"mine").unwrap();
+    let e = one_line_error(&[
+        "expert",
+        "train",
+        "--env",
+        "halfcheetah-speed",
+        "--steps",
+        "640",
+        "--horizon",
+        "20",
+        "--max-iterations",
+        "1",
+        "--out",
+        expert.to_str().unwrap(),
+    ]);
+    assert!(e.contains("curve.csv") && e.contains("no checkpoint"), "{e}");
+    assert_eq!(std::fs::read(expert.join("curve.csv")).unwrap(), b"mine");
+    // A sweep into a folder with a sweep's file names but no sweep summary.
+    let sweep = dir.join("sweep");
+    std::fs::create_dir_all(&sweep).unwrap();
+    std::fs::write(sweep.join("summary.md"), b"mine").unwrap();
+    let e = one_line_error(&[
+        "sweep",
+        "--env",
+        "halfcheetah-speed",
+        "--values",
+        "0",
+        "--algos",
+        "naive-bc",
+        "--seeds",
+        "1",
+        "--preset",
+        "smoke",
+        "--out",
+        sweep.to_str().unwrap(),
+    ]);
+    assert!(e.contains("summary.md") && e.contains("not a sweep's folder"), "{e}");
+    assert_eq!(std::fs::read(sweep.join("summary.md")).unwrap(), b"mine");
+    assert!(!sweep.join("indicator-noise-0").exists());
+    // A plan.json that is not a bench's.
+    let bench = dir.join("bench");
+    std::fs::create_dir_all(&bench).unwrap();
+    std::fs::write(bench.join("plan.json"), br#"{"my": "own plan"}"#).unwrap();
+    let e = one_line_error(&smoke_bench(bench.to_str().unwrap(), &["--seeds", "1"]));
+    assert!(e.contains("not a bench's plan"), "{e}");
+    assert_eq!(
+        std::fs::read(bench.join("plan.json")).unwrap(),
+        br#"{"my": "own plan"}"#
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn an_edited_cell_is_refused_by_name() {
+    let dir = temp("edited");
+    let out = dir.to_str().unwrap();
+    succeeds(&smoke_bench(out, &["--seeds", "1", "--algos", "naive-bc"]));
+    let path = dir.join("cells/naive-bc-seed0.json");
+    let original: Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    let n = original["episode_returns"].as_array().unwrap().len();
+    let edits: [(&str, Value, &str); 4] = [
+        ("episode_returns", Value::from(vec![1e6; n]), "average"),
+        (
+            "episode_returns",
+            Value::from(vec![0.0; 3]),
+            "episode returns, not one per",
+        ),
+        ("wall_s", Value::from(-1.0), "wall time"),
+        ("online_return", Value::from(1e308), "not a finite number within"),
+    ];
+    for (key, value, says) in edits {
+        let mut cell = original.clone();
+        cell[key] = value;
+        std::fs::write(&path, cell.to_string()).unwrap();
+        let e = one_line_error(&["collect", "--out", out]);
+        assert!(e.contains("naive-bc-seed0.json") && e.contains(says), "{key}: {e}");
+        assert!(e.len() < 400, "{e}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn huge_files_that_are_no_weights_or_recording_are_refused_before_they_are_read() {
+    let dir = temp("huge");
+    let imitator = dir.join("imitator");
+    succeeds(&[
+        "train",
+        "--env",
+        "bandit",
+        "--algo",
+        "naive-bc",
+        "--preset",
+        "smoke",
+        "--out",
+        imitator.to_str().unwrap(),
+    ]);
+    // Sparse: 3 GB long, no disk used.
+    let weights = std::fs::OpenOptions::new()
+        .write(true)
+        .open(imitator.join("imitator.safetensors"))
+        .unwrap();
+    weights.set_len(3 << 30).unwrap();
+    drop(weights);
+    let policy = imitator.to_str().unwrap();
+    refused_quickly(
+        &["rollout", "--env", "bandit", "--episodes", "1", "--policy", policy],
+        "its header describes",
+    );
+    let recording = dir.join("sparse.rrd");
+    std::fs::File::create(&recording).unwrap().set_len(2 << 30).unwrap();
+    refused_quickly(&["review", recording.to_str().unwrap()], "not a rerun recording");
+    refused_quickly(&["review", dir.join("absent.rrd").to_str().unwrap()], "No such file");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -191,8 +191,11 @@ fn a_slurm_bench_equals_the_local_bench_and_names_its_failed_cells() {
     let run = |args: Vec<String>| cluster.deconfound(&args.iter().map(String::as_str).collect::<Vec<_>>());
     let envs = ["bandit", "halfcheetah-speed"];
     let mut collects = Vec::new();
+    // A `[` in --out is no shell pattern: the tasks must not run in the folder it would match.
+    let slurm_out = |env: &str| root.join(format!("{env}-slurm[ab]"));
     for env in envs {
-        let on_slurm = root.join(format!("{env}-slurm"));
+        let on_slurm = slurm_out(env);
+        std::fs::create_dir_all(root.join(format!("{env}-slurma"))).unwrap();
         let submitted: Value = serde_json::from_str(&succeeded(
             "bench --launcher slurm",
             &run(bench(
@@ -210,20 +213,36 @@ fn a_slurm_bench_equals_the_local_bench_and_names_its_failed_cells() {
             !twice.status.success() && said.trim_end().lines().count() == 1 && said.contains("still queued or running"),
             "{said}"
         );
+        // Also through a link to the folder.
+        let link = root.join(format!("{env}-link"));
+        std::os::unix::fs::symlink(&on_slurm, &link).unwrap();
+        let twice = run(bench(env, &link, &["--launcher", "slurm"]));
+        let said = String::from_utf8_lossy(&twice.stderr);
+        assert!(
+            !twice.status.success() && said.contains("still queued or running"),
+            "through a link: {said}"
+        );
         collects.push(submitted["collect_job"].as_str().unwrap().to_string());
     }
     for (env, collect) in envs.iter().zip(&collects) {
-        let (on_slurm, here) = (root.join(format!("{env}-slurm")), root.join(format!("{env}-local")));
+        let (on_slurm, here) = (slurm_out(env), root.join(format!("{env}-local")));
         succeeded("local bench", &run(bench(env, &here, &[])));
         let logs = on_slurm.join("slurm");
         assert_eq!(cluster.wait_for(collect, &logs), "COMPLETED", "{}", read_logs(&logs));
         assert_same_results(env, &on_slurm, &here);
+        let decoy = root.join(format!("{env}-slurma"));
+        assert_eq!(
+            std::fs::read_dir(&decoy).unwrap().count(),
+            0,
+            "a task ran in {}",
+            decoy.display()
+        );
     }
 
     // A cell that fails: its curve cannot be written (a folder stands at its path). The
     // rerun submits only that cell; its folder names the task's log, and the collect job
     // fails saying which cell did not finish.
-    let on_slurm = root.join("bandit-slurm");
+    let on_slurm = slurm_out("bandit");
     let logs = on_slurm.join("slurm");
     let failing = "naive-bc-seed1";
     std::fs::remove_file(on_slurm.join(format!("cells/{failing}.json"))).unwrap();

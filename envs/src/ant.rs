@@ -95,6 +95,9 @@ pub struct AntParams {
     pub frame_skip: usize,
 }
 
+/// The largest standard deviation of the indicator's noise (m, or rad for the heading).
+pub const MAX_INDICATOR_STD: f64 = 1000.0;
+
 impl Default for AntParams {
     fn default() -> Self {
         AntParams {
@@ -147,15 +150,17 @@ impl AntGoal {
         if params.horizon == 0 || params.frame_skip == 0 {
             return bad("horizon and frame skip must be positive".into());
         }
-        let std_ok = params.indicator_std >= 0.0;
+        // Beyond a kilometre of noise on a goal 10 m away the indicator says nothing, and the
+        // observation statistics would overflow the networks' f32.
+        let std_ok = (0.0..=MAX_INDICATOR_STD).contains(&params.indicator_std);
         let Some(noise) = Normal::new(0.0, params.indicator_std).ok().filter(|_| std_ok) else {
             return bad(format!(
-                "indicator noise std {} must be finite and ≥ 0",
+                "indicator noise std {:?} must be from 0 to {MAX_INDICATOR_STD:?}",
                 params.indicator_std
             ));
         };
         if !(params.goal_radius.is_finite() && params.goal_radius > 0.0) {
-            return bad(format!("goal radius {} must be positive", params.goal_radius));
+            return bad(format!("goal radius {:?} must be positive", params.goal_radius));
         }
         let sim = Sim::new(NAME, &Self::model()?, params.frame_skip);
         let spec = EnvSpec {

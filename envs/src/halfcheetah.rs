@@ -73,13 +73,13 @@ impl HalfCheetahSpeed {
         }
         if !(0.0..=1.0).contains(&params.indicator_noise) {
             return bad(format!(
-                "indicator noise {} is not a probability",
+                "indicator noise {:?} is not a probability",
                 params.indicator_noise
             ));
         }
         let (lo, hi) = params.target_speed;
         if !(lo.is_finite() && hi.is_finite() && lo < hi) {
-            return bad(format!("target speed range [{lo}, {hi}) is empty"));
+            return bad(format!("target speed range [{lo:?}, {hi:?}) is empty"));
         }
         let sim = Sim::new(NAME, &Self::model()?, params.frame_skip);
         let spec = EnvSpec {

@@ -97,7 +97,7 @@ impl Recording {
     /// viewer. Each env has its own application id, so the viewer keeps a layout per env.
     pub fn create(path: &Path, kind: EnvKind, name: &str) -> Result<Recording> {
         // Before any work: the target must be one this process may replace.
-        agents::orchestration::checkpoint::check_replaceable(path)?;
+        check_target(path)?;
         let place = path.display().to_string();
         // A fixed recording id keeps the file's contents a function of the run alone.
         let (stream, storage) = builder(kind, name, name, &place)?
@@ -484,11 +484,46 @@ pub struct Contents {
 }
 
 /// Reads an `.rrd` file back and lists its entity paths (a check that it is readable).
+/// Refuses a recording's target that is not a `.rrd` name, or that exists and is not a
+/// regular file holding a rerun recording (someone's notes are never replaced by one);
+/// `true` when a recording is there, which the new one replaces.
+pub fn check_target(path: &Path) -> Result<bool> {
+    agents::orchestration::checkpoint::check_replaceable(path)?;
+    if path.extension().and_then(|e| e.to_str()) != Some("rrd") {
+        return Err(io_err(path, "a recording's file name must end in .rrd"));
+    }
+    let mut magic = [0u8; 3];
+    match std::fs::File::open(path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(false),
+        Err(e) => Err(io_err(path, format!("cannot open: {e}"))),
+        Ok(mut file) => {
+            use std::io::Read;
+            if file.read_exact(&mut magic).is_err() || &magic != b"RRF" {
+                return Err(io_err(
+                    path,
+                    "exists and is not a rerun recording; refusing to replace it (choose another name or remove it)",
+                ));
+            }
+            Ok(true)
+        }
+    }
+}
+
 pub fn read_back(path: &Path) -> Result<Contents> {
-    let bytes = std::fs::read(path).map_err(|e| io_err(path, format!("cannot open: {e}")))?;
-    if !bytes.starts_with(b"RRF") {
+    // A device or a pipe would be read without end; a large file that is no recording is
+    // told by its first bytes, before it is read whole.
+    match std::fs::metadata(path) {
+        Err(e) => return Err(io_err(path, format!("cannot open: {e}"))),
+        Ok(m) if !m.is_file() => return Err(io_err(path, "is not a regular file; give a recording (.rrd)")),
+        Ok(_) => {}
+    }
+    let mut magic = [0u8; 3];
+    let opened = std::fs::File::open(path).map_err(|e| io_err(path, format!("cannot open: {e}")))?;
+    use std::io::Read;
+    if opened.take(3).read_exact(&mut magic).is_err() || &magic != b"RRF" {
         return Err(io_err(path, "is not a rerun recording (.rrd)"));
     }
+    let bytes = std::fs::read(path).map_err(|e| io_err(path, format!("cannot open: {e}")))?;
     // A whole recording ends with the stream footer the encoder writes last; without it
     // the file was cut short (the decoder would read the part that is there as if whole).
     use re_log_encoding::{Decodable, StreamFooter};

@@ -17,6 +17,7 @@ pub use sweep::{run as run_sweep, SweepArgs};
 use super::support::{command_line, expert_for, print_json, progress_bar, take_output_folder};
 use super::COMMIT;
 use agents::orchestration::learners;
+use agents::orchestration::lock::FolderLock;
 use anyhow::{bail, Context};
 use cells::{longest_first, train_cell, Setup};
 use clap::Args;
@@ -33,7 +34,7 @@ pub struct BenchArgs {
     #[arg(long, value_delimiter = ',')]
     algos: Option<Vec<String>>,
     /// Training seeds per learner.
-    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=plan::MAX_SEEDS))]
     seeds: u64,
     #[arg(long, default_value = "cpu")]
     preset: agents::orchestration::presets::Preset,
@@ -67,13 +68,14 @@ impl BenchArgs {
     /// The plan of this bench: its learners, cells and the budget, resolved once.
     fn plan(&self) -> anyhow::Result<Plan> {
         let kind = self.env;
+        let env_options = self.env_args.options(kind)?;
         Ok(Plan {
             kind,
             preset: self.preset,
             algos: Plan::algos_for(kind, self.algos.as_deref())?,
             seeds: self.seeds,
-            env_options: self.env_args.options(kind)?,
-            budget: self.learner.budget(kind, self.preset)?,
+            budget: self.learner.budget(kind, self.preset, &env_options)?,
+            env_options,
             expert: self.learner.expert.clone(),
             subset: self.subset,
             command: command_line(),
@@ -107,7 +109,11 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
 fn run_here(plan: &Plan, out: &Path, rerun: &super::options::RerunArgs, json: bool) -> anyhow::Result<()> {
     let cells_dir = out.join("cells");
     rerun.check_not(&out.join("recording.rrd"))?;
-    let _lock = take_output_folder(out)?;
+    Plan::check_folder(out)?;
+    let lock = take_output_folder(out)?;
+    for sub in ["cells", "curves"] {
+        lock.sweep(sub);
+    }
     std::fs::create_dir_all(&cells_dir).with_context(|| format!("cannot create {}", cells_dir.display()))?;
     super::plot::ensure_font()?;
     let mut setup = Setup::new(plan)?;
@@ -156,6 +162,8 @@ fn run_here(plan: &Plan, out: &Path, rerun: &super::options::RerunArgs, json: bo
                     id.algo, id.seed, plan.kind, plan.preset
                 )
             });
+            // A `train` into this cell's folder may have started before the bench took its own.
+            let _cell = FolderLock::exclusive(&id.dir(&cells_dir))?;
             let cell = train_cell(&setup, id, out)?;
             bar.suspend(|| {
                 eprintln!(

@@ -78,8 +78,10 @@ pub fn run(args: ExpertArgs) -> anyhow::Result<()> {
 fn train(a: TrainArgs) -> anyhow::Result<()> {
     let mut config = experts::ppo_config(a.env)?;
     if let Some(steps) = a.steps {
-        if steps == 0 {
-            bail!("--steps must be positive");
+        // Beyond this a run could not end (the paper's longest is 10⁷).
+        const MAX_STEPS: u64 = 100_000_000_000;
+        if steps == 0 || steps > MAX_STEPS {
+            bail!("--steps must be from 1 to {MAX_STEPS}");
         }
         config.total_steps = steps;
     }
@@ -90,6 +92,15 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     a.env.make(&env_options)?;
     let out = a.out.unwrap_or_else(|| default_train_dir(a.env));
     let _lock = take_output_folder(&out)?;
+    // A run resumes from its checkpoint; without one, the folder must not hold an expert
+    // or a curve that the new run would replace.
+    if !out.join("checkpoint.safetensors").exists() {
+        super::support::refuse_to_replace(
+            &out,
+            &["expert.safetensors", "expert.json", "curve.csv"],
+            "it holds an expert (or a curve) but no checkpoint to resume; choose another --out",
+        )?;
+    }
     let opts = TrainOptions {
         config: config.clone(),
         seed: a.seed,

@@ -73,12 +73,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
 }
 
 /// Inside a Slurm job the CPUs it was given (`--cpus-per-task`), not the node's: 0 (all
-/// cores) elsewhere.
+/// cores) elsewhere. Never more than the cores this process may run on: threads beyond
+/// them only queue (1024 threads on 2 cores made a 0.3 s run take a minute).
 fn slurm_cpus() -> usize {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     std::env::var("SLURM_CPUS_PER_TASK")
         .ok()
-        .and_then(|n| n.parse().ok())
-        .unwrap_or(0)
+        .and_then(|n| n.trim().parse::<usize>().ok())
+        .map_or(0, |n| n.min(cores))
 }
 
 /// Help and version go to stdout with success; a usage error becomes one line.

@@ -6,7 +6,8 @@
 pub struct EnvArgs {
     /// The confounding strength. halfcheetah-speed: the probability that the indicator is
     /// replaced by a random sign (default 0.2); ant-goal: the standard deviation of the
-    /// indicator's noise (default 5 m for `cartesian`, 0.1 for `polar`). The bandit has none.
+    /// indicator's noise (default 5 m for `cartesian`, 0.1 for `polar`; at most 1000). The
+    /// bandit has none.
     #[arg(long, value_name = "X")]
     pub indicator_noise: Option<f64>,
     /// ant-goal only: the indicator's encoding, `cartesian` (the goal's xy offset, the
@@ -57,36 +58,33 @@ pub struct LearnerArgs {
 }
 
 impl LearnerArgs {
-    /// The budget of `kind` under `preset`, or the one in `--budget`, with the chosen
-    /// variants.
+    /// The budget of `kind` under `preset`, or the one in `--budget` (every field checked,
+    /// for the environment `env`), with the chosen variants.
     pub fn budget(
         &self,
         kind: envs::EnvKind,
         preset: agents::orchestration::presets::Preset,
+        env: &envs::EnvOptions,
     ) -> anyhow::Result<agents::orchestration::learners::Budget> {
         use anyhow::Context;
         let mut budget = match &self.budget {
             None => agents::orchestration::learners::budget(kind, preset),
             Some(path) => {
-                let b: agents::orchestration::learners::Budget = agents::orchestration::checkpoint::load_json(path)
+                let text = agents::orchestration::checkpoint::read_json_text(path)
                     .with_context(|| format!("--budget {}", path.display()))?;
-                // Episodes are kept in memory: a typo of a few zeros must not become 100 GB.
-                const MAX_EPISODES: usize = 100_000;
-                if b.demos > MAX_EPISODES || b.eval_episodes > MAX_EPISODES {
-                    anyhow::bail!(
-                        "--budget {}: demos {} and eval_episodes {} must be at most {MAX_EPISODES}",
-                        path.display(),
-                        b.demos,
-                        b.eval_episodes
-                    );
-                }
-                b
+                agents::orchestration::validate::from_json_strict(&text)
+                    .map_err(|e| anyhow::anyhow!("--budget {}: {e}", path.display()))?
             }
         };
         let d = &mut budget.deconfounded;
         d.policy_latent = self.policy_latent.unwrap_or(d.policy_latent);
         d.act_on = self.act_on.unwrap_or(d.act_on);
         d.decoder = self.decoder.unwrap_or(d.decoder);
+        if let Some(path) = &self.budget {
+            budget
+                .check(kind, env)
+                .map_err(|e| anyhow::anyhow!("--budget {}: {e}", path.display()))?;
+        }
         Ok(budget)
     }
 }
@@ -109,8 +107,18 @@ impl RerunArgs {
     /// Refuses a `save:` file that is `path`, a file the command writes itself.
     pub fn check_not(&self, path: &std::path::Path) -> anyhow::Result<()> {
         if let Some(recording::live::Sink::Save(file)) = &self.rerun {
-            let same = |p: &std::path::Path| std::path::absolute(p).ok();
-            if same(file) == same(path) {
+            // Compared as real paths: a link to the folder names the same file.
+            let real = |p: &std::path::Path| {
+                let parent = p
+                    .parent()
+                    .filter(|d| !d.as_os_str().is_empty())
+                    .unwrap_or(std::path::Path::new("."));
+                let parent = std::fs::canonicalize(parent)
+                    .or_else(|_| std::path::absolute(parent))
+                    .ok()?;
+                Some(parent.join(p.file_name()?))
+            };
+            if real(file) == real(path) {
                 anyhow::bail!(
                     "--rerun save:{} is the recording this command writes at the end; save the live one elsewhere",
                     file.display()

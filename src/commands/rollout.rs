@@ -148,8 +148,18 @@ fn record(
 }
 
 pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
+    if args.seed.checked_add(args.episodes - 1).is_none() {
+        anyhow::bail!(
+            "--seed {} with --episodes {} runs past the last seed, {}; choose a smaller --seed",
+            args.seed,
+            args.episodes,
+            u64::MAX
+        );
+    }
     if let Some(path) = &args.record {
-        agents::orchestration::checkpoint::check_replaceable(path)?;
+        if recording::check_target(path)? {
+            eprintln!("{} holds a recording; the new one replaces it", path.display());
+        }
     }
     let imitator_dir = Path::new(&args.policy);
     let imitator = if imitator_dir.join("imitator.json").exists() {
@@ -166,7 +176,7 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
         indicator: given.indicator.or(trained_in.indicator),
     };
     let spec = args.env.spec(&options).context("cannot build the environment")?;
-    let seeds: Vec<u64> = (0..args.episodes).map(|i| args.seed.wrapping_add(i)).collect();
+    let seeds: Vec<u64> = (0..args.episodes).map(|i| args.seed + i).collect();
     let start = Instant::now();
     let episodes = match (args.policy.as_str(), args.env) {
         _ if imitator.is_some() => {

@@ -34,17 +34,32 @@ pub fn expert_for(
     })
 }
 
-/// Takes the output folder `dir` for this process before any work starts: creates it,
-/// checks that files can be written into it and locks it against a second run (removing
-/// the temporary files of runs that were killed).
+/// Takes the output folder `dir` for this process alone before any work starts: creates
+/// it, checks that files can be written into it (with a temporary file of its own, removed
+/// at once) and locks it against any other run (see `agents::orchestration::lock`).
 pub fn take_output_folder(dir: &std::path::Path) -> anyhow::Result<agents::orchestration::lock::FolderLock> {
     use anyhow::Context;
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create the output folder {}", dir.display()))?;
-    let probe = dir.join(".write-test");
-    agents::orchestration::checkpoint::write_atomic(&probe, b"ok")
-        .with_context(|| format!("the output folder {} is not writable", dir.display()))?;
-    let _ = std::fs::remove_file(probe);
-    Ok(agents::orchestration::lock::FolderLock::take(dir)?)
+    // Locked first: a run refused because the folder lies inside a held one creates nothing.
+    let lock = agents::orchestration::lock::FolderLock::exclusive(dir)?;
+    let probe = agents::orchestration::temporary::path_for(&dir.join("write-probe"), None);
+    let written = std::fs::write(&probe, b"ok");
+    let _ = std::fs::remove_file(&probe);
+    written.with_context(|| format!("the output folder {} is not writable", dir.display()))?;
+    Ok(lock)
+}
+
+/// Refuses to write into `dir` when it holds any of `outputs` that this command would
+/// replace, unless `replace`: `what` says whose they are and how to go on.
+pub fn refuse_to_replace(dir: &std::path::Path, outputs: &[&str], what: &str) -> anyhow::Result<()> {
+    let present: Vec<&str> = outputs
+        .iter()
+        .copied()
+        .filter(|name| std::fs::symlink_metadata(dir.join(name)).is_ok())
+        .collect();
+    if !present.is_empty() {
+        anyhow::bail!("{} already holds {}: {what}", dir.display(), present.join(", "));
+    }
+    Ok(())
 }
 
 /// A progress bar on stderr with `template` (indicatif's syntax), drawn only on a terminal.

@@ -60,6 +60,10 @@ struct TrainOut {
     commit: &'static str,
 }
 
+/// What `train` writes into its folder (and replaces only with `--overwrite`); weights
+/// without `imitator.json` are a killed run's, which a new run replaces.
+const OUTPUTS: [&str; 3] = ["imitator.json", "curve.csv", "eval.json"];
+
 pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let algo = Algo::parse_for(&args.algo, args.env).map_err(anyhow::Error::msg)?;
     let out = args.out.clone().unwrap_or_else(|| {
@@ -68,15 +72,16 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             .join(format!("{algo}-seed{}", args.seed))
     });
     let env_options = args.env_args.options(args.env)?;
-    let b = args.learner.budget(args.env, args.preset)?;
+    let b = args.learner.budget(args.env, args.preset, &env_options)?;
     // The environment the imitator trains and is evaluated in: the options with the budget's horizon.
     let env = b.env_options(&env_options);
     let _lock = take_output_folder(&out)?;
-    if out.join("imitator.json").exists() && !args.overwrite {
-        anyhow::bail!(
-            "{} already holds a trained imitator; pass --overwrite to replace it, or choose another --out",
-            out.display()
-        );
+    if !args.overwrite {
+        super::support::refuse_to_replace(
+            &out,
+            &OUTPUTS,
+            "pass --overwrite to replace them, or choose another --out",
+        )?;
     }
     let expert = expert_for(args.env, args.learner.expert.as_deref())?;
     eprintln!(

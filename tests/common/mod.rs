@@ -38,3 +38,22 @@ pub fn one_line_error(args: &[&str]) -> String {
     assert!(!err.contains("panicked") && !err.contains("RUST_BACKTRACE"), "{err}");
     err
 }
+
+/// The name a write of `target` killed part way would have left: this program's temporary
+/// name for it, under a process id that no process has.
+pub fn killed_temporary(target: &std::path::Path) -> std::path::PathBuf {
+    let mine = agents::orchestration::temporary::path_for(target, None);
+    let name = mine.file_name().unwrap().to_str().unwrap();
+    let (stem, _pid) = name.rsplit_once('-').unwrap();
+    mine.with_file_name(format!("{stem}-4294967294"))
+}
+
+/// A child process that is killed when dropped, so that a failing test leaves none behind.
+pub struct Running(pub std::process::Child);
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}

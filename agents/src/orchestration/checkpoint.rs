@@ -7,24 +7,13 @@ use serde::de::DeserializeOwned;
 use serde::Serialize;
 use std::collections::HashMap;
 use std::fs;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 fn err(path: &Path, detail: impl std::fmt::Display) -> AgentError {
     AgentError::Checkpoint {
         path: path.display().to_string(),
         detail: detail.to_string(),
     }
-}
-
-/// `<name>.tmp<PID>` beside `path`, with `.<extension>` after it for writers that choose
-/// the format by the file's extension.
-fn temp_path(path: &Path, extension: Option<&str>) -> PathBuf {
-    let mut name = path.file_name().map(|n| n.to_os_string()).unwrap_or_default();
-    name.push(format!(".tmp{}", std::process::id()));
-    if let Some(extension) = extension {
-        name.push(format!(".{extension}"));
-    }
-    path.with_file_name(name)
 }
 
 /// Refuses a `path` that exists and is not a regular file: the atomic rename would replace
@@ -40,8 +29,9 @@ pub fn check_replaceable(path: &Path) -> Result<()> {
 }
 
 /// The one way every file is written: `write` fills a temporary file in the same folder
-/// (ending in `.<extension>` when given), which is then renamed to `path`; on any failure
-/// the temporary file is removed and `path` is left as it was.
+/// (`temporary::path_for`, ending in `.<extension>` when given), which is then renamed to
+/// `path`; on any failure the temporary file is removed and `path` is left as it was. The
+/// temporary files of `path` that a killed earlier write left go first.
 pub fn write_via<E: std::fmt::Display>(
     path: &Path,
     extension: Option<&str>,
@@ -51,7 +41,8 @@ pub fn write_via<E: std::fmt::Display>(
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         fs::create_dir_all(dir).map_err(|e| err(dir, format!("cannot create folder: {e}")))?;
     }
-    let tmp = temp_path(path, extension);
+    crate::orchestration::temporary::remove_stale_of(path);
+    let tmp = crate::orchestration::temporary::path_for(path, extension);
     write(&tmp)
         .map_err(|e| e.to_string())
         .and_then(|()| fs::rename(&tmp, path).map_err(|e| e.to_string()))
@@ -71,8 +62,33 @@ pub fn save_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
     write_atomic(path, text.as_bytes())
 }
 
+/// The largest JSON file read (a cell with its curve is some kB; a device or a huge file
+/// given by mistake must not be read without end).
+pub const MAX_JSON_BYTES: u64 = 64 << 20;
+
+/// The text of the JSON file at `path`: a regular file of at most [`MAX_JSON_BYTES`].
+pub fn read_json_text(path: &Path) -> Result<String> {
+    let meta = fs::metadata(path).map_err(|e| err(path, format!("cannot read: {e}")))?;
+    if !meta.is_file() {
+        return Err(err(
+            path,
+            "is not a regular file (a folder, a device or a pipe); give a JSON file",
+        ));
+    }
+    if meta.len() > MAX_JSON_BYTES {
+        return Err(err(
+            path,
+            format!(
+                "is {} bytes, more than the {MAX_JSON_BYTES} a JSON file of deconfound's can be",
+                meta.len()
+            ),
+        ));
+    }
+    fs::read_to_string(path).map_err(|e| err(path, format!("cannot read: {e}")))
+}
+
 pub fn load_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
-    let text = fs::read_to_string(path).map_err(|e| err(path, format!("cannot read: {e}")))?;
+    let text = read_json_text(path)?;
     serde_json::from_str(&text).map_err(|e| err(path, format!("corrupt or incompatible metadata: {e}")))
 }
 
@@ -80,10 +96,50 @@ pub fn save_tensors(path: &Path, tensors: &HashMap<String, Tensor>) -> Result<()
     write_via(path, None, |tmp| candle_core::safetensors::save(tensors, tmp))
 }
 
-pub fn load_tensors(path: &Path) -> Result<HashMap<String, Tensor>> {
-    if !path.is_file() {
-        return Err(err(path, "no such file"));
+/// Checks a safetensors file's framing before anything reads it whole: the header's
+/// length, and a file exactly as long as the header says (a huge or padded file would
+/// otherwise be read into memory before it is refused).
+fn check_weights_file(path: &Path) -> Result<()> {
+    use std::io::Read;
+    let bad = |detail: &str| err(path, format!("corrupt weights file: {detail}"));
+    let mut file = fs::File::open(path).map_err(|e| err(path, format!("cannot read: {e}")))?;
+    let len = file
+        .metadata()
+        .map_err(|e| err(path, format!("cannot read: {e}")))?
+        .len();
+    let mut size = [0u8; 8];
+    file.read_exact(&mut size).map_err(|_| bad("shorter than a header"))?;
+    let header_len = u64::from_le_bytes(size);
+    if header_len > MAX_JSON_BYTES || 8 + header_len > len {
+        return Err(bad("its header's length does not fit the file"));
     }
+    let mut header = vec![0u8; header_len as usize];
+    file.read_exact(&mut header)
+        .map_err(|_| bad("its header is cut short"))?;
+    let header: serde_json::Value = serde_json::from_slice(&header).map_err(|_| bad("its header is not JSON"))?;
+    let data_len = header
+        .as_object()
+        .ok_or_else(|| bad("its header is not a table of tensors"))?
+        .values()
+        .filter_map(|t| t.get("data_offsets")?.get(1)?.as_u64())
+        .max()
+        .unwrap_or(0);
+    if 8 + header_len + data_len != len {
+        return Err(bad(&format!(
+            "it is {len} bytes where its header describes {} (truncated, padded or another file)",
+            8 + header_len + data_len
+        )));
+    }
+    Ok(())
+}
+
+pub fn load_tensors(path: &Path) -> Result<HashMap<String, Tensor>> {
+    match fs::metadata(path) {
+        Err(_) => return Err(err(path, "no such file")),
+        Ok(m) if !m.is_file() => return Err(err(path, "is not a regular file (a folder, a device or a pipe)")),
+        Ok(_) => {}
+    }
+    check_weights_file(path)?;
     candle_core::safetensors::load(path, &Device::Cpu).map_err(|e| err(path, format!("corrupt weights file: {e}")))
 }
 

@@ -515,6 +515,14 @@ pub fn save(dir: &Path, imitator: &Imitator, meta: &ImitatorMeta) -> Result<()> 
         .into_iter()
         .map(|(n, v)| (n, v.as_tensor().clone()))
         .collect();
+    // A checkpoint that could not be loaded again is refused now, not at its first use.
+    if let Some(norm) = imitator.normalizer() {
+        norm.check().map_err(|e| {
+            AgentError::Diverged(format!(
+                "the observation statistics are not finite ({e}); an option or budget value is too large for this env"
+            ))
+        })?;
+    }
     save_tensors(&dir.join("imitator.safetensors"), &tensors)?;
     let meta = ImitatorMeta {
         format: FORMAT,
@@ -531,10 +539,14 @@ pub fn load(dir: &Path, kind: Option<EnvKind>) -> Result<(Imitator, ImitatorMeta
         path: json.display().to_string(),
         detail,
     };
-    if !json.is_file() {
-        return Err(bad(
-            "no imitator here; train one with `deconfound train --env ENV --algo ALGO --out DIR`".into(),
-        ));
+    match std::fs::metadata(&json) {
+        Err(_) => {
+            return Err(bad(
+                "no imitator here; train one with `deconfound train --env ENV --algo ALGO --out DIR`".into(),
+            ))
+        }
+        Ok(m) if !m.is_file() => return Err(bad("is not a regular file (a folder, a device or a pipe)".into())),
+        Ok(_) => {}
     }
     let meta: ImitatorMeta = load_json(&json)?;
     if meta.format != FORMAT {
@@ -548,7 +560,11 @@ pub fn load(dir: &Path, kind: Option<EnvKind>) -> Result<(Imitator, ImitatorMeta
         return Err(bad(format!("this imitator is for `{env}`, not `{k}`")));
     }
     let algo: Algo = meta.algo.parse().map_err(bad)?;
-    let shapes = Shapes::of(env, &meta.env())?;
+    // What a user may have edited is checked before anything is built from it.
+    let shapes = Shapes::of(env, &meta.env()).map_err(|e| bad(format!("`env_options`: {e}")))?;
+    meta.budget
+        .check(env, &meta.env_options)
+        .map_err(|e| bad(format!("budget: {e}")))?;
     if shapes != meta.shapes {
         return Err(bad(format!(
             "imitator shapes {:?} do not fit {env} ({:?})",

@@ -243,11 +243,12 @@ impl TaskRecord {
         Ok(save_json(&cell_dir.join(TASK_FILE), self)?)
     }
 
+    /// What became of a task that is not running now.
     pub fn state(&self) -> &'static str {
         if self.failed {
             "failed"
         } else {
-            "started, never finished"
+            "started, and ended without finishing (killed?)"
         }
     }
 }
@@ -258,12 +259,23 @@ pub struct CellArgs {
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
     /// Which cell of the plan to train, from 0 (default: $SLURM_ARRAY_TASK_ID).
-    #[arg(long, value_name = "I")]
+    #[arg(long, value_name = "I", allow_negative_numbers = true, value_parser = parse_index)]
     index: Option<u64>,
     /// Where this run's output goes; recorded in the cell's folder so that `collect` can
     /// name it if the cell does not finish.
     #[arg(long, value_name = "FILE")]
     log: Option<PathBuf>,
+}
+
+/// A cell index: a whole number from 0 (a negative one is named as such, not as an
+/// unknown flag).
+fn parse_index(text: &str) -> Result<u64, String> {
+    match text.parse::<i128>() {
+        Ok(i) if i < 0 => Err(format!("`{text}` is negative; cells are numbered from 0")),
+        _ => text
+            .parse()
+            .map_err(|_| format!("`{text}` is not a cell index (a whole number from 0)")),
+    }
 }
 
 /// `deconfound cell`: trains one cell of the plan in `--out`, unless it has finished.
@@ -279,6 +291,9 @@ pub fn run(args: CellArgs) -> anyhow::Result<()> {
             }
         },
     };
+    if let Some(log) = args.log.as_ref().filter(|l| l.to_str().is_none()) {
+        anyhow::bail!("--log {} is not UTF-8; give a UTF-8 path", log.display());
+    }
     let plan = Plan::load(&args.out)?;
     let id = plan.cell(index)?;
     let cells_dir = args.out.join("cells");
@@ -297,9 +312,11 @@ pub fn run(args: CellArgs) -> anyhow::Result<()> {
     if finished(&plan)? {
         return Ok(());
     }
-    // One process per cell; another task of the same cell may have finished it meanwhile.
+    // Cells run side by side, but never beside a bench or collect on the same folder; one
+    // process per cell, and another task of the same cell may have finished it meanwhile.
+    let _bench = FolderLock::shared(&args.out)?;
     let dir = id.dir(&cells_dir);
-    let _lock = FolderLock::take(&dir)?;
+    let _lock = FolderLock::exclusive(&dir)?;
     if finished(&plan)? {
         return Ok(());
     }

@@ -334,7 +334,10 @@ pub fn run(args: CollectArgs) -> anyhow::Result<()> {
             plan.describe_unfinished(&cells_dir, &todo)
         );
     }
-    let _lock = take_output_folder(&args.out)?;
+    let lock = take_output_folder(&args.out)?;
+    for sub in ["cells", "curves"] {
+        lock.sweep(sub);
+    }
     super::super::plot::ensure_font()?;
     let setup = Setup::new(&plan)?;
     let summary = write_outputs(&setup, &args.out, done, start)?;

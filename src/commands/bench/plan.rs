@@ -14,6 +14,21 @@ use std::path::{Path, PathBuf};
 
 const PLAN_FILE: &str = "plan.json";
 
+/// What a bench writes into its folder beside `plan.json`.
+const OUTPUTS: [&str; 8] = [
+    "summary.json",
+    "summary.md",
+    "curves.png",
+    "recording.rrd",
+    "belief_ablation.json",
+    "cells",
+    "curves",
+    "slurm",
+];
+
+/// The most training seeds of one learner in a bench (`--seeds`, `plan.json`).
+pub const MAX_SEEDS: u64 = 1000;
+
 /// Everything a bench's cells share, and which cells there are.
 #[derive(Debug, Clone)]
 pub struct Plan {
@@ -76,6 +91,47 @@ impl std::fmt::Display for CellId {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "{}/{}", self.algo, self.seed)
     }
+}
+
+/// Largest magnitude of a score in a cell: far beyond any return these envs can give.
+const MAX_SCORE: f64 = 1e9;
+
+/// A cell's scores as a bench writes them: finite, in range, one return per evaluation
+/// episode whose mean is the recorded mean (an edited or damaged cell would otherwise mix
+/// inconsistent numbers into the summary).
+fn check_scores(cell: &Cell, eval_episodes: usize) -> Result<(), String> {
+    let in_range = |x: f64| x.is_finite() && x.abs() <= MAX_SCORE;
+    if !in_range(cell.online_return) || !in_range(cell.metric) {
+        return Err(format!(
+            "its return {:?} or metric {:?} is not a finite number within ±{MAX_SCORE:e}",
+            cell.online_return, cell.metric
+        ));
+    }
+    if !(cell.wall_s.is_finite() && cell.wall_s >= 0.0) {
+        return Err(format!("its wall time {:?} is not a duration", cell.wall_s));
+    }
+    let returns = &cell.episode_returns;
+    if returns.is_empty() {
+        // Written before they were recorded: the collect re-evaluates it.
+        return Ok(());
+    }
+    if returns.len() != eval_episodes {
+        return Err(format!(
+            "it records {} episode returns, not one per evaluation episode ({eval_episodes})",
+            returns.len()
+        ));
+    }
+    if !returns.iter().all(|&r| in_range(r)) {
+        return Err("an episode return is not a finite number in range".into());
+    }
+    let mean = returns.iter().sum::<f64>() / returns.len() as f64;
+    if (mean - cell.online_return).abs() > 1e-9 * cell.online_return.abs().max(1.0) {
+        return Err(format!(
+            "its episode returns average {mean} where it records a mean of {}",
+            cell.online_return
+        ));
+    }
+    Ok(())
 }
 
 impl Plan {
@@ -152,16 +208,33 @@ impl Plan {
                 out.display()
             );
         }
-        let file: PlanFile = load_json(&path)?;
+        let text = agents::orchestration::checkpoint::read_json_text(&path)?;
         let bad = |e: String| anyhow::anyhow!("{}: {e}", path.display());
+        let file: PlanFile = agents::orchestration::validate::from_json_strict(&text).map_err(bad)?;
         let kind: EnvKind = file.env.parse().map_err(bad)?;
+        if !(1..=MAX_SEEDS).contains(&file.seeds) {
+            return Err(bad(format!(
+                "`seeds` is {}; it must be from 1 to {MAX_SEEDS}",
+                file.seeds
+            )));
+        }
+        if file.algos.is_empty() {
+            return Err(bad("`algos` is empty; name at least one learner".into()));
+        }
+        let algos = Plan::algos_for(kind, Some(file.algos.as_slice())).map_err(|e| bad(e.to_string()))?;
+        let env_options = file.env_options;
+        kind.make(&env_options)
+            .map_err(|e| bad(format!("`env_options`: {e}")))?;
+        file.budget
+            .check(kind, &env_options)
+            .map_err(|e| bad(format!("budget: {e}")))?;
         Ok(Plan {
             kind,
             preset: file.preset.parse().map_err(bad)?,
-            algos: Plan::algos_for(kind, Some(file.algos.as_slice())).map_err(|e| bad(e.to_string()))?,
+            algos,
             seeds: file.seeds,
             budget: file.budget,
-            env_options: file.env_options,
+            env_options,
             expert: file.expert,
             subset: file.subset,
             command: file.command,
@@ -230,6 +303,8 @@ impl Plan {
         if !same_budget || !same_env {
             return Err(foreign("another budget or other environment options".into()));
         }
+        check_scores(&cell, self.budget.eval_episodes)
+            .map_err(|e| anyhow::anyhow!("{}: {e}; delete the cell to retrain it", path.display()))?;
         if cell.expert != self.expert {
             return Err(foreign(match &cell.expert {
                 Some(dir) => format!("the expert in {}", dir.display()),
@@ -244,6 +319,18 @@ impl Plan {
                 path.display()
             )
         })?;
+        // The checkpoint may have been replaced since the cell finished (`train --overwrite`
+        // into its folder): it must have been trained as the plan says, too.
+        let same_checkpoint = meta.budget.of_learner(id.algo) == self.budget.of_learner(id.algo)
+            && self.kind.resolve(&meta.env()) == self.kind.resolve(&self.env());
+        if !same_checkpoint {
+            bail!(
+                "{}'s checkpoint was trained with another budget or other environment options than the cell records (replaced since?); delete cells/{} and cells/{}.json to retrain it",
+                path.display(),
+                id.name(),
+                id.name()
+            );
+        }
         if meta.algo != cell.algo || meta.seed != cell.seed || meta.preset != cell.preset {
             bail!(
                 "{} and its checkpoint disagree (the checkpoint is {} seed {}, preset {}); delete both to retrain the cell",
@@ -254,6 +341,24 @@ impl Plan {
             );
         }
         Ok(Some(cell))
+    }
+
+    /// Refuses an output folder that holds what a bench writes but no plan: someone else's
+    /// folder, whose files a bench would replace.
+    pub fn check_folder(out: &Path) -> anyhow::Result<()> {
+        if std::fs::symlink_metadata(out.join(PLAN_FILE)).is_ok() {
+            return Plan::load(out).map(drop).with_context(|| {
+                format!(
+                    "{} holds a plan.json that is not a bench's plan; choose another --out",
+                    out.display()
+                )
+            });
+        }
+        super::super::support::refuse_to_replace(
+            out,
+            &OUTPUTS,
+            "it is not a bench's folder (it has no plan.json), and a bench would replace them; choose another --out",
+        )
     }
 
     /// Every finished cell (checked), and the indices of the cells still to train.
@@ -276,9 +381,15 @@ impl Plan {
         let described: Vec<String> = todo
             .iter()
             .filter_map(|&i| cells.get(i))
-            .map(|&id| match TaskRecord::read(&id.dir(cells_dir)) {
-                Some(task) => format!("{id} ({}, log {})", task.state(), task.log.display()),
-                None => id.to_string(),
+            .map(|&id| {
+                let dir = id.dir(cells_dir);
+                let running = agents::orchestration::lock::FolderLock::is_held(&dir);
+                match (TaskRecord::read(&dir), running) {
+                    (Some(task), true) => format!("{id} (running, log {})", task.log.display()),
+                    (Some(task), false) => format!("{id} ({}, log {})", task.state(), task.log.display()),
+                    (None, true) => format!("{id} (running)"),
+                    (None, false) => id.to_string(),
+                }
             })
             .collect();
         described.join(", ")

@@ -70,7 +70,8 @@ impl SlurmArgs {
 }
 
 /// A path or value written into a script: sbatch reads `#SBATCH` lines without a shell,
-/// so only characters that need no quoting there are accepted.
+/// so only characters that need no quoting there are accepted. In the scripts' command
+/// lines paths are also single-quoted, so that the shell expands nothing in them (`[`).
 fn plain<'a>(what: &str, text: &'a str) -> anyhow::Result<&'a str> {
     let odd = |c: char| c.is_whitespace() || c.is_control() || "'\"\\$`%;&|<>(){}*?!#".contains(c);
     if text.is_empty() || text.chars().any(odd) {
@@ -159,7 +160,7 @@ fn scripts(out: &Path, todo: &[usize], args: &SlurmArgs, binary: &Path, cwd: &Pa
          #SBATCH --array={}{throttle}\n\
          #SBATCH --output={logs}/cell-%A_%a.log\n\
          {common}\
-         exec {bin} cell --out {out_s} --log {logs}/cell-${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}}.log\n",
+         exec '{bin}' cell --out '{out_s}' --log '{logs}'/cell-\"${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}}\".log\n",
         array_ranges(todo)
     );
     let collect = format!(
@@ -169,7 +170,7 @@ fn scripts(out: &Path, todo: &[usize], args: &SlurmArgs, binary: &Path, cwd: &Pa
          #SBATCH --job-name=deconfound-collect\n\
          #SBATCH --output={logs}/collect-%j.log\n\
          {common}\
-         exec {bin} collect --out {out_s}\n"
+         exec '{bin}' collect --out '{out_s}'\n"
     );
     Ok(Scripts { cells, collect })
 }
@@ -208,11 +209,13 @@ fn refuse_if_in_flight(out: &Path) -> anyhow::Result<()> {
     if !output.status.success() {
         bail!("squeue failed: {}", String::from_utf8_lossy(&output.stderr).trim());
     }
-    let ours = [cells_script(out), collect_script(out)];
+    // Compared as real paths: a submission through a linked --out is the same folder's.
+    let real = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
+    let ours = [real(&cells_script(out)), real(&collect_script(out))];
     let mut jobs: Vec<String> = String::from_utf8_lossy(&output.stdout)
         .lines()
         .filter_map(|l| l.trim().split_once(' '))
-        .filter(|(_, script)| ours.iter().any(|p| Path::new(script.trim()) == p))
+        .filter(|(_, script)| ours.iter().any(|p| real(Path::new(script.trim())) == *p))
         .map(|(id, _)| id.to_string())
         .collect();
     jobs.dedup();
@@ -240,7 +243,14 @@ struct Submitted {
 /// Writes `plan` into `out` with the two scripts and submits them (or prints them with
 /// `--dry-run`, writing nothing).
 pub fn launch(plan: &Plan, out: &Path, args: &SlurmArgs, json: bool) -> anyhow::Result<()> {
-    let out = std::path::absolute(out).with_context(|| format!("--out {}", out.display()))?;
+    // The real path (through any link): the scripts, the task logs and the check for jobs
+    // in flight all name the folder one way.
+    if !args.dry_run {
+        std::fs::create_dir_all(out).with_context(|| format!("cannot create the output folder {}", out.display()))?;
+    }
+    let out = std::fs::canonicalize(out)
+        .or_else(|_| std::path::absolute(out))
+        .with_context(|| format!("--out {}", out.display()))?;
     let binary = match &args.binary {
         Some(path) => std::path::absolute(path).with_context(|| format!("--binary {}", path.display()))?,
         None => std::env::current_exe().context("cannot find this binary's path; give it with --binary")?,
@@ -254,11 +264,16 @@ pub fn launch(plan: &Plan, out: &Path, args: &SlurmArgs, json: bool) -> anyhow::
     super::super::plot::ensure_font()?;
     let cells_dir = out.join("cells");
     let ids = plan.cells();
+    Plan::check_folder(&out)?;
     let _lock = if args.dry_run {
         None
     } else {
         refuse_if_in_flight(&out)?;
-        Some(take_output_folder(&out)?)
+        let lock = take_output_folder(&out)?;
+        for sub in ["cells", "curves", "slurm"] {
+            lock.sweep(sub);
+        }
+        Some(lock)
     };
     plan.check_nothing_left_out(&cells_dir)?;
     let (done, todo) = plan.progress(&cells_dir)?;

@@ -34,7 +34,7 @@ pub struct SweepArgs {
     #[arg(long, value_delimiter = ',')]
     algos: Option<Vec<String>>,
     /// Training seeds per learner and strength.
-    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=super::plan::MAX_SEEDS))]
     seeds: u64,
     #[arg(long, default_value = "cpu")]
     preset: Preset,
@@ -55,6 +55,10 @@ pub struct SweepArgs {
     launcher: Launcher,
     #[command(flatten)]
     slurm: SlurmArgs,
+    /// Write the summary of only the strengths asked for, though the summary in --out has
+    /// others (without it such a sweep is refused: its summary would replace the fuller one).
+    #[arg(long)]
+    subset: bool,
     /// Also print the sweep's summary.json on stdout.
     #[arg(long)]
     json: bool,
@@ -142,9 +146,18 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
     let kind = args.env;
     // Also what refuses the bandit, which has no strength to sweep.
     let defaults = default_values(kind)?;
+    if args.launcher == Launcher::Local {
+        if let Some(flag) = args.slurm.first_given() {
+            bail!("{flag} is for --launcher slurm; add it, or leave {flag} out");
+        }
+    }
     let mut values = args.values.clone().unwrap_or(defaults);
     if values.iter().any(|v| !v.is_finite()) {
         bail!("--values must be finite numbers");
+    }
+    // Each names a folder, `indicator-noise-<value>`: 1e-320 would be 330 digits long.
+    if let Some(v) = values.iter().find(|v| v.to_string().len() > 24) {
+        bail!("--values {v:?} is written with too many digits for a folder name; round it");
     }
     values.sort_by(f64::total_cmp);
     if let Some(w) = values.windows(2).find(|w| w[0] == w[1]) {
@@ -181,11 +194,12 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
             };
             bench
                 .plan()
-                .with_context(|| format!("--values {value}"))
+                .with_context(|| format!("--values {value:?}"))
                 .map(|_| (value, bench))
         })
         .collect::<anyhow::Result<_>>()?;
     let _lock = take_output_folder(&root)?;
+    refuse_to_shrink(&root, &values, args.subset)?;
     for (value, bench) in levels {
         eprintln!("sweep {}: --indicator-noise {value}", kind.name());
         super::run(bench).with_context(|| format!("--indicator-noise {value}"))?;
@@ -216,6 +230,42 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
     eprintln!("wrote {}/summary.json, summary.md and sweep.png", root.display());
     if args.json {
         print_json(&summary)?;
+    }
+    Ok(())
+}
+
+/// Refuses a sweep whose summary would drop strengths that the summary already in `root`
+/// has, unless it is a subset.
+fn refuse_to_shrink(root: &Path, values: &[f64], subset: bool) -> anyhow::Result<()> {
+    let path = root.join("summary.json");
+    if !path.exists() {
+        // Without a sweep's summary, files of its names are someone else's.
+        return super::super::support::refuse_to_replace(
+            root,
+            &["summary.md", "sweep.png"],
+            "it is not a sweep's folder (it has no summary.json), and a sweep would replace them; choose another --out",
+        );
+    }
+    if subset {
+        return Ok(());
+    }
+    #[derive(Deserialize)]
+    struct Values {
+        values: Vec<f64>,
+    }
+    let old: Values = load_json(&path)?;
+    let left_out: Vec<String> = old
+        .values
+        .iter()
+        .filter(|v| !values.contains(v))
+        .map(|v| v.to_string())
+        .collect();
+    if !left_out.is_empty() {
+        bail!(
+            "{} summarises strengths this sweep leaves out ({}); name them in --values too, pass --subset to summarise only these, or use another --out",
+            path.display(),
+            left_out.join(", ")
+        );
     }
     Ok(())
 }
