@@ -426,7 +426,9 @@ fn bad_train_input_gives_one_line_errors() {
 fn every_learner_trains_on_every_env_and_its_checkpoint_replays() {
     let root = std::env::temp_dir().join(format!("deconfound-train-{}", std::process::id()));
     for env in ["halfcheetah-speed", "ant-goal", "bandit"] {
-        for algo in ["oracle-bc", "naive-bc", "dagger", "deconfounded", "gail"] {
+        let robot = env != "bandit";
+        let algos = ["oracle-bc", "naive-bc", "dagger", "deconfounded", "gail", "exact-belief"];
+        for algo in algos.into_iter().filter(|&a| robot || a != "exact-belief") {
             let dir = root.join(format!("{env}-{algo}"));
             let out = deconfound(&[
                 "train",

@@ -31,6 +31,7 @@ fn learners_ask_the_expert_only_where_their_algorithm_says() {
     let env = EnvOptions::default();
     for (algo, queries_on_own_states) in [
         (Algo::Deconfounded, false),
+        (Algo::ExactBelief, false),
         (Algo::NaiveBc, false),
         (Algo::Dagger, true),
     ] {
@@ -90,7 +91,7 @@ fn the_deconfounded_imitator_never_reads_theta() {
     let weights = |d: &DeconfoundedImitator| -> Vec<Vec<f32>> {
         let mut all = d.encoder.params.vars();
         all.extend(d.model_params.vars());
-        all.extend(d.policy_params.vars());
+        all.extend(d.policy.params.vars());
         all.iter()
             .map(|(_, v)| v.flatten_all().unwrap().to_vec1().unwrap())
             .collect()
@@ -127,6 +128,40 @@ fn the_deconfounded_imitator_never_reads_theta() {
         .unwrap();
     assert_eq!(a, b2);
     assert!(matches!(told.head(), ActionHead::Gaussian(8)));
+}
+
+#[test]
+fn the_exact_belief_imitator_never_reads_theta() {
+    use agents::acting::policy::BatchPolicy;
+    use agents::algorithms::exact_belief::{ExactBeliefActor, ExactBeliefImitator};
+    agents::configure_threads(0);
+    let (kind, b, env, shapes, demos) = ant_goal_smoke();
+    let make = || {
+        let mut e = ExactBeliefImitator::new(kind, &env, shapes.obs_dim, shapes.head, b.deconfounded.clone(), 3).unwrap();
+        e.obs_norm.update(&demos.iter().flat_map(|d| d.obs.iter().cloned()).collect::<Vec<_>>());
+        e.obs_norm.frozen = true;
+        e
+    };
+    let (told, blind) = (make(), make());
+    told.train(&demos, 5, &mut |_| {}).unwrap();
+    blind.train(&poisoned(&demos), 5, &mut |_| {}).unwrap();
+    let weights = |e: &ExactBeliefImitator| -> Vec<Vec<f32>> {
+        e.policy
+            .params
+            .vars()
+            .iter()
+            .map(|(_, v)| v.flatten_all().unwrap().to_vec1().unwrap())
+            .collect()
+    };
+    assert_eq!(weights(&told), weights(&blind), "θ in the demonstrations changed the training");
+    // Acting: handed every episode's θ, or NaN in its place, it acts the same.
+    let obs: Vec<Vec<f64>> = demos.iter().take(3).map(|e| e.obs[5].clone()).collect();
+    let rows: Vec<&[f64]> = obs.iter().map(Vec::as_slice).collect();
+    let truth: Vec<Vec<f64>> = demos.iter().take(3).map(|e| e.latent.clone()).collect();
+    let nan = vec![vec![f64::NAN; 2]; 3];
+    let a = ExactBeliefActor::batched(&told, 3).distributions(&rows, &truth).unwrap();
+    let b2 = ExactBeliefActor::batched(&told, 3).distributions(&rows, &nan).unwrap();
+    assert_eq!(a, b2);
 }
 
 #[test]

@@ -72,7 +72,7 @@ impl BenchArgs {
         Ok(Plan {
             kind,
             preset: self.preset,
-            algos: Plan::algos_for(kind, self.algos.as_deref())?,
+            algos: Plan::algos_for(kind, self.algos.as_deref(), &env_options)?,
             seeds: self.seeds,
             budget: self.learner.budget(kind, self.preset, &env_options)?,
             env_options,

@@ -64,6 +64,47 @@ pub fn bootstrap_ci(scores: &[Vec<f64>]) -> [f64; 2] {
     [quantile(&means, 0.025), quantile(&means, 0.975)]
 }
 
+/// The difference of two learners' mean scores, `x − y`, with its percentile-bootstrap 95%
+/// interval: each resample draws the evaluation episodes once for both (they are the same
+/// episodes), and each learner's training seeds with replacement on their own.
+pub fn gap_stats(x: &[Vec<f64>], y: &[Vec<f64>]) -> GapStats {
+    let pooled = |s: &[Vec<f64>]| mean(&s.iter().flatten().copied().collect::<Vec<_>>());
+    let episodes = x.iter().chain(y).map(Vec::len).min().unwrap_or(0);
+    if x.is_empty() || y.is_empty() || episodes == 0 {
+        return GapStats {
+            mean: f64::NAN,
+            ci95: [f64::NAN, f64::NAN],
+        };
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(BOOTSTRAP_SEED);
+    let mut gaps: Vec<f64> = (0..RESAMPLES)
+        .map(|_| {
+            let drawn: Vec<usize> = (0..episodes).map(|_| rng.random_range(0..episodes)).collect();
+            let mut side = |s: &[Vec<f64>]| {
+                let mut sum = 0.0;
+                for _ in 0..s.len() {
+                    let seed = &s[rng.random_range(0..s.len())];
+                    sum += drawn.iter().map(|&e| seed[e]).sum::<f64>();
+                }
+                sum / (s.len() * episodes) as f64
+            };
+            side(x) - side(y)
+        })
+        .collect();
+    gaps.sort_by(f64::total_cmp);
+    GapStats {
+        mean: pooled(x) - pooled(y),
+        ci95: [quantile(&gaps, 0.025), quantile(&gaps, 0.975)],
+    }
+}
+
+/// A difference of mean normalised scores and its 95% interval.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct GapStats {
+    pub mean: f64,
+    pub ci95: [f64; 2],
+}
+
 /// The `q` quantile of sorted values, interpolated linearly between order statistics.
 fn quantile(sorted: &[f64], q: f64) -> f64 {
     let pos = q * (sorted.len() - 1) as f64;

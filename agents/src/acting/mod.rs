@@ -1,5 +1,6 @@
 //! Acting in environments: policy traits, lock-step rollouts and evaluation, the recurrent policy.
 
+pub mod belief_policy;
 pub mod episode;
 pub mod eval;
 pub mod head;

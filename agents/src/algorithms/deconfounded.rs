@@ -19,7 +19,8 @@
 //! carry θ weigh as much as the many that do not.
 
 use crate::acting::episode::Episode;
-use crate::acting::head::{push_action, sample_action, ActionHead, PolicyHead, INITIAL_LOG_STD};
+use crate::acting::belief_policy::BeliefPolicy;
+use crate::acting::head::{push_action, sample_action, ActionHead};
 use crate::acting::policy::act_lockstep;
 use crate::acting::recurrent::{RecurrentActor, RecurrentConfig, RecurrentPolicy};
 use crate::numerics::nn::{Mlp, Params};
@@ -274,9 +275,7 @@ pub struct DeconfoundedImitator {
     pub encoder: RecurrentPolicy,
     pub model_params: Params,
     decoder: Mlp,
-    pub policy_params: Params,
-    policy: Mlp,
-    head: PolicyHead,
+    pub policy: BeliefPolicy,
     obs_dim: usize,
     /// Per observation dimension, 1 / (size of its group).
     recon_weights: Vec<f32>,
@@ -330,24 +329,13 @@ impl DeconfoundedImitator {
             outputs,
             1.0,
         )?;
-        let mut policy_params = Params::new(seed.wrapping_add(2));
-        let policy = Mlp::new(
-            &mut policy_params,
-            "policy",
-            obs_dim + l,
-            &config.policy_hidden,
-            head.outputs(),
-            0.1,
-        )?;
-        let head = PolicyHead::new(&mut policy_params, head, INITIAL_LOG_STD)?;
+        let policy = BeliefPolicy::new(obs_dim, l, &config.policy_hidden, head, seed.wrapping_add(2))?;
         Ok(DeconfoundedImitator {
             config,
             encoder,
             model_params,
             decoder,
-            policy_params,
             policy,
-            head,
             obs_dim,
             recon_weights,
         })
@@ -364,9 +352,9 @@ impl DeconfoundedImitator {
         for o in e.obs.iter().chain(std::iter::once(&e.last_obs)) {
             self.encoder.obs_norm.normalize_into(o, &mut obs);
         }
-        let mut actions = Vec::with_capacity(e.actions.len() * self.head.kind.outputs());
+        let mut actions = Vec::with_capacity(e.actions.len() * self.policy.head.kind.outputs());
         for a in &e.actions {
-            push_action(self.head.kind, Some(a), &mut actions)?;
+            push_action(self.policy.head.kind, Some(a), &mut actions)?;
         }
         Ok(Prepared {
             obs,
@@ -379,7 +367,7 @@ impl DeconfoundedImitator {
     /// 1/size; 0 past the episode's end), and for every input row the encoder row
     /// (b·T + t) whose θ̂ it takes.
     fn prediction_rows(&self, batch: &[&Prepared], rng: &mut ChaCha8Rng) -> Result<(Tensor, Tensor, Tensor, Vec<u32>)> {
-        let (k, a, o) = (self.config.prediction_steps, self.head.kind.outputs(), self.obs_dim);
+        let (k, a, o) = (self.config.prediction_steps, self.policy.head.kind.outputs(), self.obs_dim);
         let (mut inputs, mut targets, mut mask, mut anchors) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let t_len = batch.first().map_or(0, |p| p.len);
         for (b, p) in batch.iter().enumerate() {
@@ -529,10 +517,9 @@ impl DeconfoundedImitator {
         let mut model_vars = self.encoder.params.vars();
         model_vars.extend(self.model_params.vars());
         let mut model_opt = AdamW::new(model_vars, adam);
-        let mut policy_opt = AdamW::new(self.policy_params.vars(), adam);
+        let mut policy_opt = AdamW::new(self.policy.params.vars(), adam);
         let mut replay: Vec<(Episode, Prepared)> = Vec::new();
         let mut curve = Vec::with_capacity(c.iterations);
-        let width = self.obs_dim + c.latent;
         for iteration in 0..c.iterations {
             let n = c.episodes_per_iteration;
             let seeds: Vec<u64> = (0..n).map(|i| own_episode(seed, (iteration * n + i) as u64)).collect();
@@ -562,18 +549,14 @@ impl DeconfoundedImitator {
                 // The encoder is fixed for the rest of the round: the beliefs on the
                 // demonstrations are computed once.
                 let rows = self.policy_rows(demos)?;
-                for _ in 0..c.policy_steps {
-                    let idx = sample(&mut rng, demos.len(), c.batch_episodes.min(demos.len()));
-                    let x: Vec<f32> = idx.iter().flat_map(|i| rows[i].iter().copied()).collect();
-                    let n_rows = x.len() / width;
-                    let out = self
-                        .policy
-                        .forward(&Tensor::from_vec(x, (n_rows, width), &Device::Cpu)?)?;
-                    let actions: Vec<&OwnedAction> = idx.iter().flat_map(|i| demos[i].actions.iter()).collect();
-                    let nll = self.head.log_prob(&out, &actions)?.mean_all()?.neg()?;
-                    policy_opt.step(&nll.backward()?, Some(1.0))?;
-                    nll_sum += f64::from(nll.to_scalar::<f32>()?);
-                }
+                nll_sum = self.policy.clone_steps(
+                    &mut policy_opt,
+                    &rows,
+                    demos,
+                    c.batch_episodes,
+                    c.policy_steps,
+                    &mut rng,
+                )?;
             }
             let policy_s = clock.elapsed().as_secs_f64() - rollout_s - model_s;
             let mut point = CurvePoint::new(iteration, (iteration + 1) * (c.encoder_steps + c.policy_steps))
@@ -628,7 +611,7 @@ impl DeconfoundedImitator {
             let (beliefs, dists) = actor.beliefs_and_distributions(&rows)?;
             let actions = dists
                 .iter()
-                .map(|d| sample_action(self.head.kind, d, None, &mut rng))
+                .map(|d| sample_action(self.policy.head.kind, d, None, &mut rng))
                 .collect::<Result<Vec<_>>>()?;
             actor.taken_all(&actions);
             // The belief each episode's own encoder holds (undo the shift).
@@ -684,11 +667,11 @@ impl DeconfoundedImitator {
 
     /// The policy's learned standard deviations (Gaussian heads).
     pub fn action_std(&self) -> Result<Option<Vec<f32>>> {
-        self.head.action_std()
+        self.policy.head.action_std()
     }
 
     pub fn head(&self) -> ActionHead {
-        self.head.kind
+        self.policy.head.kind
     }
 
     pub fn obs_dim(&self) -> usize {
@@ -786,16 +769,12 @@ impl<'a> DeconfoundedActor<'a> {
             let shift = self.belief_shift % belief.len();
             belief.rotate_left(shift);
         }
-        let width = im.obs_dim + im.config.latent;
-        let mut x = Vec::with_capacity(obs.len() * width);
+        let mut x = Vec::with_capacity(obs.len() * im.policy.width());
         for (row, b) in obs.iter().zip(&belief) {
             im.encoder.obs_norm.normalize_into(row, &mut x);
             x.extend_from_slice(b);
         }
-        let head_out = im
-            .policy
-            .forward(&Tensor::from_vec(x, (obs.len(), width), &Device::Cpu)?)?;
-        Ok((belief, im.head.distributions(&head_out)?))
+        Ok((belief, im.policy.distributions(x)?))
     }
 
     pub fn distribution(&mut self, obs: &[f64]) -> Result<Vec<f32>> {
@@ -821,7 +800,7 @@ impl crate::acting::policy::BatchPolicy for DeconfoundedActor<'_> {
         self.taken_all(actions)
     }
     fn head(&self) -> ActionHead {
-        self.imitator.head.kind
+        self.imitator.policy.head.kind
     }
     fn action_std(&self) -> Result<Option<Vec<f32>>> {
         self.imitator.action_std()

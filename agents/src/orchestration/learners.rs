@@ -7,6 +7,7 @@ use crate::acting::policy::{demonstrations, BatchPolicy, ExpertPolicy};
 use crate::acting::recurrent::{RecurrentActor, RecurrentConfig, RecurrentPolicy};
 use crate::algorithms::dagger::{self, DaggerConfig};
 use crate::algorithms::deconfounded::{DeconfoundedActor, DeconfoundedConfig, DeconfoundedImitator};
+use crate::algorithms::exact_belief::{ExactBeliefActor, ExactBeliefImitator};
 use crate::algorithms::gail::{GailConfig, GailImitator};
 use crate::algorithms::naive_bc::{self, BcConfig};
 use crate::algorithms::oracle_bc::{self, OracleActor, OracleBc};
@@ -36,10 +37,12 @@ pub enum Algo {
     Dagger,
     Deconfounded,
     Gail,
+    /// The deconfounded imitator's policy on the exact posterior of θ (a reference).
+    ExactBelief,
 }
 
 impl Algo {
-    pub const ALL: [Algo; 7] = [
+    pub const ALL: [Algo; 8] = [
         Algo::TrueConditional,
         Algo::TrueInterventional,
         Algo::OracleBc,
@@ -47,6 +50,7 @@ impl Algo {
         Algo::Dagger,
         Algo::Deconfounded,
         Algo::Gail,
+        Algo::ExactBelief,
     ];
 
     pub fn name(self) -> &'static str {
@@ -58,12 +62,25 @@ impl Algo {
             Algo::Dagger => "dagger",
             Algo::Deconfounded => "deconfounded",
             Algo::Gail => "gail",
+            Algo::ExactBelief => "exact-belief",
         }
     }
 
-    /// The exact bandit answers exist only for the bandit.
+    /// The exact bandit answers exist only for the bandit, the exact belief only for the
+    /// robots (the bandit's exact answers are its reference).
     pub fn applies_to(self, kind: EnvKind) -> bool {
-        !matches!(self, Algo::TrueConditional | Algo::TrueInterventional) || kind == EnvKind::Bandit
+        match self {
+            Algo::TrueConditional | Algo::TrueInterventional => kind == EnvKind::Bandit,
+            Algo::ExactBelief => kind.is_mujoco(),
+            _ => true,
+        }
+    }
+
+    /// Whether `self` runs on `kind` with these options (`exact-belief` has no posterior for
+    /// ant-goal's polar indicator).
+    pub fn runs_with(self, kind: EnvKind, options: &EnvOptions) -> bool {
+        self.applies_to(kind)
+            && (self != Algo::ExactBelief || crate::algorithms::exact_belief::Posterior::for_env(kind, options).is_ok())
     }
 
     /// The learners that run on `kind`, in table order.
@@ -76,8 +93,13 @@ impl Algo {
         let algo: Algo = name.parse()?;
         if !algo.applies_to(kind) {
             let names: Vec<_> = Algo::for_env(kind).iter().map(|a| a.name()).collect();
+            let only = if algo == Algo::ExactBelief {
+                "the robots (the bandit's exact answers are true-conditional and true-interventional)"
+            } else {
+                "the bandit"
+            };
             return Err(format!(
-                "`{algo}` exists only for the bandit; on {kind} choose one of {}",
+                "`{algo}` exists only for {only}; on {kind} choose one of {}",
                 names.join(", ")
             ));
         }
@@ -132,7 +154,7 @@ impl Budget {
             Algo::OracleBc => json!({"oracle_hidden": self.oracle_hidden, "bc": self.bc}),
             Algo::NaiveBc => json!({"policy": self.policy, "bc": self.bc}),
             Algo::Dagger => json!({"policy": self.policy, "dagger": self.dagger}),
-            Algo::Deconfounded => json!({"deconfounded": self.deconfounded}),
+            Algo::Deconfounded | Algo::ExactBelief => json!({"deconfounded": self.deconfounded}),
             Algo::Gail => json!({"policy": self.policy, "gail": self.gail}),
         };
         json!({"shared": shared, "own": own})
@@ -181,6 +203,7 @@ pub enum Imitator {
     Recurrent(RecurrentPolicy),
     Oracle(OracleBc),
     Deconfounded(DeconfoundedImitator),
+    ExactBelief(ExactBeliefImitator),
     Gail(GailImitator),
 }
 
@@ -213,7 +236,9 @@ impl Shapes {
 
 impl Imitator {
     /// An untrained imitator of `algo`'s architecture.
-    pub fn build(algo: Algo, shapes: &Shapes, budget: &Budget, seed: u64) -> Result<Imitator> {
+    /// An untrained imitator of `algo`'s architecture for `kind` with `options` (beside the
+    /// budget's horizon).
+    pub fn build(algo: Algo, kind: EnvKind, options: &EnvOptions, shapes: &Shapes, budget: &Budget, seed: u64) -> Result<Imitator> {
         Ok(match algo {
             Algo::TrueConditional => Imitator::Exact(Evidence::Conditional),
             Algo::TrueInterventional => Imitator::Exact(Evidence::Interventional),
@@ -237,6 +262,14 @@ impl Imitator {
                 budget.deconfounded.clone(),
                 seed,
             )?),
+            Algo::ExactBelief => Imitator::ExactBelief(ExactBeliefImitator::new(
+                kind,
+                options,
+                shapes.obs_dim,
+                shapes.head,
+                budget.deconfounded.clone(),
+                seed,
+            )?),
             Algo::Gail => Imitator::Gail(GailImitator::new(
                 shapes.obs_dim,
                 shapes.head,
@@ -254,6 +287,7 @@ impl Imitator {
             Imitator::Recurrent(p) => Box::new(RecurrentActor::batched(p, batch)?),
             Imitator::Oracle(p) => Box::new(OracleActor { policy: p }),
             Imitator::Deconfounded(d) => Box::new(DeconfoundedActor::batched(d, batch)?),
+            Imitator::ExactBelief(e) => Box::new(ExactBeliefActor::batched(e, batch)),
             Imitator::Gail(g) => Box::new(RecurrentActor::batched(&g.generator.policy, batch)?),
         })
     }
@@ -273,9 +307,10 @@ impl Imitator {
             Imitator::Deconfounded(d) => {
                 let mut v = prefixed("encoder", &d.encoder.params);
                 v.extend(prefixed("model", &d.model_params));
-                v.extend(prefixed("policy", &d.policy_params));
+                v.extend(prefixed("policy", &d.policy.params));
                 v
             }
+            Imitator::ExactBelief(e) => prefixed("policy", &e.policy.params),
             Imitator::Gail(g) => {
                 let mut v = prefixed("policy", &g.generator.policy.params);
                 v.extend(prefixed("critic", &g.generator.critic.params));
@@ -291,6 +326,7 @@ impl Imitator {
             Imitator::Recurrent(p) => Some(&p.obs_norm),
             Imitator::Oracle(p) => Some(&p.norm),
             Imitator::Deconfounded(d) => Some(&d.encoder.obs_norm),
+            Imitator::ExactBelief(e) => Some(&e.obs_norm),
             Imitator::Gail(g) => Some(&g.generator.policy.obs_norm),
         }
     }
@@ -301,6 +337,7 @@ impl Imitator {
             Imitator::Recurrent(p) => p.obs_norm = norm,
             Imitator::Oracle(p) => p.norm = norm,
             Imitator::Deconfounded(d) => d.encoder.obs_norm = norm,
+            Imitator::ExactBelief(e) => e.obs_norm = norm,
             Imitator::Gail(g) => g.generator.set_normalizer(norm),
         }
     }
@@ -348,7 +385,7 @@ pub fn train(
     let start = Instant::now();
     let options = budget.env_options(env);
     let shapes = Shapes::of(kind, &options)?;
-    let mut imitator = Imitator::build(algo, &shapes, budget, streams::init(seed))?;
+    let mut imitator = Imitator::build(algo, kind, &options, &shapes, budget, streams::init(seed))?;
     if let Imitator::Exact(_) = imitator {
         return Ok(Trained {
             imitator,
@@ -386,6 +423,7 @@ pub fn train(
             "loss",
         ),
         Imitator::Deconfounded(d) => d.train(&demos, kind, &options, train_seed, on_point)?,
+        Imitator::ExactBelief(e) => e.train(&demos, train_seed, on_point)?,
         Imitator::Gail(g) => g.train(&demos, kind, &options, train_seed, on_point)?,
     };
     if let Some(bad) = curve.iter().flat_map(|p| p.values.iter()).find(|(_, v)| !v.is_finite()) {
@@ -443,6 +481,10 @@ pub fn cost_estimate(algo: Algo, budget: &Budget, horizon: usize) -> f64 {
             let elbo = supervised(d.encoder_steps, d.batch_episodes) * (1.0 + MLP_ROW * d.prediction_steps as f64);
             let policy = MLP_ROW * supervised(d.policy_steps, d.batch_episodes);
             d.iterations as f64 * (elbo + policy + ENV_STEP * d.episodes_per_iteration as f64 * t)
+        }
+        Algo::ExactBelief => {
+            let d = &budget.deconfounded;
+            MLP_ROW * d.iterations as f64 * supervised(d.policy_steps, d.batch_episodes)
         }
         Algo::Gail => {
             let p = &budget.gail.ppo;
@@ -571,7 +613,7 @@ pub fn load(dir: &Path, kind: Option<EnvKind>) -> Result<(Imitator, ImitatorMeta
             meta.shapes, shapes
         )));
     }
-    let mut imitator = Imitator::build(algo, &shapes, &meta.budget, 0)?;
+    let mut imitator = Imitator::build(algo, env, &meta.env(), &shapes, &meta.budget, 0)?;
     let vars = imitator.vars();
     if !vars.is_empty() {
         let weights = dir.join("imitator.safetensors");

@@ -6,7 +6,7 @@ use super::cells::{with_episode_returns, Cell, Setup};
 use super::plan::Plan;
 use super::report::{markdown, panels, record};
 use super::{print_json, take_output_folder, COMMIT};
-use crate::commands::stats::{probability_of_improvement, score_stats};
+use crate::commands::stats::{gap_stats, probability_of_improvement, score_stats, GapStats};
 use agents::acting::eval::{eval_seeds, mean_sem, run_lockstep, EVAL_SEED_BASE};
 use agents::bandit::bench::return_at_best_arm_rate;
 use agents::bandit::truth::best_arm_curves;
@@ -52,6 +52,14 @@ pub struct AlgoSummary {
 }
 
 #[derive(Serialize)]
+pub struct Decomposition {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub encoder_gap: Option<GapStats>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cloning_gap: Option<GapStats>,
+}
+
+#[derive(Serialize)]
 pub struct Summary {
     pub env: String,
     pub preset: String,
@@ -72,6 +80,11 @@ pub struct Summary {
     /// over all pairs of their seeds (ties count half); when the bench has both.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub p_deconfounded_beats_naive: Option<f64>,
+    /// With `exact-belief` in the bench: what the deconfounded imitator's encoder misses
+    /// (exact-belief − deconfounded) and what cloning a policy on a belief costs (DAgger −
+    /// exact-belief), in normalised score.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub decomposition: Option<Decomposition>,
     /// How `ci95`, `iqm` and `p_deconfounded_beats_naive` are computed.
     pub statistics: &'static str,
     /// Elapsed time of this invocation (a resumed bench does not redo finished cells).
@@ -187,7 +200,7 @@ fn references(setup: &Setup) -> anyhow::Result<(f64, f64, f64)> {
 }
 
 /// The method of a summary's statistics, as it says in docs/learners.md.
-pub const STATISTICS: &str = "normalised score of an episode = (return - random) / (expert - random); ci95: percentile bootstrap of the mean (2000 resamples: seeds with replacement, then each drawn seed's evaluation episodes with replacement); iqm: mean of the middle half of all seed x episode scores; p_deconfounded_beats_naive: share of (deconfounded seed, naive seed, evaluation episode) triples where the deconfounded episode scores higher, ties half";
+pub const STATISTICS: &str = "normalised score of an episode = (return - random) / (expert - random); ci95: percentile bootstrap of the mean (2000 resamples: seeds with replacement, then each drawn seed's evaluation episodes with replacement); iqm: mean of the middle half of all seed x episode scores; p_deconfounded_beats_naive: share of (deconfounded seed, naive seed, evaluation episode) triples where the deconfounded episode scores higher, ties half; decomposition gaps: difference of mean normalised scores, percentile bootstrap drawing the evaluation episodes once for both learners and each learner's seeds on their own";
 
 /// The summary of `cells` (every cell of the plan, finished), `start` being when this
 /// invocation began.
@@ -251,6 +264,13 @@ fn summarise(setup: &Setup, cells: &[Cell], start: Instant) -> anyhow::Result<Su
     let has = |a: Algo| plan.algos.contains(&a);
     let p_deconfounded_beats_naive = (has(Algo::Deconfounded) && has(Algo::NaiveBc))
         .then(|| probability_of_improvement(&scores_of(Algo::Deconfounded), &scores_of(Algo::NaiveBc)));
+    let decomposition = has(Algo::ExactBelief).then(|| {
+        let exact = scores_of(Algo::ExactBelief);
+        Decomposition {
+            encoder_gap: has(Algo::Deconfounded).then(|| gap_stats(&exact, &scores_of(Algo::Deconfounded))),
+            cloning_gap: has(Algo::Dagger).then(|| gap_stats(&scores_of(Algo::Dagger), &exact)),
+        }
+    });
     let spec = kind.spec(&plan.env())?;
     Ok(Summary {
         env: kind.name().to_string(),
@@ -268,6 +288,7 @@ fn summarise(setup: &Setup, cells: &[Cell], start: Instant) -> anyhow::Result<Su
         env_options: plan.env_options.clone(),
         algos: summary_algos,
         p_deconfounded_beats_naive,
+        decomposition,
         statistics: STATISTICS,
         wall_s: start.elapsed().as_secs_f64(),
         cells_wall_s: cells.iter().map(|c| c.wall_s).sum(),

@@ -135,15 +135,19 @@ fn check_scores(cell: &Cell, eval_episodes: usize) -> Result<(), String> {
 }
 
 impl Plan {
-    /// Checks the learners (known, applying to the env, each named once).
-    pub fn algos_for(kind: EnvKind, names: Option<&[String]>) -> anyhow::Result<Vec<Algo>> {
+    /// Checks the learners (known, applying to the env with `options`, each named once);
+    /// by default every learner that runs there.
+    pub fn algos_for(kind: EnvKind, names: Option<&[String]>, options: &EnvOptions) -> anyhow::Result<Vec<Algo>> {
         let algos: Vec<Algo> = match names {
-            None => Algo::for_env(kind),
+            None => Algo::for_env(kind).into_iter().filter(|a| a.runs_with(kind, options)).collect(),
             Some(names) => names
                 .iter()
                 .map(|n| Algo::parse_for(n, kind).map_err(anyhow::Error::msg))
                 .collect::<anyhow::Result<_>>()?,
         };
+        if let Some(a) = algos.iter().find(|a| !a.runs_with(kind, options)) {
+            bail!("`{a}` does not run on {kind} with these options: it has no exact posterior for ant-goal's polar indicator");
+        }
         if let Some(twice) = algos
             .iter()
             .enumerate()
@@ -221,8 +225,8 @@ impl Plan {
         if file.algos.is_empty() {
             return Err(bad("`algos` is empty; name at least one learner".into()));
         }
-        let algos = Plan::algos_for(kind, Some(file.algos.as_slice())).map_err(|e| bad(e.to_string()))?;
         let env_options = file.env_options;
+        let algos = Plan::algos_for(kind, Some(file.algos.as_slice()), &env_options).map_err(|e| bad(e.to_string()))?;
         kind.make(&env_options)
             .map_err(|e| bad(format!("`env_options`: {e}")))?;
         file.budget

@@ -84,7 +84,7 @@ pub(crate) fn scores(curve: &[CurvePoint], eval_return: f64, eval_metric: f64) -
 /// its slot in plotters' Palette99, in the order expert, random, then `Algo::ALL`. GAIL
 /// skips slot 8 (lime), too close to true-conditional's yellow, for 12 (brown).
 pub(super) fn color_of(name: &str) -> usize {
-    const SLOTS: [usize; Algo::ALL.len() + 2] = [0, 1, 2, 3, 4, 5, 6, 7, 12];
+    const SLOTS: [usize; Algo::ALL.len() + 2] = [0, 1, 2, 3, 4, 5, 6, 7, 12, 9];
     ["expert", "random"]
         .into_iter()
         .chain(Algo::ALL.iter().map(|a| a.name()))
@@ -230,6 +230,15 @@ pub(super) fn markdown(s: &Summary) -> String {
         md.push_str(&format!(
             "\nP(deconfounded beats naive BC on the same evaluation episode) = {p:.3}.\n"
         ));
+    }
+    if let Some(d) = &s.decomposition {
+        let line = |name: &str, what: &str, g: &Option<crate::commands::stats::GapStats>| {
+            g.map(|g| format!("- {name} ({what}): {:.3} [{:.3}, {:.3}]\n", g.mean, g.ci95[0], g.ci95[1]))
+                .unwrap_or_default()
+        };
+        md.push_str("\nDecomposition, in normalised score [95% CI]:\n\n");
+        md.push_str(&line("encoder gap", "exact-belief − deconfounded", &d.encoder_gap));
+        md.push_str(&line("cloning gap", "DAgger − exact-belief", &d.cloning_gap));
     }
     md.push_str(&format!(
         "\nStatistics: {}. With {} seeds the intervals rest on few training runs.\n",

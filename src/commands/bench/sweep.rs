@@ -19,7 +19,13 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// The learners a sweep compares unless told otherwise.
-const DEFAULT_ALGOS: [Algo; 4] = [Algo::OracleBc, Algo::NaiveBc, Algo::Dagger, Algo::Deconfounded];
+const DEFAULT_ALGOS: [Algo; 5] = [
+    Algo::OracleBc,
+    Algo::NaiveBc,
+    Algo::Dagger,
+    Algo::Deconfounded,
+    Algo::ExactBelief,
+];
 
 #[derive(Args, Debug)]
 pub struct SweepArgs {
@@ -165,7 +171,17 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
     }
     let algos: Vec<String> = match &args.algos {
         Some(a) => a.clone(),
-        None => DEFAULT_ALGOS.iter().map(|a| a.name().to_string()).collect(),
+        None => {
+            let options = envs::EnvOptions {
+                indicator: args.indicator,
+                ..Default::default()
+            };
+            DEFAULT_ALGOS
+                .iter()
+                .filter(|a| a.runs_with(kind, &options))
+                .map(|a| a.name().to_string())
+                .collect()
+        }
     };
     let root = args
         .out

@@ -1,0 +1,81 @@
+//! π(a | sₜ, bₜ): an MLP on the normalised observation ⊕ a belief about θ, with an action
+//! head. The policy that the deconfounded imitator clones on its encoder's belief and
+//! `exact-belief` on the exact posterior: one network, so that the two differ only in the
+//! belief they read.
+
+use crate::acting::head::{ActionHead, PolicyHead, INITIAL_LOG_STD};
+use crate::numerics::nn::{Mlp, Params};
+use crate::numerics::optim::AdamW;
+use crate::Result;
+use candle_core::{Device, Tensor};
+use envs::OwnedAction;
+use rand::seq::index::sample;
+use rand_chacha::ChaCha8Rng;
+
+pub struct BeliefPolicy {
+    /// Named `policy.*` (the MLP) and the head's own parameters.
+    pub params: Params,
+    mlp: Mlp,
+    pub head: PolicyHead,
+    /// Observation ⊕ belief.
+    width: usize,
+}
+
+impl BeliefPolicy {
+    /// A fresh policy over `obs_dim` observations and `belief_dim` belief entries, its
+    /// parameters drawn from `seed`.
+    pub fn new(obs_dim: usize, belief_dim: usize, hidden: &[usize], head: ActionHead, seed: u64) -> Result<Self> {
+        let mut params = Params::new(seed);
+        let width = obs_dim + belief_dim;
+        let mlp = Mlp::new(&mut params, "policy", width, hidden, head.outputs(), 0.1)?;
+        let head = PolicyHead::new(&mut params, head, INITIAL_LOG_STD)?;
+        Ok(BeliefPolicy {
+            params,
+            mlp,
+            head,
+            width,
+        })
+    }
+
+    /// The input width: observation ⊕ belief.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    /// The head's outputs for `rows` (each `width` long, concatenated).
+    pub fn forward(&self, rows: Vec<f32>) -> Result<Tensor> {
+        let n = rows.len() / self.width;
+        self.mlp
+            .forward(&Tensor::from_vec(rows, (n, self.width), &Device::Cpu)?)
+    }
+
+    /// The action distributions for `rows`.
+    pub fn distributions(&self, rows: Vec<f32>) -> Result<Vec<Vec<f32>>> {
+        self.head.distributions(&self.forward(rows)?)
+    }
+
+    /// `steps` behavioural-cloning steps: each on `batch` episodes drawn from `demos`, whose
+    /// input rows (every step's observation ⊕ belief) are `rows`. The negative
+    /// log-likelihoods of the steps, summed.
+    pub fn clone_steps(
+        &self,
+        opt: &mut AdamW,
+        rows: &[Vec<f32>],
+        demos: &[crate::acting::episode::Episode],
+        batch: usize,
+        steps: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<f64> {
+        let mut nll_sum = 0.0;
+        for _ in 0..steps {
+            let idx = sample(rng, demos.len(), batch.min(demos.len()));
+            let x: Vec<f32> = idx.iter().flat_map(|i| rows[i].iter().copied()).collect();
+            let out = self.forward(x)?;
+            let actions: Vec<&OwnedAction> = idx.iter().flat_map(|i| demos[i].actions.iter()).collect();
+            let nll = self.head.log_prob(&out, &actions)?.mean_all()?.neg()?;
+            opt.step(&nll.backward()?, Some(1.0))?;
+            nll_sum += f64::from(nll.to_scalar::<f32>()?);
+        }
+        Ok(nll_sum)
+    }
+}
