@@ -140,29 +140,45 @@ pub enum Belief {
     },
 }
 
-/// A distribution over θ as weighted points (for means, spreads and samples).
+/// A distribution over θ as weighted points (for means, spreads and samples), the points'
+/// entries one after another.
 struct Weighted {
-    points: Vec<Vec<f64>>,
+    dim: usize,
+    points: Vec<f64>,
     weights: Vec<f64>,
 }
 
 impl Weighted {
     fn mean_std(&self) -> (Vec<f64>, Vec<f64>) {
-        let d = self.points.first().map_or(0, Vec::len);
+        let d = self.dim;
         let total: f64 = self.weights.iter().sum();
         let mut mean = vec![0.0; d];
-        for (p, w) in self.points.iter().zip(&self.weights) {
+        for (p, w) in self.points.chunks(d).zip(&self.weights) {
             for (m, x) in mean.iter_mut().zip(p) {
                 *m += w * x / total;
             }
         }
         let mut var = vec![0.0; d];
-        for (p, w) in self.points.iter().zip(&self.weights) {
+        for (p, w) in self.points.chunks(d).zip(&self.weights) {
             for ((v, x), m) in var.iter_mut().zip(p).zip(&mean) {
                 *v += w * (x - m).powi(2) / total;
             }
         }
         (mean, var.into_iter().map(f64::sqrt).collect())
+    }
+
+    fn sample(&self, rng: &mut ChaCha8Rng) -> Vec<f64> {
+        let total: f64 = self.weights.iter().sum();
+        let mut u = rng.random::<f64>() * total;
+        let mut chosen = self.weights.len().saturating_sub(1);
+        for (i, w) in self.weights.iter().enumerate() {
+            u -= w;
+            if u <= 0.0 {
+                chosen = i;
+                break;
+            }
+        }
+        self.points[chosen * self.dim..(chosen + 1) * self.dim].to_vec()
     }
 }
 
@@ -204,13 +220,15 @@ impl Belief {
             Belief::Speed { cells, log_w, .. } => {
                 let top = log_w.iter().copied().fold(f64::NEG_INFINITY, f64::max);
                 Weighted {
-                    points: cells.iter().map(|&c| vec![c]).collect(),
+                    dim: 1,
+                    points: cells.clone(),
                     weights: log_w.iter().map(|w| (w - top).exp()).collect(),
                 }
             }
             Belief::Goal { sum, n, model, .. } => match *model {
                 Posterior::Goal { radius, std } => goal_posterior(*sum, *n, radius, std),
                 Posterior::Speed { .. } => Weighted {
+                    dim: 2,
                     points: Vec::new(),
                     weights: Vec::new(),
                 },
@@ -236,16 +254,7 @@ impl Belief {
 
     /// A draw from the posterior.
     pub fn sample(&self, rng: &mut ChaCha8Rng) -> Vec<f64> {
-        let w = self.weighted();
-        let total: f64 = w.weights.iter().sum();
-        let mut u = rng.random::<f64>() * total;
-        for (p, weight) in w.points.iter().zip(&w.weights) {
-            u -= weight;
-            if u <= 0.0 {
-                return p.clone();
-            }
-        }
-        w.points.last().cloned().unwrap_or_default()
+        self.weighted().sample(rng)
     }
 }
 
@@ -271,7 +280,8 @@ fn goal_closed_form(sum: [f64; 2], n: usize, radius: f64, std: f64) -> Option<(V
 /// standard deviations around ȳ, clipped to the disk's box (the prior: the whole disk).
 fn goal_posterior(sum: [f64; 2], n: usize, radius: f64, std: f64) -> Weighted {
     let point = |p: Vec<f64>| Weighted {
-        points: vec![p],
+        dim: 2,
+        points: p,
         weights: vec![1.0],
     };
     let nearest_on_disk = |m: [f64; 2]| {
@@ -299,12 +309,12 @@ fn goal_posterior(sum: [f64; 2], n: usize, radius: f64, std: f64) -> Weighted {
                 continue;
             }
             let d2 = (x - mean[0]).powi(2) + (y - mean[1]).powi(2);
-            points.push(vec![x, y]);
+            points.extend([x, y]);
             weights.push(if s.is_finite() { (-d2 / (2.0 * s * s)).exp() } else { 1.0 });
         }
     }
     if weights.iter().sum::<f64>() > 0.0 {
-        Weighted { points, weights }
+        Weighted { dim: 2, points, weights }
     } else {
         // All the likelihood's mass lies off the disk (possible only far beyond 6 σ).
         point(nearest_on_disk(mean))
@@ -468,8 +478,9 @@ mod tests {
         let logs: Vec<f64> = points.iter().map(|p| log_lik(p)).collect();
         let top = logs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         Weighted {
+            dim: points[0].len(),
             weights: logs.iter().map(|l| (l - top).exp()).collect(),
-            points,
+            points: points.concat(),
         }
         .mean_std()
     }
