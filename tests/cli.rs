@@ -427,7 +427,14 @@ fn every_learner_trains_on_every_env_and_its_checkpoint_replays() {
     let root = std::env::temp_dir().join(format!("deconfound-train-{}", std::process::id()));
     for env in ["halfcheetah-speed", "ant-goal", "bandit"] {
         let robot = env != "bandit";
-        let algos = ["oracle-bc", "naive-bc", "dagger", "deconfounded", "gail", "exact-belief"];
+        let algos = [
+            "oracle-bc",
+            "naive-bc",
+            "dagger",
+            "deconfounded",
+            "gail",
+            "exact-belief",
+        ];
         for algo in algos.into_iter().filter(|&a| robot || a != "exact-belief") {
             let dir = root.join(format!("{env}-{algo}"));
             let out = deconfound(&[
@@ -540,9 +547,25 @@ fn mujoco_smoke_benches_write_summary_plot_and_recording_and_resume() {
         let algos: Vec<&String> = first["algos"].as_object().unwrap().keys().collect();
         assert_eq!(
             algos,
-            ["dagger", "deconfounded", "gail", "naive-bc", "oracle-bc"],
+            [
+                "dagger",
+                "deconfounded",
+                "exact-belief",
+                "gail",
+                "naive-bc",
+                "oracle-bc"
+            ],
             "{env}"
         );
+        // The reference's gaps, with their intervals.
+        for gap in ["encoder_gap", "cloning_gap"] {
+            let g = &first["decomposition"][gap];
+            let (lo, hi) = (g["ci95"][0].as_f64().unwrap(), g["ci95"][1].as_f64().unwrap());
+            assert!(
+                g["mean"].as_f64().is_some_and(f64::is_finite) && lo <= hi,
+                "{env} {gap}: {g}"
+            );
+        }
         for (algo, a) in first["algos"].as_object().unwrap() {
             for key in ["mean_return", "sem_return", "normalized", "wall_s", "mean_metric"] {
                 assert!(a[key].as_f64().is_some_and(f64::is_finite), "{env} {algo}.{key}: {a}");
@@ -592,7 +615,7 @@ fn mujoco_smoke_benches_write_summary_plot_and_recording_and_resume() {
         let out2 = succeeds(&args);
         assert!(!half.exists(), "the killed run's temporary file is left");
         let log = String::from_utf8_lossy(&out2.stderr);
-        assert!(log.contains("reusing 9 finished cells"), "{log}");
+        assert!(log.contains("reusing 11 finished cells"), "{log}");
         let second: Value = serde_json::from_slice(&out2.stdout).unwrap();
         for (algo, a) in first["algos"].as_object().unwrap() {
             for key in ["mean_return", "sem_return", "normalized", "mean_metric"] {

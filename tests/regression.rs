@@ -11,6 +11,10 @@ use std::process::Command;
 /// Training seeds per learner.
 const SEEDS: &str = "2";
 
+/// The learners whose ordering the suite guards (the exact-belief reference has no margin
+/// measured yet, and would add a minute).
+const ALGOS: &str = "oracle-bc,naive-bc,dagger,deconfounded,gail";
+
 /// Runs the `regress` bench of `env` and returns its summary.
 fn bench(env: &str) -> Value {
     if cfg!(debug_assertions) {
@@ -20,7 +24,7 @@ fn bench(env: &str) -> Value {
     let _ = std::fs::remove_dir_all(&dir);
     let out = Command::new(env!("CARGO_BIN_EXE_deconfound"))
         .args([
-            "bench", "--env", env, "--preset", "regress", "--seeds", SEEDS, "--json", "--out",
+            "bench", "--env", env, "--preset", "regress", "--seeds", SEEDS, "--algos", ALGOS, "--json", "--out",
         ])
         .arg(&dir)
         .output()

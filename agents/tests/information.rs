@@ -137,8 +137,10 @@ fn the_exact_belief_imitator_never_reads_theta() {
     agents::configure_threads(0);
     let (kind, b, env, shapes, demos) = ant_goal_smoke();
     let make = || {
-        let mut e = ExactBeliefImitator::new(kind, &env, shapes.obs_dim, shapes.head, b.deconfounded.clone(), 3).unwrap();
-        e.obs_norm.update(&demos.iter().flat_map(|d| d.obs.iter().cloned()).collect::<Vec<_>>());
+        let mut e =
+            ExactBeliefImitator::new(kind, &env, shapes.obs_dim, shapes.head, b.deconfounded.clone(), 3).unwrap();
+        e.obs_norm
+            .update(&demos.iter().flat_map(|d| d.obs.iter().cloned()).collect::<Vec<_>>());
         e.obs_norm.frozen = true;
         e
     };
@@ -153,13 +155,19 @@ fn the_exact_belief_imitator_never_reads_theta() {
             .map(|(_, v)| v.flatten_all().unwrap().to_vec1().unwrap())
             .collect()
     };
-    assert_eq!(weights(&told), weights(&blind), "θ in the demonstrations changed the training");
+    assert_eq!(
+        weights(&told),
+        weights(&blind),
+        "θ in the demonstrations changed the training"
+    );
     // Acting: handed every episode's θ, or NaN in its place, it acts the same.
     let obs: Vec<Vec<f64>> = demos.iter().take(3).map(|e| e.obs[5].clone()).collect();
     let rows: Vec<&[f64]> = obs.iter().map(Vec::as_slice).collect();
     let truth: Vec<Vec<f64>> = demos.iter().take(3).map(|e| e.latent.clone()).collect();
     let nan = vec![vec![f64::NAN; 2]; 3];
-    let a = ExactBeliefActor::batched(&told, 3).distributions(&rows, &truth).unwrap();
+    let a = ExactBeliefActor::batched(&told, 3)
+        .distributions(&rows, &truth)
+        .unwrap();
     let b2 = ExactBeliefActor::batched(&told, 3).distributions(&rows, &nan).unwrap();
     assert_eq!(a, b2);
 }

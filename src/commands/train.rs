@@ -15,8 +15,8 @@ use std::path::{Path, PathBuf};
 pub struct TrainArgs {
     #[arg(long)]
     env: EnvKind,
-    /// Learner: oracle-bc, naive-bc, dagger, deconfounded, gail (and true-conditional,
-    /// true-interventional on the bandit).
+    /// Learner: oracle-bc, naive-bc, dagger, deconfounded, gail (and exact-belief on the
+    /// robots, true-conditional and true-interventional on the bandit).
     #[arg(long)]
     algo: String,
     #[arg(long, default_value = "cpu")]

@@ -18,8 +18,8 @@
 //! contacts, indicator) before the groups are summed, so that the few dimensions that
 //! carry θ weigh as much as the many that do not.
 
-use crate::acting::episode::Episode;
 use crate::acting::belief_policy::BeliefPolicy;
+use crate::acting::episode::Episode;
 use crate::acting::head::{push_action, sample_action, ActionHead};
 use crate::acting::policy::act_lockstep;
 use crate::acting::recurrent::{RecurrentActor, RecurrentConfig, RecurrentPolicy};
@@ -367,7 +367,11 @@ impl DeconfoundedImitator {
     /// 1/size; 0 past the episode's end), and for every input row the encoder row
     /// (b·T + t) whose θ̂ it takes.
     fn prediction_rows(&self, batch: &[&Prepared], rng: &mut ChaCha8Rng) -> Result<(Tensor, Tensor, Tensor, Vec<u32>)> {
-        let (k, a, o) = (self.config.prediction_steps, self.policy.head.kind.outputs(), self.obs_dim);
+        let (k, a, o) = (
+            self.config.prediction_steps,
+            self.policy.head.kind.outputs(),
+            self.obs_dim,
+        );
         let (mut inputs, mut targets, mut mask, mut anchors) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let t_len = batch.first().map_or(0, |p| p.len);
         for (b, p) in batch.iter().enumerate() {

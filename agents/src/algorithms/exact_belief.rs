@@ -310,11 +310,19 @@ fn goal_posterior(sum: [f64; 2], n: usize, radius: f64, std: f64) -> Weighted {
             }
             let d2 = (x - mean[0]).powi(2) + (y - mean[1]).powi(2);
             points.extend([x, y]);
-            weights.push(if s.is_finite() { (-d2 / (2.0 * s * s)).exp() } else { 1.0 });
+            weights.push(if s.is_finite() {
+                (-d2 / (2.0 * s * s)).exp()
+            } else {
+                1.0
+            });
         }
     }
     if weights.iter().sum::<f64>() > 0.0 {
-        Weighted { dim: 2, points, weights }
+        Weighted {
+            dim: 2,
+            points,
+            weights,
+        }
     } else {
         // All the likelihood's mass lies off the disk (possible only far beyond 6 σ).
         point(nearest_on_disk(mean))
@@ -341,7 +349,13 @@ impl ExactBeliefImitator {
     ) -> Result<Self> {
         let posterior = Posterior::for_env(kind, options)?;
         // The seed offset of the deconfounded imitator's policy: the same initial weights.
-        let policy = BeliefPolicy::new(obs_dim, posterior.dim(), &config.policy_hidden, head, seed.wrapping_add(2))?;
+        let policy = BeliefPolicy::new(
+            obs_dim,
+            posterior.dim(),
+            &config.policy_hidden,
+            head,
+            seed.wrapping_add(2),
+        )?;
         Ok(ExactBeliefImitator {
             config,
             posterior,
@@ -379,7 +393,12 @@ impl ExactBeliefImitator {
 
     /// Clones the policy for the deconfounded imitator's `iterations` × `policy_steps` steps
     /// on the demonstrations' exact beliefs; one curve row per round of `policy_steps`.
-    pub fn train(&self, demos: &[Episode], seed: u64, on_point: &mut dyn FnMut(&CurvePoint)) -> Result<Vec<CurvePoint>> {
+    pub fn train(
+        &self,
+        demos: &[Episode],
+        seed: u64,
+        on_point: &mut dyn FnMut(&CurvePoint),
+    ) -> Result<Vec<CurvePoint>> {
         let c = &self.config;
         if demos.is_empty() {
             return Err(AgentError::Config("exact-belief needs demonstrations".into()));
@@ -472,7 +491,11 @@ mod tests {
 
     /// Posterior mean and deviation by brute force: θ drawn from the prior, weighted by the
     /// likelihood of the evidence.
-    fn brute_force(draws: usize, prior: impl Fn(&mut ChaCha8Rng) -> Vec<f64>, log_lik: impl Fn(&[f64]) -> f64) -> (Vec<f64>, Vec<f64>) {
+    fn brute_force(
+        draws: usize,
+        prior: impl Fn(&mut ChaCha8Rng) -> Vec<f64>,
+        log_lik: impl Fn(&[f64]) -> f64,
+    ) -> (Vec<f64>, Vec<f64>) {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         let points: Vec<Vec<f64>> = (0..draws).map(|_| prior(&mut rng)).collect();
         let logs: Vec<f64> = points.iter().map(|p| log_lik(p)).collect();
@@ -486,7 +509,10 @@ mod tests {
     }
 
     fn disk(rng: &mut ChaCha8Rng, radius: f64) -> Vec<f64> {
-        let (a, r) = (rng.random::<f64>() * std::f64::consts::TAU, radius * rng.random::<f64>().sqrt());
+        let (a, r) = (
+            rng.random::<f64>() * std::f64::consts::TAU,
+            radius * rng.random::<f64>().sqrt(),
+        );
         vec![r * a.cos(), r * a.sin()]
     }
 
@@ -518,12 +544,22 @@ mod tests {
             let (bm, bs) = brute_force(
                 400_000,
                 |r| disk(r, radius),
-                |g| ys.iter().map(|y| -((y[0] - g[0]).powi(2) + (y[1] - g[1]).powi(2)) / (2.0 * std * std)).sum(),
+                |g| {
+                    ys.iter()
+                        .map(|y| -((y[0] - g[0]).powi(2) + (y[1] - g[1]).powi(2)) / (2.0 * std * std))
+                        .sum()
+                },
             );
             for i in 0..2 {
                 let tol = 0.03 * bs[i].max(0.05) + 0.01;
-                assert!((mean[i] - bm[i]).abs() < 3.0 * tol, "{goal:?} n={steps}: mean {mean:?} vs {bm:?}");
-                assert!((sd[i] - bs[i]).abs() < 3.0 * tol, "{goal:?} n={steps}: sd {sd:?} vs {bs:?}");
+                assert!(
+                    (mean[i] - bm[i]).abs() < 3.0 * tol,
+                    "{goal:?} n={steps}: mean {mean:?} vs {bm:?}"
+                );
+                assert!(
+                    (sd[i] - bs[i]).abs() < 3.0 * tol,
+                    "{goal:?} n={steps}: sd {sd:?} vs {bs:?}"
+                );
             }
         }
         // No evidence: the prior; no noise: the goal itself.
@@ -545,7 +581,11 @@ mod tests {
     #[test]
     fn the_speed_posterior_matches_brute_force() {
         for p in [0.2, 0.5] {
-            let model = Posterior::Speed { lo: 0.0, hi: 3.0, flip: p / 2.0 };
+            let model = Posterior::Speed {
+                lo: 0.0,
+                hi: 3.0,
+                flip: p / 2.0,
+            };
             let theta = 1.7;
             let mut rng = ChaCha8Rng::seed_from_u64(3);
             let mut belief = model.start();
@@ -556,7 +596,15 @@ mod tests {
                 let vx = rng.random::<f64>() * 3.0;
                 let speed = 0.5 * (last + vx);
                 let truth = if speed > theta { 1.0 } else { -1.0 };
-                let ind = if rng.random::<f64>() < p { if rng.random::<bool>() { 1.0 } else { -1.0 } } else { truth };
+                let ind = if rng.random::<f64>() < p {
+                    if rng.random::<bool>() {
+                        1.0
+                    } else {
+                        -1.0
+                    }
+                } else {
+                    truth
+                };
                 belief.observe(&cheetah_obs(vx, ind));
                 evidence.push((speed, ind > 0.0));
                 last = vx;
@@ -566,7 +614,12 @@ mod tests {
             let (bm, bs) = brute_force(
                 200_000,
                 |r| vec![r.random::<f64>() * 3.0],
-                |t| evidence.iter().map(|&(s, f)| if (s > t[0]) == f { (1.0 - flip).ln() } else { flip.ln() }).sum(),
+                |t| {
+                    evidence
+                        .iter()
+                        .map(|&(s, f)| if (s > t[0]) == f { (1.0 - flip).ln() } else { flip.ln() })
+                        .sum()
+                },
             );
             assert!((mean[0] - bm[0]).abs() < 0.01, "p {p}: {mean:?} vs {bm:?}");
             assert!((sd[0] - bs[0]).abs() < 0.01, "p {p}: {sd:?} vs {bs:?}");
@@ -594,7 +647,10 @@ mod tests {
         }
         let (mean, _) = belief.mean_std();
         let goal = env.latent();
-        assert!((mean[0] - goal[0]).abs() < 1e-9 && (mean[1] - goal[1]).abs() < 1e-9, "{mean:?} vs {goal:?}");
+        assert!(
+            (mean[0] - goal[0]).abs() < 1e-9 && (mean[1] - goal[1]).abs() < 1e-9,
+            "{mean:?} vs {goal:?}"
+        );
         // halfcheetah-speed without noise: the speed estimate puts θ on the indicator's side
         // nearly always.
         let options = EnvOptions {

@@ -238,7 +238,14 @@ impl Imitator {
     /// An untrained imitator of `algo`'s architecture.
     /// An untrained imitator of `algo`'s architecture for `kind` with `options` (beside the
     /// budget's horizon).
-    pub fn build(algo: Algo, kind: EnvKind, options: &EnvOptions, shapes: &Shapes, budget: &Budget, seed: u64) -> Result<Imitator> {
+    pub fn build(
+        algo: Algo,
+        kind: EnvKind,
+        options: &EnvOptions,
+        shapes: &Shapes,
+        budget: &Budget,
+        seed: u64,
+    ) -> Result<Imitator> {
         Ok(match algo {
             Algo::TrueConditional => Imitator::Exact(Evidence::Conditional),
             Algo::TrueInterventional => Imitator::Exact(Evidence::Interventional),

@@ -139,7 +139,10 @@ impl Plan {
     /// by default every learner that runs there.
     pub fn algos_for(kind: EnvKind, names: Option<&[String]>, options: &EnvOptions) -> anyhow::Result<Vec<Algo>> {
         let algos: Vec<Algo> = match names {
-            None => Algo::for_env(kind).into_iter().filter(|a| a.runs_with(kind, options)).collect(),
+            None => Algo::for_env(kind)
+                .into_iter()
+                .filter(|a| a.runs_with(kind, options))
+                .collect(),
             Some(names) => names
                 .iter()
                 .map(|n| Algo::parse_for(n, kind).map_err(anyhow::Error::msg))

@@ -233,8 +233,13 @@ pub(super) fn markdown(s: &Summary) -> String {
     }
     if let Some(d) = &s.decomposition {
         let line = |name: &str, what: &str, g: &Option<crate::commands::stats::GapStats>| {
-            g.map(|g| format!("- {name} ({what}): {:.3} [{:.3}, {:.3}]\n", g.mean, g.ci95[0], g.ci95[1]))
-                .unwrap_or_default()
+            g.map(|g| {
+                format!(
+                    "- {name} ({what}): {:.3} [{:.3}, {:.3}]\n",
+                    g.mean, g.ci95[0], g.ci95[1]
+                )
+            })
+            .unwrap_or_default()
         };
         md.push_str("\nDecomposition, in normalised score [95% CI]:\n\n");
         md.push_str(&line("encoder gap", "exact-belief − deconfounded", &d.encoder_gap));

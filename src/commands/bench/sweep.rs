@@ -36,7 +36,8 @@ pub struct SweepArgs {
     /// random sign; 0,2.5,5,10,20 on ant-goal, the indicator noise's standard deviation in m).
     #[arg(long, value_delimiter = ',', value_name = "V1,V2,...")]
     values: Option<Vec<f64>>,
-    /// Comma-separated learners (default: oracle-bc, naive-bc, dagger, deconfounded).
+    /// Comma-separated learners (default: oracle-bc, naive-bc, dagger, deconfounded,
+    /// exact-belief where it runs).
     #[arg(long, value_delimiter = ',')]
     algos: Option<Vec<String>>,
     /// Training seeds per learner and strength.
