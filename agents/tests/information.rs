@@ -54,6 +54,13 @@ fn learners_ask_the_expert_only_where_their_algorithm_says() {
     }
 }
 
+/// Every parameter's values, in order: what two trainings are compared by.
+fn values(vars: &[(String, candle_core::Var)]) -> Vec<Vec<f32>> {
+    vars.iter()
+        .map(|(_, v)| v.flatten_all().unwrap().to_vec1().unwrap())
+        .collect()
+}
+
 fn poisoned(demos: &[Episode]) -> Vec<Episode> {
     demos
         .iter()
@@ -92,9 +99,7 @@ fn the_deconfounded_imitator_never_reads_theta() {
         let mut all = d.encoder.params.vars();
         all.extend(d.model_params.vars());
         all.extend(d.policy.params.vars());
-        all.iter()
-            .map(|(_, v)| v.flatten_all().unwrap().to_vec1().unwrap())
-            .collect()
+        values(&all)
     };
     assert_eq!(
         weights(&told),
@@ -147,14 +152,7 @@ fn the_exact_belief_imitator_never_reads_theta() {
     let (told, blind) = (make(), make());
     told.train(&demos, 5, &mut |_| {}).unwrap();
     blind.train(&poisoned(&demos), 5, &mut |_| {}).unwrap();
-    let weights = |e: &ExactBeliefImitator| -> Vec<Vec<f32>> {
-        e.policy
-            .params
-            .vars()
-            .iter()
-            .map(|(_, v)| v.flatten_all().unwrap().to_vec1().unwrap())
-            .collect()
-    };
+    let weights = |e: &ExactBeliefImitator| values(&e.policy.params.vars());
     assert_eq!(
         weights(&told),
         weights(&blind),
@@ -206,9 +204,7 @@ fn the_deconfounded_encoder_never_trains_on_expert_data() {
     let model = |d: &DeconfoundedImitator| -> Vec<Vec<f32>> {
         let mut all = d.encoder.params.vars();
         all.extend(d.model_params.vars());
-        all.iter()
-            .map(|(_, v)| v.flatten_all().unwrap().to_vec1().unwrap())
-            .collect()
+        values(&all)
     };
     assert_eq!(
         model(&a),

@@ -492,21 +492,24 @@ pub fn check_target(path: &Path) -> Result<bool> {
     if path.extension().and_then(|e| e.to_str()) != Some("rrd") {
         return Err(io_err(path, "a recording's file name must end in .rrd"));
     }
-    let mut magic = [0u8; 3];
-    match std::fs::File::open(path) {
+    match starts_as_recording(path) {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(false),
         Err(e) => Err(io_err(path, format!("cannot open: {e}"))),
-        Ok(mut file) => {
-            use std::io::Read;
-            if file.read_exact(&mut magic).is_err() || &magic != b"RRF" {
-                return Err(io_err(
-                    path,
-                    "exists and is not a rerun recording; refusing to replace it (choose another name or remove it)",
-                ));
-            }
-            Ok(true)
-        }
+        Ok(false) => Err(io_err(
+            path,
+            "exists and is not a rerun recording; refusing to replace it (choose another name or remove it)",
+        )),
+        Ok(true) => Ok(true),
     }
+}
+
+/// Whether the file at `path` begins as a rerun recording does (`RRF`), read from its first
+/// bytes only.
+fn starts_as_recording(path: &Path) -> std::io::Result<bool> {
+    use std::io::Read;
+    let mut magic = [0u8; 3];
+    let file = std::fs::File::open(path)?;
+    Ok(file.take(3).read_exact(&mut magic).is_ok() && &magic == b"RRF")
 }
 
 pub fn read_back(path: &Path) -> Result<Contents> {
@@ -517,10 +520,7 @@ pub fn read_back(path: &Path) -> Result<Contents> {
         Ok(m) if !m.is_file() => return Err(io_err(path, "is not a regular file; give a recording (.rrd)")),
         Ok(_) => {}
     }
-    let mut magic = [0u8; 3];
-    let opened = std::fs::File::open(path).map_err(|e| io_err(path, format!("cannot open: {e}")))?;
-    use std::io::Read;
-    if opened.take(3).read_exact(&mut magic).is_err() || &magic != b"RRF" {
+    if !starts_as_recording(path).map_err(|e| io_err(path, format!("cannot open: {e}")))? {
         return Err(io_err(path, "is not a rerun recording (.rrd)"));
     }
     let bytes = std::fs::read(path).map_err(|e| io_err(path, format!("cannot open: {e}")))?;

@@ -97,12 +97,21 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
             slurm::launch(&plan, &out, &args.slurm, args.json)
         }
         slurm::Launcher::Local => {
-            if let Some(flag) = args.slurm.first_given() {
-                bail!("{flag} is for --launcher slurm; add it, or leave {flag} out");
-            }
+            args.slurm.refuse_unless(args.launcher)?;
             run_here(&plan, &out, &args.rerun, args.json)
         }
     }
+}
+
+/// Takes a bench's folder for this process alone (`take_output_folder`), and removes the
+/// temporary files left in the subfolders only its holders write: `cells/`, `curves/`,
+/// `slurm/`.
+fn take_bench_folder(out: &Path) -> anyhow::Result<FolderLock> {
+    let lock = take_output_folder(out)?;
+    for sub in ["cells", "curves", "slurm"] {
+        lock.sweep(sub);
+    }
+    Ok(lock)
 }
 
 /// The local bench: the plan's unfinished cells trained in this process, then collected.
@@ -110,10 +119,7 @@ fn run_here(plan: &Plan, out: &Path, rerun: &super::options::RerunArgs, json: bo
     let cells_dir = out.join("cells");
     rerun.check_not(&out.join("recording.rrd"))?;
     Plan::check_folder(out)?;
-    let lock = take_output_folder(out)?;
-    for sub in ["cells", "curves"] {
-        lock.sweep(sub);
-    }
+    let _lock = take_bench_folder(out)?;
     std::fs::create_dir_all(&cells_dir).with_context(|| format!("cannot create {}", cells_dir.display()))?;
     super::plot::ensure_font()?;
     let mut setup = Setup::new(plan)?;

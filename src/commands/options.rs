@@ -108,16 +108,7 @@ impl RerunArgs {
     pub fn check_not(&self, path: &std::path::Path) -> anyhow::Result<()> {
         if let Some(recording::live::Sink::Save(file)) = &self.rerun {
             // Compared as real paths: a link to the folder names the same file.
-            let real = |p: &std::path::Path| {
-                let parent = p
-                    .parent()
-                    .filter(|d| !d.as_os_str().is_empty())
-                    .unwrap_or(std::path::Path::new("."));
-                let parent = std::fs::canonicalize(parent)
-                    .or_else(|_| std::path::absolute(parent))
-                    .ok()?;
-                Some(parent.join(p.file_name()?))
-            };
+            let real = super::support::real_path;
             if real(file) == real(path) {
                 anyhow::bail!(
                     "--rerun save:{} is the recording this command writes at the end; save the live one elsewhere",

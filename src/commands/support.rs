@@ -48,8 +48,21 @@ pub fn take_output_folder(dir: &std::path::Path) -> anyhow::Result<agents::orche
     Ok(lock)
 }
 
-/// Refuses to write into `dir` when it holds any of `outputs` that this command would
-/// replace, unless `replace`: `what` says whose they are and how to go on.
+/// `path` with its folder resolved through every link (`path` itself need not exist): two
+/// names of one file compare equal.
+pub fn real_path(path: &std::path::Path) -> Option<std::path::PathBuf> {
+    let parent = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(std::path::Path::new("."));
+    let parent = std::fs::canonicalize(parent)
+        .or_else(|_| std::path::absolute(parent))
+        .ok()?;
+    Some(parent.join(path.file_name()?))
+}
+
+/// Refuses to write into `dir` when it holds any of `outputs`, which this command would
+/// replace: `what` says whose they are and how to go on.
 pub fn refuse_to_replace(dir: &std::path::Path, outputs: &[&str], what: &str) -> anyhow::Result<()> {
     let present: Vec<&str> = outputs
         .iter()

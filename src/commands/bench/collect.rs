@@ -5,7 +5,7 @@
 use super::cells::{with_episode_returns, Cell, Setup};
 use super::plan::Plan;
 use super::report::{markdown, panels, record};
-use super::{print_json, take_output_folder, COMMIT};
+use super::{print_json, take_bench_folder, COMMIT};
 use crate::commands::stats::{gap_stats, probability_of_improvement, score_stats, GapStats};
 use agents::acting::eval::{eval_seeds, mean_sem, run_lockstep, EVAL_SEED_BASE};
 use agents::bandit::bench::return_at_best_arm_rate;
@@ -355,10 +355,7 @@ pub fn run(args: CollectArgs) -> anyhow::Result<()> {
             plan.describe_unfinished(&cells_dir, &todo)
         );
     }
-    let lock = take_output_folder(&args.out)?;
-    for sub in ["cells", "curves"] {
-        lock.sweep(sub);
-    }
+    let _lock = take_bench_folder(&args.out)?;
     super::super::plot::ensure_font()?;
     let setup = Setup::new(&plan)?;
     let summary = write_outputs(&setup, &args.out, done, start)?;

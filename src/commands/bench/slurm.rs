@@ -6,7 +6,7 @@
 //! `collect` itself refuses while cells are missing, naming each with its task's log.
 
 use super::plan::Plan;
-use super::{expert_for, print_json, take_output_folder};
+use super::{expert_for, print_json, take_bench_folder};
 use agents::orchestration::checkpoint::{save_json, write_atomic};
 use anyhow::{bail, Context};
 use clap::Args;
@@ -53,8 +53,18 @@ pub struct SlurmArgs {
 }
 
 impl SlurmArgs {
+    /// Refuses a flag that only `--launcher slurm` reads when `launcher` is another.
+    pub fn refuse_unless(&self, launcher: Launcher) -> anyhow::Result<()> {
+        match self.first_given() {
+            Some(flag) if launcher != Launcher::Slurm => {
+                bail!("{flag} is for --launcher slurm; add it, or leave {flag} out")
+            }
+            _ => Ok(()),
+        }
+    }
+
     /// The first flag given that only `--launcher slurm` reads.
-    pub fn first_given(&self) -> Option<&'static str> {
+    fn first_given(&self) -> Option<&'static str> {
         [
             (self.partition.is_some(), "--partition"),
             (self.time.is_some(), "--time"),
@@ -210,12 +220,12 @@ fn refuse_if_in_flight(out: &Path) -> anyhow::Result<()> {
         bail!("squeue failed: {}", String::from_utf8_lossy(&output.stderr).trim());
     }
     // Compared as real paths: a submission through a linked --out is the same folder's.
-    let real = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
+    let real = crate::commands::support::real_path;
     let ours = [real(&cells_script(out)), real(&collect_script(out))];
     let mut jobs: Vec<String> = String::from_utf8_lossy(&output.stdout)
         .lines()
         .filter_map(|l| l.trim().split_once(' '))
-        .filter(|(_, script)| ours.iter().any(|p| real(Path::new(script.trim())) == *p))
+        .filter(|(_, script)| ours.contains(&real(Path::new(script.trim()))))
         .map(|(id, _)| id.to_string())
         .collect();
     jobs.dedup();
@@ -269,11 +279,7 @@ pub fn launch(plan: &Plan, out: &Path, args: &SlurmArgs, json: bool) -> anyhow::
         None
     } else {
         refuse_if_in_flight(&out)?;
-        let lock = take_output_folder(&out)?;
-        for sub in ["cells", "curves", "slurm"] {
-            lock.sweep(sub);
-        }
-        Some(lock)
+        Some(take_bench_folder(&out)?)
     };
     plan.check_nothing_left_out(&cells_dir)?;
     let (done, todo) = plan.progress(&cells_dir)?;

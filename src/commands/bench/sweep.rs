@@ -153,11 +153,7 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
     let kind = args.env;
     // Also what refuses the bandit, which has no strength to sweep.
     let defaults = default_values(kind)?;
-    if args.launcher == Launcher::Local {
-        if let Some(flag) = args.slurm.first_given() {
-            bail!("{flag} is for --launcher slurm; add it, or leave {flag} out");
-        }
-    }
+    args.slurm.refuse_unless(args.launcher)?;
     let mut values = args.values.clone().unwrap_or(defaults);
     if values.iter().any(|v| !v.is_finite()) {
         bail!("--values must be finite numbers");
