@@ -96,7 +96,7 @@ fn the_deconfounded_imitator_never_reads_theta() {
     let curve_told = told.train(&demos, kind, &env, 5, &mut |_| {}).unwrap();
     let curve_blind = blind.train(&poisoned(&demos), kind, &env, 5, &mut |_| {}).unwrap();
     let weights = |d: &DeconfoundedImitator| -> Vec<Vec<f32>> {
-        let mut all = d.encoder.params.vars();
+        let mut all = d.encoder.params().vars();
         all.extend(d.model_params.vars());
         all.extend(d.policy.params.vars());
         values(&all)
@@ -202,7 +202,7 @@ fn the_deconfounded_encoder_never_trains_on_expert_data() {
     a.train(&demos, kind, &env, 5, &mut |_| {}).unwrap();
     c.train(&other, kind, &env, 5, &mut |_| {}).unwrap();
     let model = |d: &DeconfoundedImitator| -> Vec<Vec<f32>> {
-        let mut all = d.encoder.params.vars();
+        let mut all = d.encoder.params().vars();
         all.extend(d.model_params.vars());
         values(&all)
     };

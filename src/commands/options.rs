@@ -55,6 +55,10 @@ pub struct LearnerArgs {
     /// or `rolled` (the paper's one-step model over the k true steps).
     #[arg(long, value_name = "DECODER")]
     pub decoder: Option<agents::algorithms::deconfounded::Decoder>,
+    /// deconfounded: the encoder, `recurrent` (a GRU over observation ⊕ previous action,
+    /// the thesis's) or `transitions` (a product of per-transition Gaussian factors).
+    #[arg(long, value_name = "ENCODER")]
+    pub encoder: Option<agents::algorithms::deconfounded::EncoderKind>,
 }
 
 impl LearnerArgs {
@@ -80,6 +84,7 @@ impl LearnerArgs {
         d.policy_latent = self.policy_latent.unwrap_or(d.policy_latent);
         d.act_on = self.act_on.unwrap_or(d.act_on);
         d.decoder = self.decoder.unwrap_or(d.decoder);
+        d.encoder_kind = self.encoder.unwrap_or(d.encoder_kind);
         if let Some(path) = &self.budget {
             budget
                 .check(kind, env)

@@ -223,7 +223,7 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
         Some((agents::orchestration::learners::Imitator::Deconfounded(d), _))
             if args.env.is_mujoco() && seeds.len() > 1 =>
         {
-            Some(d.belief_check(args.env, &options, &seeds)?)
+            Some(d.belief_check(args.env, &options, &seeds, &[])?)
         }
         _ => None,
     };

@@ -142,7 +142,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         mean_metric: rollouts.results.iter().map(|r| r.metric).sum::<f64>() / seeds.len().max(1) as f64,
         belief_check: match &trained.imitator {
             learners::Imitator::Deconfounded(d) if args.env.is_mujoco() => {
-                Some(d.belief_check(args.env, &env, &seeds)?)
+                Some(d.belief_check(args.env, &env, &seeds, &trained.demos)?)
             }
             _ => None,
         },

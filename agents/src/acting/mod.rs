@@ -6,3 +6,4 @@ pub mod eval;
 pub mod head;
 pub mod policy;
 pub mod recurrent;
+pub mod transition_encoder;

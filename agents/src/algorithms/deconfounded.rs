@@ -23,7 +23,9 @@ use crate::acting::episode::Episode;
 use crate::acting::head::{push_action, sample_action, ActionHead};
 use crate::acting::policy::act_lockstep;
 use crate::acting::recurrent::{RecurrentActor, RecurrentConfig, RecurrentPolicy};
+use crate::acting::transition_encoder::{TransitionActor, TransitionEncoder};
 use crate::numerics::nn::{Mlp, Params};
+use crate::numerics::normalizer::RunningNorm;
 use crate::numerics::optim::{AdamW, AdamWConfig};
 use crate::orchestration::curve::CurvePoint;
 use crate::orchestration::presets::Preset;
@@ -72,6 +74,18 @@ pub enum Decoder {
     Rolled,
 }
 
+/// What infers θ from the history.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EncoderKind {
+    /// The recurrent trunk over observation ⊕ previous action (the thesis's).
+    #[default]
+    Recurrent,
+    /// A product of per-transition Gaussian factors ([`TransitionEncoder`]): the form the
+    /// posterior of a static θ has in a Markov environment.
+    Transitions,
+}
+
 macro_rules! cli_names {
     ($t:ty, $($v:ident = $n:literal),+) => {
         impl $t {
@@ -93,11 +107,16 @@ macro_rules! cli_names {
 cli_names!(PolicyLatent, Step = "step", Hindsight = "hindsight");
 cli_names!(ActOn, Mean = "mean", Sample = "sample");
 cli_names!(Decoder, MultiStep = "multi-step", Rolled = "rolled");
+cli_names!(EncoderKind, Recurrent = "recurrent", Transitions = "transitions");
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DeconfoundedConfig {
     pub latent: usize,
+    /// The encoder's sizes: the recurrent trunk's, or for the transition encoder a factor
+    /// MLP with hidden widths [embed, head…].
     pub encoder: RecurrentConfig,
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub encoder_kind: EncoderKind,
     pub decoder_hidden: Vec<usize>,
     pub policy_hidden: Vec<usize>,
     pub iterations: usize,
@@ -126,6 +145,10 @@ pub struct DeconfoundedConfig {
     pub policy_latent: PolicyLatent,
     #[serde(default)]
     pub act_on: ActOn,
+}
+
+fn is_default<T: Default + PartialEq>(v: &T) -> bool {
+    *v == T::default()
 }
 
 impl DeconfoundedConfig {
@@ -170,6 +193,7 @@ impl DeconfoundedConfig {
                     decoder: Decoder::MultiStep,
                     policy_latent: PolicyLatent::Step,
                     act_on: ActOn::Mean,
+                    encoder_kind: EncoderKind::Recurrent,
                 }
             }
             (EnvKind::Bandit, Preset::Cpu) => DeconfoundedConfig {
@@ -192,6 +216,7 @@ impl DeconfoundedConfig {
                 decoder: Decoder::MultiStep,
                 policy_latent: PolicyLatent::Step,
                 act_on: ActOn::Mean,
+                encoder_kind: EncoderKind::Recurrent,
             },
             (EnvKind::Bandit, _) => DeconfoundedConfig {
                 latent: 4,
@@ -212,6 +237,7 @@ impl DeconfoundedConfig {
                 decoder: Decoder::MultiStep,
                 policy_latent: PolicyLatent::Step,
                 act_on: ActOn::Mean,
+                encoder_kind: EncoderKind::Recurrent,
             },
             (_, Preset::Smoke) => DeconfoundedConfig {
                 latent: 2,
@@ -232,6 +258,7 @@ impl DeconfoundedConfig {
                 decoder: Decoder::MultiStep,
                 policy_latent: PolicyLatent::Step,
                 act_on: ActOn::Mean,
+                encoder_kind: EncoderKind::Recurrent,
             },
             (_, Preset::Cpu) => DeconfoundedConfig {
                 latent: if halfcheetah { 4 } else { 8 },
@@ -258,6 +285,17 @@ impl DeconfoundedConfig {
                 decoder: Decoder::MultiStep,
                 policy_latent: PolicyLatent::Step,
                 act_on: ActOn::Mean,
+                // ant-goal (seed 0): the GRU's belief held less of the goal than the exact
+                // posterior at every step and none at σ = 20 m (0.752 normalised at σ = 5,
+                // −0.115 at σ = 20); the transition encoder 0.868 and 0.242. On
+                // halfcheetah-speed each step's evidence is a threshold on the speed, which
+                // one Gaussian factor fits badly, and the GRU came within 0.02 of
+                // exact-belief.
+                encoder_kind: if halfcheetah {
+                    EncoderKind::Recurrent
+                } else {
+                    EncoderKind::Transitions
+                },
             },
             // The `cpu` networks with the rounds cut to the regression suite's minute.
             (_, Preset::Regress) => DeconfoundedConfig {
@@ -270,9 +308,91 @@ impl DeconfoundedConfig {
     }
 }
 
+/// The deconfounded imitator's encoder, of either kind; its outputs are (mean ⊕ raw
+/// log σ) rows.
+pub enum BeliefEncoder {
+    Recurrent(RecurrentPolicy),
+    Transitions(TransitionEncoder),
+}
+
+impl BeliefEncoder {
+    pub fn params(&self) -> &Params {
+        match self {
+            BeliefEncoder::Recurrent(r) => &r.params,
+            BeliefEncoder::Transitions(t) => &t.params,
+        }
+    }
+
+    pub fn obs_norm(&self) -> &RunningNorm {
+        match self {
+            BeliefEncoder::Recurrent(r) => &r.obs_norm,
+            BeliefEncoder::Transitions(t) => &t.obs_norm,
+        }
+    }
+
+    pub fn set_obs_norm(&mut self, norm: RunningNorm) {
+        match self {
+            BeliefEncoder::Recurrent(r) => r.obs_norm = norm,
+            BeliefEncoder::Transitions(t) => t.obs_norm = norm,
+        }
+    }
+
+    /// `[B·T, 2·latent]` outputs at every step of each episode (`[B·(T + 1), …]` with the
+    /// step after the last action when `with_last`).
+    fn outputs_of(&self, episodes: &[&Episode], with_last: bool) -> Result<Tensor> {
+        match self {
+            BeliefEncoder::Recurrent(r) => r.sequence_outputs(&if with_last {
+                r.sequence_inputs_with_last(episodes)?
+            } else {
+                r.sequence_inputs(episodes)?
+            }),
+            BeliefEncoder::Transitions(t) => t.sequence_outputs(episodes, with_last),
+        }
+    }
+}
+
+/// A [`BeliefEncoder`] online.
+enum EncoderActor<'a> {
+    Recurrent(RecurrentActor<'a>),
+    Transitions(TransitionActor<'a>),
+}
+
+impl<'a> EncoderActor<'a> {
+    fn batched(encoder: &'a BeliefEncoder, batch: usize) -> Result<Self> {
+        Ok(match encoder {
+            BeliefEncoder::Recurrent(r) => EncoderActor::Recurrent(RecurrentActor::batched(r, batch)?),
+            BeliefEncoder::Transitions(t) => EncoderActor::Transitions(TransitionActor::batched(t, batch)),
+        })
+    }
+
+    fn reset(&mut self) -> Result<()> {
+        match self {
+            EncoderActor::Recurrent(r) => r.reset(),
+            EncoderActor::Transitions(t) => {
+                t.reset();
+                Ok(())
+            }
+        }
+    }
+
+    fn outputs(&mut self, obs: &[&[f64]]) -> Result<Tensor> {
+        match self {
+            EncoderActor::Recurrent(r) => r.outputs(obs),
+            EncoderActor::Transitions(t) => t.outputs(obs),
+        }
+    }
+
+    fn taken_all(&mut self, actions: &[OwnedAction]) {
+        match self {
+            EncoderActor::Recurrent(r) => r.taken_all(actions),
+            EncoderActor::Transitions(t) => t.taken_all(actions),
+        }
+    }
+}
+
 pub struct DeconfoundedImitator {
     pub config: DeconfoundedConfig,
-    pub encoder: RecurrentPolicy,
+    pub encoder: BeliefEncoder,
     pub model_params: Params,
     decoder: Mlp,
     pub policy: BeliefPolicy,
@@ -314,7 +434,20 @@ impl DeconfoundedImitator {
             .iter()
             .flat_map(|&g| std::iter::repeat_n(1.0 / g as f32, g))
             .collect();
-        let encoder = RecurrentPolicy::encoder(obs_dim, head, 2 * l, config.encoder.clone(), seed)?;
+        let encoder = match config.encoder_kind {
+            EncoderKind::Recurrent => BeliefEncoder::Recurrent(RecurrentPolicy::encoder(
+                obs_dim,
+                head,
+                2 * l,
+                config.encoder.clone(),
+                seed,
+            )?),
+            EncoderKind::Transitions => {
+                let mut hidden = vec![config.encoder.embed];
+                hidden.extend_from_slice(&config.encoder.head);
+                BeliefEncoder::Transitions(TransitionEncoder::new(obs_dim, head, l, &hidden, seed)?)
+            }
+        };
         let mut model_params = Params::new(seed.wrapping_add(1));
         let a = head.outputs();
         let (inputs, outputs) = match config.decoder {
@@ -350,7 +483,7 @@ impl DeconfoundedImitator {
     fn prepare(&self, e: &Episode) -> Result<Prepared> {
         let mut obs = Vec::with_capacity((e.obs.len() + 1) * self.obs_dim);
         for o in e.obs.iter().chain(std::iter::once(&e.last_obs)) {
-            self.encoder.obs_norm.normalize_into(o, &mut obs);
+            self.encoder.obs_norm().normalize_into(o, &mut obs);
         }
         let mut actions = Vec::with_capacity(e.actions.len() * self.policy.head.kind.outputs());
         for a in &e.actions {
@@ -433,9 +566,7 @@ impl DeconfoundedImitator {
     /// anchor step, KL per step).
     fn elbo(&self, episodes: &[&Episode], prepared: &[&Prepared], rng: &mut ChaCha8Rng) -> Result<(Tensor, Tensor)> {
         let (b, t, l) = (episodes.len(), episodes[0].actions.len(), self.config.latent);
-        let out = self
-            .encoder
-            .sequence_outputs(&self.encoder.sequence_inputs(episodes)?)?;
+        let out = self.encoder.outputs_of(episodes, false)?;
         let (mu, log_sigma) = self.split(&out)?;
         let eps: Vec<f32> = (0..b * t * l).map(|_| StandardNormal.sample(rng)).collect();
         let z = (&mu + (log_sigma.exp()? * Tensor::from_vec(eps, (b * t, l), &Device::Cpu)?)?)?;
@@ -468,22 +599,17 @@ impl DeconfoundedImitator {
         let mut rows = Vec::with_capacity(demos.len());
         for chunk in demos.chunks(self.config.batch_episodes.max(1)) {
             let batch: Vec<&Episode> = chunk.iter().collect();
-            let (inputs, steps) = match self.config.policy_latent {
-                PolicyLatent::Step => (self.encoder.sequence_inputs(&batch)?, chunk[0].actions.len()),
-                PolicyLatent::Hindsight => (
-                    self.encoder.sequence_inputs_with_last(&batch)?,
-                    chunk[0].actions.len() + 1,
-                ),
-            };
+            let hindsight = self.config.policy_latent == PolicyLatent::Hindsight;
+            let steps = chunk[0].actions.len() + usize::from(hindsight);
             let mu: Vec<f32> = self
-                .split(&self.encoder.sequence_outputs(&inputs)?.detach())?
+                .split(&self.encoder.outputs_of(&batch, hindsight)?.detach())?
                 .0
                 .flatten_all()?
                 .to_vec1()?;
             for (i, e) in chunk.iter().enumerate() {
                 let mut r = Vec::with_capacity(e.obs.len() * (o + l));
                 for (t, obs) in e.obs.iter().enumerate() {
-                    self.encoder.obs_norm.normalize_into(obs, &mut r);
+                    self.encoder.obs_norm().normalize_into(obs, &mut r);
                     let s = match self.config.policy_latent {
                         PolicyLatent::Step => i * steps + t,
                         PolicyLatent::Hindsight => i * steps + steps - 1,
@@ -518,7 +644,7 @@ impl DeconfoundedImitator {
             lr: c.lr,
             ..Default::default()
         };
-        let mut model_vars = self.encoder.params.vars();
+        let mut model_vars = self.encoder.params().vars();
         model_vars.extend(self.model_params.vars());
         let mut model_opt = AdamW::new(model_vars, adam);
         let mut policy_opt = AdamW::new(self.policy.params.vars(), adam);
@@ -630,43 +756,85 @@ impl DeconfoundedImitator {
         Ok((rollouts, by_step))
     }
 
-    /// Does the policy use its belief? The mean return and metric on `seeds` as trained
-    /// and with every episode's policy reading the next episode's belief, and how much of θ
-    /// a linear probe reads off the belief after a few steps and at the end (out of sample:
-    /// fitted on even episodes, scored on odd ones, and the reverse).
-    pub fn belief_check(&self, kind: EnvKind, options: &EnvOptions, seeds: &[u64]) -> Result<BeliefCheck> {
-        use crate::numerics::probe::LinearProbe;
+    /// Does the policy use its belief, and how much of θ does the belief hold? The mean
+    /// return and metric on `seeds` as trained and with every episode's policy reading the
+    /// next episode's belief; and per step, how much of θ a linear probe reads off the
+    /// belief (out of sample, [`crate::numerics::probe::two_fold_r2`]) on those episodes and on `demos`, beside the
+    /// same probe from the exact posterior mean where the env has one (the robots). `demos`
+    /// may be empty.
+    ///
+    /// On the demonstrations the exact posterior reads the indicators only; a learned
+    /// belief that reads more of θ there than the exact one reads it off the expert's
+    /// motion, which the imitator's own motion never shows when it acts.
+    pub fn belief_check(
+        &self,
+        kind: EnvKind,
+        options: &EnvOptions,
+        seeds: &[u64],
+        demos: &[Episode],
+    ) -> Result<BeliefCheck> {
         let mean = |v: &[envs::EpisodeResult], f: fn(&envs::EpisodeResult) -> f64| {
             v.iter().map(f).sum::<f64>() / v.len().max(1) as f64
         };
         let (normal, beliefs) = self.evaluate_beliefs(kind, options, seeds, 0)?;
         let (shuffled, _) = self.evaluate_beliefs(kind, options, seeds, 1)?;
-        let y: Vec<Vec<f64>> = normal.episodes.iter().map(|e| e.latent.clone()).collect();
-        let r2_at = |t: usize| -> f64 {
-            let x: Vec<Vec<f64>> = beliefs[t]
-                .iter()
-                .map(|b| b.iter().map(|&v| f64::from(v)).collect())
-                .collect();
-            let half = |parity: usize| -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
-                (0..x.len())
-                    .filter(|i| i % 2 == parity)
-                    .map(|i| (x[i].clone(), y[i].clone()))
-                    .unzip()
-            };
-            let ((xe, ye), (xo, yo)) = (half(0), half(1));
-            0.5 * (LinearProbe::fit(&xe, &ye).r2(&xo, &yo) + LinearProbe::fit(&xo, &yo).r2(&xe, &ye))
+        let own: Vec<Vec<Vec<f32>>> = (0..normal.episodes.len())
+            .map(|i| beliefs.iter().map(|step| step[i].clone()).collect())
+            .collect();
+        let exact = crate::algorithms::exact_belief::Posterior::for_env(kind, options).ok();
+        let on_own = ProbeByStep::of(
+            &self.probe_steps(&normal.episodes),
+            &normal.episodes,
+            &own,
+            exact.as_ref(),
+        );
+        let on_demos = match demos {
+            [] => None,
+            _ => Some(ProbeByStep::of(
+                &self.probe_steps(demos),
+                demos,
+                &self.step_beliefs(demos)?,
+                exact.as_ref(),
+            )),
         };
-        let last = beliefs.len().saturating_sub(1);
-        let mut steps: Vec<usize> = [1, 10, 25, 50, 100].into_iter().filter(|&t| t < last).collect();
-        steps.push(last);
         Ok(BeliefCheck {
             return_normal: mean(&normal.results, |e| e.ret),
             return_shuffled: mean(&shuffled.results, |e| e.ret),
             metric_normal: mean(&normal.results, |e| e.metric),
             metric_shuffled: mean(&shuffled.results, |e| e.metric),
-            final_belief_probe_r2: r2_at(last),
-            probe_r2_by_step: steps.into_iter().map(|t| (t, r2_at(t))).collect(),
+            final_belief_probe_r2: on_own.learned.last().map_or(f64::NAN, |p| p.1),
+            probe_r2_by_step: on_own,
+            demo_probe_r2_by_step: on_demos,
         })
+    }
+
+    /// The steps a belief is probed at: a few early ones and the last.
+    fn probe_steps(&self, episodes: &[Episode]) -> Vec<usize> {
+        let last = episodes.first().map_or(0, |e| e.actions.len()).saturating_sub(1);
+        let mut steps: Vec<usize> = [1, 10, 25, 50, 100].into_iter().filter(|&t| t < last).collect();
+        steps.push(last);
+        steps
+    }
+
+    /// The posterior mean at every step of each episode, as the policy is cloned on it
+    /// (`PolicyLatent::Step`).
+    fn step_beliefs(&self, episodes: &[Episode]) -> Result<Vec<Vec<Vec<f32>>>> {
+        let l = self.config.latent;
+        let mut out = Vec::with_capacity(episodes.len());
+        for chunk in episodes.chunks(self.config.batch_episodes.max(1)) {
+            let batch: Vec<&Episode> = chunk.iter().collect();
+            let steps = chunk[0].actions.len();
+            let mu = self.split(&self.encoder.outputs_of(&batch, false)?)?.0;
+            let mu: Vec<f32> = mu.flatten_all()?.to_vec1()?;
+            for i in 0..chunk.len() {
+                out.push(
+                    (0..steps)
+                        .map(|t| mu[(i * steps + t) * l..(i * steps + t + 1) * l].to_vec())
+                        .collect(),
+                );
+            }
+        }
+        Ok(out)
     }
 
     /// The policy's learned standard deviations (Gaussian heads).
@@ -692,8 +860,92 @@ pub struct BeliefCheck {
     pub metric_shuffled: f64,
     /// R² of θ ≈ W·θ̂_T + b from the final belief, out of sample.
     pub final_belief_probe_r2: f64,
-    /// (t, R² of the probe from the belief held at step t).
-    pub probe_r2_by_step: Vec<(usize, f64)>,
+    /// On the evaluation episodes.
+    pub probe_r2_by_step: ProbeByStep,
+    /// On the demonstrations (none where none were given).
+    pub demo_probe_r2_by_step: Option<ProbeByStep>,
+}
+
+/// Per step t: the R² of a linear probe of θ from the belief held at t, learned and exact.
+#[derive(Debug, Clone, Serialize)]
+pub struct ProbeByStep {
+    /// (t, R²) from the learned posterior mean.
+    pub learned: Vec<(usize, f64)>,
+    /// (t, R²) from the exact posterior mean on the same episodes (none on the bandit).
+    pub exact: Option<Vec<(usize, f64)>>,
+}
+
+impl ProbeByStep {
+    /// The mean R² per step over `probes` (all probed at the same steps).
+    pub fn average<'a>(probes: impl Iterator<Item = &'a ProbeByStep>) -> ProbeByStep {
+        fn mean(rows: &[&Vec<(usize, f64)>]) -> Vec<(usize, f64)> {
+            let n = rows.len().max(1) as f64;
+            rows.first().map_or_else(Vec::new, |first| {
+                (0..first.len())
+                    .map(|j| {
+                        (
+                            first[j].0,
+                            rows.iter().map(|r| r.get(j).map_or(f64::NAN, |p| p.1)).sum::<f64>() / n,
+                        )
+                    })
+                    .collect()
+            })
+        }
+        let probes: Vec<&ProbeByStep> = probes.collect();
+        let learned: Vec<&Vec<(usize, f64)>> = probes.iter().map(|p| &p.learned).collect();
+        let exact: Option<Vec<&Vec<(usize, f64)>>> = probes.iter().map(|p| p.exact.as_ref()).collect();
+        ProbeByStep {
+            learned: mean(&learned),
+            exact: exact.map(|e| mean(&e)),
+        }
+    }
+
+    /// `beliefs[i][t]`: episode i's learned belief at step t.
+    fn of(
+        steps: &[usize],
+        episodes: &[Episode],
+        beliefs: &[Vec<Vec<f32>>],
+        exact: Option<&crate::algorithms::exact_belief::Posterior>,
+    ) -> ProbeByStep {
+        use crate::numerics::probe::two_fold_r2;
+        let y: Vec<Vec<f64>> = episodes.iter().map(|e| e.latent.clone()).collect();
+        let learned = steps
+            .iter()
+            .map(|&t| {
+                let x: Vec<Vec<f64>> = beliefs
+                    .iter()
+                    .map(|b| b[t].iter().map(|&v| f64::from(v)).collect())
+                    .collect();
+                (t, two_fold_r2(&x, &y))
+            })
+            .collect();
+        let exact = exact.map(|posterior| {
+            // Every episode's exact posterior mean at each probed step.
+            let means: Vec<Vec<Vec<f64>>> = episodes
+                .iter()
+                .map(|e| {
+                    let mut belief = posterior.start();
+                    let mut at = Vec::with_capacity(steps.len());
+                    for (t, o) in e.obs.iter().enumerate() {
+                        belief.observe(o);
+                        if steps.contains(&t) {
+                            at.push(belief.mean_std().0);
+                        }
+                    }
+                    at
+                })
+                .collect();
+            steps
+                .iter()
+                .enumerate()
+                .map(|(j, &t)| {
+                    let x: Vec<Vec<f64>> = means.iter().map(|m| m[j].clone()).collect();
+                    (t, two_fold_r2(&x, &y))
+                })
+                .collect()
+        });
+        ProbeByStep { learned, exact }
+    }
 }
 
 /// Per episode: the belief θ̂ₜ the policy acted on, and the policy's distribution.
@@ -703,7 +955,7 @@ pub type BeliefsAndDistributions = (Vec<Vec<f32>>, Vec<Vec<f32>>);
 /// runs online over the history, the policy acts on its posterior (mean or sample).
 pub struct DeconfoundedActor<'a> {
     imitator: &'a DeconfoundedImitator,
-    encoder: RecurrentActor<'a>,
+    encoder: EncoderActor<'a>,
     /// θ̂ of the last step, for recordings.
     beliefs: Option<Vec<Vec<f32>>>,
     /// Draws the posterior samples when the imitator acts on samples.
@@ -721,7 +973,7 @@ impl<'a> DeconfoundedActor<'a> {
     pub fn batched(imitator: &'a DeconfoundedImitator, batch: usize) -> Result<Self> {
         Ok(DeconfoundedActor {
             imitator,
-            encoder: RecurrentActor::batched(&imitator.encoder, batch)?,
+            encoder: EncoderActor::batched(&imitator.encoder, batch)?,
             beliefs: None,
             rng: ChaCha8Rng::seed_from_u64(0),
             belief_shift: 0,
@@ -775,7 +1027,7 @@ impl<'a> DeconfoundedActor<'a> {
         }
         let mut x = Vec::with_capacity(obs.len() * im.policy.width());
         for (row, b) in obs.iter().zip(&belief) {
-            im.encoder.obs_norm.normalize_into(row, &mut x);
+            im.encoder.obs_norm().normalize_into(row, &mut x);
             x.extend_from_slice(b);
         }
         Ok((belief, im.policy.distributions(x)?))
@@ -790,7 +1042,7 @@ impl<'a> DeconfoundedActor<'a> {
     }
 
     pub fn taken(&mut self, action: OwnedAction) {
-        self.encoder.taken(action)
+        self.encoder.taken_all(&[action])
     }
 }
 

@@ -57,6 +57,19 @@ impl LinearProbe {
     }
 }
 
+/// Out-of-sample R² of a probe y ≈ W·x + b: fitted on the even rows and scored on the odd
+/// ones, and the reverse, averaged.
+pub fn two_fold_r2(x: &[Vec<f64>], y: &[Vec<f64>]) -> f64 {
+    let half = |parity: usize| -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
+        (0..x.len().min(y.len()))
+            .filter(|i| i % 2 == parity)
+            .map(|i| (x[i].clone(), y[i].clone()))
+            .unzip()
+    };
+    let ((xe, ye), (xo, yo)) = (half(0), half(1));
+    0.5 * (LinearProbe::fit(&xe, &ye).r2(&xo, &yo) + LinearProbe::fit(&xo, &yo).r2(&xe, &ye))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

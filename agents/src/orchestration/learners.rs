@@ -312,7 +312,7 @@ impl Imitator {
             Imitator::Recurrent(p) => prefixed("policy", &p.params),
             Imitator::Oracle(p) => prefixed("oracle", &p.params),
             Imitator::Deconfounded(d) => {
-                let mut v = prefixed("encoder", &d.encoder.params);
+                let mut v = prefixed("encoder", d.encoder.params());
                 v.extend(prefixed("model", &d.model_params));
                 v.extend(prefixed("policy", &d.policy.params));
                 v
@@ -332,7 +332,7 @@ impl Imitator {
             Imitator::Exact(_) => None,
             Imitator::Recurrent(p) => Some(&p.obs_norm),
             Imitator::Oracle(p) => Some(&p.norm),
-            Imitator::Deconfounded(d) => Some(&d.encoder.obs_norm),
+            Imitator::Deconfounded(d) => Some(d.encoder.obs_norm()),
             Imitator::ExactBelief(e) => Some(&e.obs_norm),
             Imitator::Gail(g) => Some(&g.generator.policy.obs_norm),
         }
@@ -343,7 +343,7 @@ impl Imitator {
             Imitator::Exact(_) => {}
             Imitator::Recurrent(p) => p.obs_norm = norm,
             Imitator::Oracle(p) => p.norm = norm,
-            Imitator::Deconfounded(d) => d.encoder.obs_norm = norm,
+            Imitator::Deconfounded(d) => d.encoder.set_obs_norm(norm),
             Imitator::ExactBelief(e) => e.obs_norm = norm,
             Imitator::Gail(g) => g.generator.set_normalizer(norm),
         }
@@ -372,6 +372,8 @@ pub struct Trained {
     pub imitator: Imitator,
     pub curve: Vec<CurvePoint>,
     pub wall_s: f64,
+    /// The demonstrations it learned from (none for the exact answers).
+    pub demos: Vec<Episode>,
 }
 
 /// Trains `algo` on `kind` with `budget`, in the environment `env` (options beside the
@@ -397,6 +399,7 @@ pub fn train(
         return Ok(Trained {
             imitator,
             curve: Vec::new(),
+            demos: Vec::new(),
             wall_s: start.elapsed().as_secs_f64(),
         });
     }
@@ -439,6 +442,7 @@ pub fn train(
     Ok(Trained {
         imitator,
         curve,
+        demos,
         wall_s: start.elapsed().as_secs_f64(),
     })
 }

@@ -8,6 +8,7 @@ use super::report::{markdown, panels, record};
 use super::{print_json, take_bench_folder, COMMIT};
 use crate::commands::stats::{gap_stats, probability_of_improvement, score_stats, GapStats};
 use agents::acting::eval::{eval_seeds, mean_sem, run_lockstep, EVAL_SEED_BASE};
+use agents::algorithms::deconfounded::ProbeByStep;
 use agents::bandit::bench::return_at_best_arm_rate;
 use agents::bandit::truth::best_arm_curves;
 use agents::orchestration::checkpoint::{save_json, write_atomic};
@@ -121,6 +122,9 @@ struct BeliefAblation {
     shuffled_belief: f64,
     mean_metric_normal: f64,
     mean_metric_shuffled: f64,
+    /// The probes of the cells' beliefs per step, averaged over the cells.
+    probe_r2_by_step: ProbeByStep,
+    demo_probe_r2_by_step: Option<ProbeByStep>,
     cells: Vec<BeliefAblationCell>,
 }
 
@@ -134,9 +138,14 @@ struct BeliefAblationCell {
     /// Out-of-sample R² of a linear probe θ ≈ W·θ̂_T + b from the final belief (two-fold:
     /// fitted on even episodes, scored on odd, and the reverse).
     final_belief_probe_r2: f64,
+    /// Per step, the probe from the learned belief and from the exact posterior, on the
+    /// evaluation episodes and on the cell's demonstrations.
+    probe_r2_by_step: ProbeByStep,
+    demo_probe_r2_by_step: Option<ProbeByStep>,
 }
 
-fn belief_ablation(plan: &Plan, cells_dir: &Path, random: f64, expert: f64) -> anyhow::Result<BeliefAblation> {
+fn belief_ablation(setup: &Setup, cells_dir: &Path, random: f64, expert: f64) -> anyhow::Result<BeliefAblation> {
+    let plan = setup.plan;
     let normalize = |r: f64| (r - random) / (expert - random);
     let eval = eval_seeds(plan.budget.eval_episodes);
     let mut out = Vec::new();
@@ -145,7 +154,8 @@ fn belief_ablation(plan: &Plan, cells_dir: &Path, random: f64, expert: f64) -> a
         let learners::Imitator::Deconfounded(d) = imitator else {
             bail!("cells/deconfounded-seed{seed} does not hold a deconfounded imitator");
         };
-        let check = d.belief_check(plan.kind, &plan.env(), &eval)?;
+        let demos = learners::demos_for(plan.kind, &plan.budget, &plan.env_options, setup.expert.as_ref(), seed)?;
+        let check = d.belief_check(plan.kind, &plan.env(), &eval, &demos)?;
         out.push(BeliefAblationCell {
             seed,
             normal: normalize(check.return_normal),
@@ -153,6 +163,8 @@ fn belief_ablation(plan: &Plan, cells_dir: &Path, random: f64, expert: f64) -> a
             metric_normal: check.metric_normal,
             metric_shuffled: check.metric_shuffled,
             final_belief_probe_r2: check.final_belief_probe_r2,
+            probe_r2_by_step: check.probe_r2_by_step,
+            demo_probe_r2_by_step: check.demo_probe_r2_by_step,
         });
     }
     let avg = |f: fn(&BeliefAblationCell) -> f64| out.iter().map(f).sum::<f64>() / out.len().max(1) as f64;
@@ -160,11 +172,17 @@ fn belief_ablation(plan: &Plan, cells_dir: &Path, random: f64, expert: f64) -> a
         env: plan.kind.name().to_string(),
         commit: COMMIT,
         command: plan.command.clone(),
-        method: "each deconfounded cell is evaluated on the bench's evaluation seeds twice, in one lockstep batch each: as trained, and with the policy of episode i acting on the online belief of episode i + 1 (mod the number of episodes) while its own encoder keeps reading its own history; scores are normalised like the summary's",
+        method: "each deconfounded cell is evaluated on the bench's evaluation seeds twice, in one lockstep batch each: as trained, and with the policy of episode i acting on the online belief of episode i + 1 (mod the number of episodes) while its own encoder keeps reading its own history; scores are normalised like the summary's. Probes: at each listed step t, the out-of-sample R² (two-fold, even and odd episodes) of a linear map from the belief held at t to θ, from the learned posterior mean and from the exact posterior mean (the exact-belief learner's) on the same episodes: the evaluation episodes as trained, and the cell's own demonstrations, where the exact posterior reads the indicators only",
         normal: avg(|c| c.normal),
         shuffled_belief: avg(|c| c.shuffled_belief),
         mean_metric_normal: avg(|c| c.metric_normal),
         mean_metric_shuffled: avg(|c| c.metric_shuffled),
+        probe_r2_by_step: ProbeByStep::average(out.iter().map(|c| &c.probe_r2_by_step)),
+        demo_probe_r2_by_step: out
+            .iter()
+            .map(|c| c.demo_probe_r2_by_step.as_ref())
+            .collect::<Option<Vec<_>>>()
+            .map(|all| ProbeByStep::average(all.into_iter())),
         cells: out,
     })
 }
@@ -311,7 +329,7 @@ pub fn write_outputs(setup: &Setup, out: &Path, mut cells: Vec<Cell>, start: Ins
         .collect::<anyhow::Result<_>>()?;
     let summary = summarise(setup, &cells, start)?;
     if plan.kind.is_mujoco() && plan.algos.contains(&Algo::Deconfounded) {
-        let ablation = belief_ablation(plan, &cells_dir, summary.random_return, summary.expert_return)?;
+        let ablation = belief_ablation(setup, &cells_dir, summary.random_return, summary.expert_return)?;
         save_json(&out.join("belief_ablation.json"), &ablation)?;
     }
     save_json(&out.join("summary.json"), &summary)?;
