@@ -154,7 +154,12 @@ impl Budget {
             Algo::OracleBc => json!({"oracle_hidden": self.oracle_hidden, "bc": self.bc}),
             Algo::NaiveBc => json!({"policy": self.policy, "bc": self.bc}),
             Algo::Dagger => json!({"policy": self.policy, "dagger": self.dagger}),
-            Algo::Deconfounded | Algo::ExactBelief => json!({"deconfounded": self.deconfounded}),
+            Algo::Deconfounded => json!({"deconfounded": self.deconfounded}),
+            // It has no encoder: the encoder's kind does not change what it trains.
+            Algo::ExactBelief => json!({"deconfounded": crate::algorithms::deconfounded::DeconfoundedConfig {
+                encoder_kind: Default::default(),
+                ..self.deconfounded.clone()
+            }}),
             Algo::Gail => json!({"policy": self.policy, "gail": self.gail}),
         };
         json!({"shared": shared, "own": own})
