@@ -4,7 +4,7 @@
 use agents::acting::episode::Episode;
 use agents::acting::head::ActionHead;
 use agents::acting::policy::{BatchPolicy, ExpertPolicy};
-use agents::algorithms::deconfounded::{DeconfoundedActor, DeconfoundedImitator};
+use agents::algorithms::deconfounded::{DeconfoundedActor, DeconfoundedConfig, DeconfoundedImitator, EncoderKind};
 use agents::orchestration::learners::{budget, train, Algo, Budget, Shapes};
 use agents::orchestration::presets::Preset;
 use envs::{EnvKind, EnvOptions, Observation, OwnedAction};
@@ -87,11 +87,21 @@ fn ant_goal_smoke() -> (EnvKind, Budget, EnvOptions, Shapes, Vec<Episode>) {
 
 #[test]
 fn the_deconfounded_imitator_never_reads_theta() {
+    for encoder in [EncoderKind::Recurrent, EncoderKind::Transitions] {
+        never_reads_theta(encoder);
+    }
+}
+
+fn never_reads_theta(encoder: EncoderKind) {
     agents::configure_threads(0);
     let (kind, b, env, shapes, demos) = ant_goal_smoke();
     assert!(demos.iter().all(|e| e.latent.iter().all(|x| x.is_finite())));
     let groups: Vec<usize> = shapes.obs_groups.iter().map(|g| g.1).collect();
-    let make = || DeconfoundedImitator::new(shapes.obs_dim, shapes.head, &groups, b.deconfounded.clone(), 3).unwrap();
+    let config = DeconfoundedConfig {
+        encoder_kind: encoder,
+        ..b.deconfounded.clone()
+    };
+    let make = || DeconfoundedImitator::new(shapes.obs_dim, shapes.head, &groups, config.clone(), 3).unwrap();
     let (told, blind) = (make(), make());
     let curve_told = told.train(&demos, kind, &env, 5, &mut |_| {}).unwrap();
     let curve_blind = blind.train(&poisoned(&demos), kind, &env, 5, &mut |_| {}).unwrap();
@@ -104,7 +114,7 @@ fn the_deconfounded_imitator_never_reads_theta() {
     assert_eq!(
         weights(&told),
         weights(&blind),
-        "θ in the demonstrations changed the training"
+        "{encoder:?}: θ in the demonstrations changed the training"
     );
     let strip = |c: &[agents::orchestration::curve::CurvePoint]| -> Vec<Vec<(String, f64)>> {
         c.iter()
@@ -172,6 +182,12 @@ fn the_exact_belief_imitator_never_reads_theta() {
 
 #[test]
 fn the_deconfounded_encoder_never_trains_on_expert_data() {
+    for encoder in [EncoderKind::Recurrent, EncoderKind::Transitions] {
+        never_trains_on_expert_data(encoder);
+    }
+}
+
+fn never_trains_on_expert_data(encoder: EncoderKind) {
     // With no policy steps the demonstrations could reach the encoder only through the ELBO:
     // two very different demonstration sets must leave identical encoders and decoders.
     agents::configure_threads(0);
@@ -192,8 +208,9 @@ fn the_deconfounded_encoder_never_trains_on_expert_data() {
             ..e.clone()
         })
         .collect();
-    let config = agents::algorithms::deconfounded::DeconfoundedConfig {
+    let config = DeconfoundedConfig {
         policy_steps: 0,
+        encoder_kind: encoder,
         ..b.deconfounded.clone()
     };
     let groups: Vec<usize> = shapes.obs_groups.iter().map(|g| g.1).collect();
@@ -209,10 +226,14 @@ fn the_deconfounded_encoder_never_trains_on_expert_data() {
     assert_eq!(
         model(&a),
         model(&c),
-        "the demonstrations reached the encoder or decoder"
+        "{encoder:?}: the demonstrations reached the encoder or decoder"
     );
     let before = make();
-    assert_ne!(model(&a), model(&before), "the encoder did not train at all");
+    assert_ne!(
+        model(&a),
+        model(&before),
+        "{encoder:?}: the encoder did not train at all"
+    );
 }
 
 #[test]
