@@ -89,8 +89,6 @@ impl RecurrentPolicy {
         } else {
             PolicyHead::encoding_only(head_kind)
         };
-        let mut obs_norm = RunningNorm::new(obs_dim);
-        obs_norm.frozen = true; // identity until fitted on data
         Ok(RecurrentPolicy {
             params,
             obs_dim,
@@ -99,7 +97,7 @@ impl RecurrentPolicy {
             embed,
             gru,
             head,
-            obs_norm,
+            obs_norm: RunningNorm::identity(obs_dim),
         })
     }
 

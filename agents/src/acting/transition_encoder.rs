@@ -43,15 +43,13 @@ impl TransitionEncoder {
         let mut params = Params::new(seed);
         let inputs = 2 * obs_dim + actions.outputs();
         let net = Mlp::new(&mut params, "transition", inputs, hidden, 2 * latent, 0.1)?;
-        let mut obs_norm = RunningNorm::new(obs_dim);
-        obs_norm.frozen = true; // identity until fitted on data
         Ok(TransitionEncoder {
             params,
             obs_dim,
             actions,
             latent,
             net,
-            obs_norm,
+            obs_norm: RunningNorm::identity(obs_dim),
         })
     }
 

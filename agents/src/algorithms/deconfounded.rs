@@ -596,30 +596,38 @@ impl DeconfoundedImitator {
     /// ⊕ the belief it is cloned on (no gradient reaches the encoder).
     fn policy_rows(&self, demos: &[Episode]) -> Result<Vec<Vec<f32>>> {
         let (l, o) = (self.config.latent, self.obs_dim);
-        let mut rows = Vec::with_capacity(demos.len());
-        for chunk in demos.chunks(self.config.batch_episodes.max(1)) {
-            let batch: Vec<&Episode> = chunk.iter().collect();
-            let hindsight = self.config.policy_latent == PolicyLatent::Hindsight;
-            let steps = chunk[0].actions.len() + usize::from(hindsight);
-            let mu: Vec<f32> = self
-                .split(&self.encoder.outputs_of(&batch, hindsight)?.detach())?
-                .0
-                .flatten_all()?
-                .to_vec1()?;
-            for (i, e) in chunk.iter().enumerate() {
+        let hindsight = self.config.policy_latent == PolicyLatent::Hindsight;
+        let means = self.posterior_means(demos, hindsight)?;
+        Ok(demos
+            .iter()
+            .zip(&means)
+            .map(|(e, mu)| {
                 let mut r = Vec::with_capacity(e.obs.len() * (o + l));
                 for (t, obs) in e.obs.iter().enumerate() {
                     self.encoder.obs_norm().normalize_into(obs, &mut r);
-                    let s = match self.config.policy_latent {
-                        PolicyLatent::Step => i * steps + t,
-                        PolicyLatent::Hindsight => i * steps + steps - 1,
-                    };
+                    let s = if hindsight { mu.len() / l - 1 } else { t };
                     r.extend_from_slice(&mu[s * l..(s + 1) * l]);
                 }
-                rows.push(r);
-            }
+                r
+            })
+            .collect())
+    }
+
+    /// Per episode, the encoder's posterior mean at every step, `latent` entries per step
+    /// (with the step after the last action when `with_last`); no gradient.
+    fn posterior_means(&self, episodes: &[Episode], with_last: bool) -> Result<Vec<Vec<f32>>> {
+        let mut out = Vec::with_capacity(episodes.len());
+        for chunk in episodes.chunks(self.config.batch_episodes.max(1)) {
+            let batch: Vec<&Episode> = chunk.iter().collect();
+            let mu: Vec<f32> = self
+                .split(&self.encoder.outputs_of(&batch, with_last)?.detach())?
+                .0
+                .flatten_all()?
+                .to_vec1()?;
+            let per_episode = mu.len() / chunk.len();
+            out.extend(mu.chunks(per_episode).map(<[f32]>::to_vec));
         }
-        Ok(rows)
+        Ok(out)
     }
 
     /// Trains for `config.iterations` rounds of (own rollouts in `kind`'s environment →
@@ -783,7 +791,7 @@ impl DeconfoundedImitator {
             .collect();
         let exact = crate::algorithms::exact_belief::Posterior::for_env(kind, options).ok();
         let on_own = ProbeByStep::of(
-            &self.probe_steps(&normal.episodes),
+            &Self::probe_steps(&normal.episodes),
             &normal.episodes,
             &own,
             exact.as_ref(),
@@ -791,9 +799,13 @@ impl DeconfoundedImitator {
         let on_demos = match demos {
             [] => None,
             _ => Some(ProbeByStep::of(
-                &self.probe_steps(demos),
+                &Self::probe_steps(demos),
                 demos,
-                &self.step_beliefs(demos)?,
+                &self
+                    .posterior_means(demos, false)?
+                    .iter()
+                    .map(|mu| mu.chunks(self.config.latent).map(<[f32]>::to_vec).collect())
+                    .collect::<Vec<_>>(),
                 exact.as_ref(),
             )),
         };
@@ -809,32 +821,11 @@ impl DeconfoundedImitator {
     }
 
     /// The steps a belief is probed at: a few early ones and the last.
-    fn probe_steps(&self, episodes: &[Episode]) -> Vec<usize> {
+    fn probe_steps(episodes: &[Episode]) -> Vec<usize> {
         let last = episodes.first().map_or(0, |e| e.actions.len()).saturating_sub(1);
         let mut steps: Vec<usize> = [1, 10, 25, 50, 100].into_iter().filter(|&t| t < last).collect();
         steps.push(last);
         steps
-    }
-
-    /// The posterior mean at every step of each episode, as the policy is cloned on it
-    /// (`PolicyLatent::Step`).
-    fn step_beliefs(&self, episodes: &[Episode]) -> Result<Vec<Vec<Vec<f32>>>> {
-        let l = self.config.latent;
-        let mut out = Vec::with_capacity(episodes.len());
-        for chunk in episodes.chunks(self.config.batch_episodes.max(1)) {
-            let batch: Vec<&Episode> = chunk.iter().collect();
-            let steps = chunk[0].actions.len();
-            let mu = self.split(&self.encoder.outputs_of(&batch, false)?)?.0;
-            let mu: Vec<f32> = mu.flatten_all()?.to_vec1()?;
-            for i in 0..chunk.len() {
-                out.push(
-                    (0..steps)
-                        .map(|t| mu[(i * steps + t) * l..(i * steps + t + 1) * l].to_vec())
-                        .collect(),
-                );
-            }
-        }
-        Ok(out)
     }
 
     /// The policy's learned standard deviations (Gaussian heads).

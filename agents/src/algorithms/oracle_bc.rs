@@ -40,8 +40,7 @@ impl OracleBc {
         let mut params = Params::new(seed);
         let net = Mlp::new(&mut params, "oracle", obs_dim + latent_dim, hidden, head.outputs(), 0.1)?;
         let head = PolicyHead::new(&mut params, head, INITIAL_LOG_STD)?;
-        let mut norm = RunningNorm::new(obs_dim + latent_dim);
-        norm.frozen = true; // identity until fitted on data
+        let norm = RunningNorm::identity(obs_dim + latent_dim);
         Ok(OracleBc {
             params,
             norm,

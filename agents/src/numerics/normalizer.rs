@@ -25,6 +25,15 @@ impl RunningNorm {
         }
     }
 
+    /// A frozen normaliser with zero mean and unit variance: the identity until it is
+    /// fitted on data.
+    pub fn identity(dim: usize) -> RunningNorm {
+        RunningNorm {
+            frozen: true,
+            ..RunningNorm::new(dim)
+        }
+    }
+
     pub fn dim(&self) -> usize {
         self.mean.len()
     }
