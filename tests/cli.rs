@@ -513,17 +513,7 @@ fn verify_recording(path: &std::path::Path) {
         lines[1].starts_with("error: ") && lines[1].contains("pip install rerun-sdk==0.36.3"),
         "{log}"
     );
-    if let Ok(verify) = Command::new("rerun")
-        .args(["rrd", "verify", path.to_str().unwrap()])
-        .output()
-    {
-        assert!(
-            verify.status.success(),
-            "rerun rrd verify {}: {}",
-            path.display(),
-            String::from_utf8_lossy(&verify.stderr)
-        );
-    }
+    common::rrd_verify(path);
 }
 
 #[test]
@@ -586,24 +576,47 @@ fn mujoco_smoke_benches_write_summary_plot_and_recording_and_resume() {
         verify_recording(&dir.join("recording.rrd"));
         let contents = recording::read_back(&dir.join("recording.rrd")).unwrap();
         assert!(contents.has_layout, "{env}: the recording carries its layout");
-        assert_eq!(contents.application_id, Some(format!("deconfound-{env}")));
+        // The episodes and the curves, each a recording with its own application (layout).
+        let apps: Vec<String> = contents.application_ids.iter().cloned().collect();
+        assert_eq!(
+            apps,
+            [format!("deconfound-{env}"), format!("deconfound-{env}-training")]
+        );
         for (entity, timelines) in &contents.timelines {
-            let leak = if entity.starts_with("/eval/") {
-                "iteration"
-            } else {
+            let own = if entity.starts_with("/eval/") {
                 "step"
+            } else {
+                recording::PROGRESS
             };
-            let own = entity.starts_with("/eval/") || entity.starts_with("/train/");
-            assert!(!own || !timelines.contains(leak), "{env}: {entity} carries {leak}");
+            if entity.starts_with("/eval/") || entity.starts_with("/train/") {
+                assert!(
+                    timelines.iter().all(|t| t == own),
+                    "{env}: {entity} is on {timelines:?}"
+                );
+            }
         }
+        assert_eq!(
+            recording::markdown::check_tables(&contents.texts["/summary"]),
+            Ok(()),
+            "{env}"
+        );
         let entities = contents.entities;
+        // Every learner's mean curve, the references, and seed 0 replayed on every shown episode.
         for e in [
-            "/train/deconfounded/seed1/kl",
-            "/train/naive-bc/seed1/eval_return",
-            "/train/oracle-bc/seed0/eval_metric",
-            "/train/gail/seed1/disc_loss",
+            "/train/deconfounded/kl",
+            "/train/naive-bc/loss",
+            "/train/gail/disc_loss",
+            "/train/reference/expert/rollout_return",
+            "/eval/episode0/oracle-bc/seed0/scene/robot/capsules",
+            "/eval/episode3/deconfounded/seed0/belief/goal_y",
+            "/eval/episode3/gail/seed0/distance_to_goal",
         ] {
-            assert!(entities.contains(e), "{env}: {e} not in {entities:?}");
+            let e = if env == "halfcheetah-speed" {
+                e.replace("goal_y", "target_speed").replace("distance_to_goal", "speed")
+            } else {
+                e.to_string()
+            };
+            assert!(entities.contains(&e), "{env}: {e} not in {entities:?}");
         }
 
         // Killed mid-bench: a cell and its checkpoint are gone, a half-written temporary file
@@ -650,6 +663,20 @@ fn rollout_records_scenes_for_any_policy() {
             "--json",
         ]);
         verify_recording(&path);
+        // Each episode under its own path, with its θ.
+        let contents = recording::read_back(&path).unwrap();
+        let quantity = if env == "ant-goal" { "distance_to_goal" } else { "speed" };
+        for k in 0..2 {
+            for e in ["scene/robot/capsules", quantity] {
+                let e = format!("/eval/episode{k}/{policy}/{e}");
+                assert!(contents.entities.contains(&e), "{e}: {:?}", contents.entities);
+            }
+        }
+        assert_eq!(
+            contents.application_ids.len(),
+            1,
+            "episodes alone: no recording of curves"
+        );
     }
     let e = one_line_error(&["review", dir.join("missing.rrd").to_str().unwrap()]);
     assert!(e.contains("missing.rrd"), "{e}");

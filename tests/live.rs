@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{deconfound, one_line_error, succeeds};
+use common::{deconfound, one_line_error, rrd_verify, succeeds};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -70,6 +70,7 @@ fn a_streamed_train_decodes_with_its_curve_and_trains_the_same_weights() {
         weights(&streamed),
         "streaming changed what was trained"
     );
+    rrd_verify(&file);
     let contents = recording::read_back(&file).unwrap();
     for value in ["loss", "wall_s", "grad_steps_per_s", "eval_return", "eval_metric"] {
         let entity = format!("/train/naive-bc/seed0/{value}");
@@ -104,23 +105,33 @@ fn a_streamed_bench_logs_what_its_recording_logs_and_a_resumed_one_its_reused_ce
             &sink,
         ]);
     }
-    let train_entities = |f: &Path| -> Vec<String> {
+    // Each learner's values: `/train/<learner>/seed<S>/<value>` live, `/train/<learner>/<value>`
+    // (the mean over seeds) in the bench's own recording.
+    let learner_values = |f: &Path| -> std::collections::BTreeSet<(String, String)> {
         let contents = recording::read_back(f).unwrap();
         contents
             .entities
             .into_iter()
-            .filter(|e| e.starts_with("/train/"))
+            .filter_map(|e| {
+                let parts: Vec<&str> = e.strip_prefix("/train/")?.split('/').collect();
+                match parts.as_slice() {
+                    ["reference", ..] => None,
+                    [learner, _, value] | [learner, value] => Some((learner.to_string(), value.to_string())),
+                    _ => None,
+                }
+            })
             .collect()
     };
-    let final_one = train_entities(&out.join("recording.rrd"));
+    let final_one = learner_values(&out.join("recording.rrd"));
     assert!(
-        final_one.contains(&"/train/dagger/seed0/rollout_return".to_string()),
+        final_one.contains(&("dagger".to_string(), "rollout_return".to_string())),
         "{final_one:?}"
     );
     // Trained (first) or reused (second), the live recording holds every curve the final one does.
     for file in [&first, &second] {
-        let live = train_entities(file);
-        let missing: Vec<&String> = final_one.iter().filter(|e| !live.contains(e)).collect();
+        rrd_verify(file);
+        let live = learner_values(file);
+        let missing: Vec<_> = final_one.iter().filter(|e| !live.contains(e)).collect();
         assert!(missing.is_empty(), "{} lacks {missing:?}", file.display());
     }
     let _ = std::fs::remove_dir_all(dir);

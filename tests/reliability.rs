@@ -345,7 +345,7 @@ fn review_says_a_truncated_or_damaged_recording_is_damaged() {
     ]);
     let entities = recording::read_back(&path).unwrap().entities;
     assert!(
-        entities.contains("/eval/seed0/arm") && entities.contains("/eval/seed0/best_arm"),
+        entities.contains("/eval/episode0/random/best_arm_rate") && entities.contains("/eval/episode0/theta/best_arm"),
         "{entities:?}"
     );
     let _ = std::fs::remove_dir_all(&dir);

@@ -10,12 +10,10 @@
 //! disk is full; this way a full disk is an error like any other write's). [`live`]
 //! streams the same curves while a run trains.
 
-use agents::acting::policy::BatchPolicy;
 use agents::orchestration::curve::CurvePoint;
-use envs::{EnvKind, EnvOptions, Observation, OwnedAction, VecEnv};
-use mujoco_sys::{Data, GeomType};
+use envs::EnvKind;
 use rerun::{RecordingStream, RecordingStreamBuilder};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, thiserror::Error)]
@@ -30,11 +28,20 @@ pub enum RecordingError {
 
 pub type Result<T> = std::result::Result<T, RecordingError>;
 
+/// The timeline of a bench's learning curves: the share of training done, in thousandths.
+pub const PROGRESS: &str = "progress_permille";
+const PROGRESS_END: usize = 1000;
+
 /// The rerun viewer version that reads these files (the SDK's own version).
 pub const RERUN_VERSION: &str = "0.36.3";
 
+mod episodes;
 mod layout;
 pub mod live;
+pub mod markdown;
+mod scene;
+
+pub use episodes::spread_seeds;
 
 /// Where a recording goes.
 enum Target {
@@ -43,32 +50,62 @@ enum Target {
         path: PathBuf,
         storage: rerun::sink::MemorySinkStorage,
     },
-    /// A file that every flush extends by a whole stream (header to footer) of what was
-    /// logged since the last one (a live `save:`): it always ends complete, and each flush
-    /// costs what it adds, however long the run.
-    Appended {
+    /// A file written whole at every flush, with everything logged so far (a live
+    /// `save:`): at any moment the file is one complete `.rrd` stream, footer included, so a
+    /// killed run leaves its last flush and a full disk leaves the one before. Curves are
+    /// small; rewriting them costs little beside a run.
+    Rewritten {
         path: PathBuf,
         storage: rerun::sink::MemorySinkStorage,
+        /// Every message so far (those of a recording that was at `path` first).
+        messages: Vec<rerun::log::LogMsg>,
     },
     /// A viewer, over gRPC.
     Viewer,
 }
 
+/// The learning curves of a recording file, a recording of their own in the same file:
+/// the viewer has one timeline for all the views of a recording, and the curves' is not
+/// the episodes'. Their own application id gives them their own layout.
+struct Curves {
+    stream: RecordingStream,
+    storage: rerun::sink::MemorySinkStorage,
+    id: String,
+}
+
 /// An open recording; [`Recording::finish`] makes the file appear at its path.
 pub struct Recording {
+    /// The episodes and scores (a live recording's curves).
     stream: RecordingStream,
+    /// A file's learning curves, when it has its episodes apart.
+    curves: Option<Curves>,
     target: Target,
     /// The file or viewer, in messages.
     place: String,
+    /// The recording id (its layouts are numbered under it).
+    id: String,
+    /// Layouts sent so far.
+    layouts_sent: usize,
     /// What each run logged, for the layout written at [`Recording::finish`].
     runs: std::sync::Mutex<BTreeMap<String, layout::RunLog>>,
     /// The runs as the layout sent last showed them (live recordings resend it on change).
     laid_out: BTreeMap<String, layout::RunLog>,
     /// Each run's label and colour, in plots and scenes alike.
     styles: BTreeMap<String, (String, [u8; 3])>,
+    /// The episodes recorded so far, in the order they were first logged.
+    shown: std::sync::Mutex<Vec<episodes::Shown>>,
+    /// Entities whose series style was logged.
+    styled: std::sync::Mutex<BTreeSet<String>>,
     kind: EnvKind,
     /// A table of scores was logged (`summary`).
     summary: bool,
+}
+
+/// Sets `stream`'s time to `t` on `timeline` alone: a curve never carries an episode's
+/// step, nor an episode a curve's iteration.
+fn at(stream: &RecordingStream, timeline: &'static str, t: usize) {
+    stream.reset_time();
+    stream.set_time_sequence(timeline, t as i64);
 }
 
 fn io_err(path: &Path, detail: impl std::fmt::Display) -> RecordingError {
@@ -82,10 +119,11 @@ fn place_err(place: &str, detail: impl std::fmt::Display) -> RecordingError {
     }
 }
 
-/// A stream of `kind`'s application (each env has its own, so the viewer keeps a layout
-/// per env), named `name`, with recording id `id`; `place` names it in errors.
-fn builder(kind: EnvKind, name: &str, id: &str, place: &str) -> Result<RecordingStreamBuilder> {
-    let app_id = rerun::ApplicationId::try_new(format!("deconfound-{kind}"))
+/// A stream of the application `deconfound-<kind><part>` (the viewer keeps a layout per
+/// application: each env, and each of its parts, has its own), named `name`, with
+/// recording id `id`; `place` names it in errors.
+fn builder(kind: EnvKind, part: &str, name: &str, id: &str, place: &str) -> Result<RecordingStreamBuilder> {
+    let app_id = rerun::ApplicationId::try_new(format!("deconfound-{kind}{part}"))
         .map_err(|e| place_err(place, format!("cannot start: {e}")))?;
     Ok(RecordingStreamBuilder::new(app_id)
         .recording_name(name)
@@ -94,43 +132,85 @@ fn builder(kind: EnvKind, name: &str, id: &str, place: &str) -> Result<Recording
 
 impl Recording {
     /// Starts a recording of `kind` that will be saved at `path`, named `name` in the
-    /// viewer. Each env has its own application id, so the viewer keeps a layout per env.
+    /// viewer: the episodes and scores (application `deconfound-<kind>`, opening on the
+    /// `step` timeline) and, beside them in the file, the learning curves
+    /// (`deconfound-<kind>-training`, opening on [`PROGRESS`]).
     pub fn create(path: &Path, kind: EnvKind, name: &str) -> Result<Recording> {
         // Before any work: the target must be one this process may replace.
         check_target(path)?;
         let place = path.display().to_string();
-        // A fixed recording id keeps the file's contents a function of the run alone.
-        let (stream, storage) = builder(kind, name, name, &place)?
+        // A fixed recording id keeps the file's contents a function of the run alone; the
+        // path in it keeps two recordings of alike runs (a bench and its variant in another
+        // folder) apart when a viewer opens both.
+        let id = format!("{name} · {}", path.display());
+        let (stream, storage) = builder(kind, "", name, &id, &place)?
             .memory()
             .map_err(|e| io_err(path, format!("cannot start: {e}")))?;
         let target = Target::File {
             path: path.to_path_buf(),
             storage,
         };
-        Recording::open(stream, target, kind, name, &place)
+        let curves_id = format!("{id} · training");
+        let curves_name = format!("{name} · training");
+        let (curves, curves_storage) = builder(kind, "-training", &curves_name, &curves_id, &place)?
+            .memory()
+            .map_err(|e| io_err(path, format!("cannot start: {e}")))?;
+        curves
+            .send_recording_name(curves_name.as_str())
+            .map_err(|e| io_err(path, format!("cannot start: {e}")))?;
+        curves.set_log_time_enabled(false);
+        let mut recording = Recording::open(stream, target, kind, name, &id, &place)?;
+        recording.curves = Some(Curves {
+            stream: curves,
+            storage: curves_storage,
+            id: curves_id,
+        });
+        Ok(recording)
     }
 
-    fn open(stream: RecordingStream, target: Target, kind: EnvKind, name: &str, place: &str) -> Result<Recording> {
+    fn open(
+        stream: RecordingStream,
+        target: Target,
+        kind: EnvKind,
+        name: &str,
+        id: &str,
+        place: &str,
+    ) -> Result<Recording> {
         stream
             .send_recording_name(name)
             .map_err(|e| place_err(place, format!("cannot start: {e}")))?;
+        // The SDK's wall-clock timeline would put curves and episodes on one axis.
+        stream.set_log_time_enabled(false);
         Ok(Recording {
             stream,
+            curves: None,
             target,
             place: place.to_string(),
+            id: id.to_string(),
+            layouts_sent: 0,
             runs: Default::default(),
             laid_out: BTreeMap::new(),
             styles: BTreeMap::new(),
+            shown: Default::default(),
+            styled: Default::default(),
             kind,
             summary: false,
         })
     }
 
-    /// Sets the time to `t` on `timeline` alone: a curve never carries an episode's step,
-    /// nor an episode a curve's iteration.
+    /// Sets the episodes' time to `t` on `timeline` alone.
     fn at(&self, timeline: &'static str, t: usize) {
-        self.stream.reset_time();
-        self.stream.set_time_sequence(timeline, t as i64);
+        at(&self.stream, timeline, t);
+    }
+
+    /// Where the learning curves go.
+    fn curve_stream(&self) -> &RecordingStream {
+        self.curves.as_ref().map_or(&self.stream, |c| &c.stream)
+    }
+
+    /// Both recordings of a file (one of a live recording).
+    fn streams(&self) -> impl Iterator<Item = &RecordingStream> {
+        std::iter::once(&self.stream).chain(self.curves.as_ref().map(|c| &c.stream))
     }
 
     fn err(&self, e: impl std::fmt::Display) -> RecordingError {
@@ -143,17 +223,16 @@ impl Recording {
         let values = fields.iter().fold(rerun::AnyValues::default(), |v, (name, value)| {
             v.with_component::<rerun::components::Text>(*name, [value.as_str()])
         });
-        self.stream
-            .send_property("deconfound", &values)
-            .map_err(|e| self.err(e))
+        self.streams()
+            .try_for_each(|s| s.send_property("deconfound", &values).map_err(|e| self.err(e)))
     }
 
-    /// The scores table (Markdown), shown beside the episodes.
+    /// The scores table (Markdown), shown beside the episodes and the curves.
     pub fn summary(&mut self, markdown: &str) -> Result<()> {
         self.summary = true;
-        self.stream
-            .log_static("summary", &rerun::TextDocument::from_markdown(markdown))
-            .map_err(|e| self.err(e))
+        let table = rerun::TextDocument::from_markdown(markdown);
+        self.streams()
+            .try_for_each(|s| s.log_static("summary", &table).map_err(|e| self.err(e)))
     }
 
     /// Gives `run` a label and a colour, used by its curves, its plots and its robot.
@@ -167,289 +246,99 @@ impl Recording {
         change(runs.entry(run.to_string()).or_default())
     }
 
-    /// The first time `entity` of `run` is logged: its line's name and colour.
-    fn series_style(&self, run: &str, entity: &str, name: &str) -> Result<()> {
-        // Units of the episode quantities: speeds in m/s, the Ant's goal in m.
-        let unit = match (self.kind, name) {
-            (EnvKind::HalfCheetahSpeed, "speed" | "target_speed") => " (m/s)",
-            (EnvKind::HalfCheetahSpeed, n) if n.starts_with("belief/") => " (m/s)",
-            (EnvKind::AntGoal, n) if n.starts_with("belief/") => " (m)",
-            _ => "",
-        };
-        let (label, color) = match self.styles.get(run) {
-            Some((label, color)) => (format!("{label}: {name}{unit}"), Some(*color)),
-            None => (format!("{run}: {name}{unit}"), None),
-        };
+    /// Whether `entity` is styled for the first time (it then must be).
+    fn first_time(&self, entity: &str) -> bool {
+        let mut styled = self.styled.lock().unwrap_or_else(|p| p.into_inner());
+        styled.insert(entity.to_string())
+    }
+
+    /// `run`'s label and colour (its own name, and the viewer's colour, when unstyled).
+    fn label_and_color(&self, run: &str) -> (String, Option<[u8; 3]>) {
+        match self.styles.get(run) {
+            Some((label, color)) => (label.clone(), Some(*color)),
+            None => (run.to_string(), None),
+        }
+    }
+
+    /// The style of the series at `entity`: its name in legends, its colour and whether
+    /// it is drawn as points (single values, which a line would not show) or a line.
+    fn series_style(
+        &self,
+        stream: &RecordingStream,
+        entity: &str,
+        label: &str,
+        color: Option<[u8; 3]>,
+        points: bool,
+    ) -> Result<()> {
         let color = color.map(|[r, g, b]| rerun::Color::from_rgb(r, g, b));
-        // A cell's final scores are single values: points, which a line would not show.
-        let logged = if name.starts_with("eval_") {
+        let logged = if points {
             let mut points = rerun::SeriesPoints::new().with_names([label]).with_marker_sizes([6.0]);
             if let Some(c) = color {
                 points = points.with_colors([c]);
             }
-            self.stream.log_static(entity, &points)
+            stream.log_static(entity, &points)
         } else {
             let mut lines = rerun::SeriesLines::new().with_names([label]);
             if let Some(c) = color {
                 lines = lines.with_colors([c]);
             }
-            self.stream.log_static(entity, &lines)
+            stream.log_static(entity, &lines)
         };
         logged.map_err(|e| self.err(e))
     }
 
-    /// Logs a learning curve: every named value on the `iteration` timeline.
+    /// Logs a learning curve: every named value on the `iteration` timeline (a live
+    /// recording's, which does not know how long training will be).
     pub fn curve(&self, run: &str, curve: &[CurvePoint]) -> Result<()> {
-        for p in curve {
+        self.log_curve(run, curve, |p, _| ("iteration", p.iteration))
+    }
+
+    /// Logs a whole learning curve on the [`PROGRESS`] timeline: its points spread evenly
+    /// from the start (0) to the end (1000) of training, so that every learner's curve spans
+    /// the same width however many iterations it has.
+    pub fn curve_by_progress(&self, run: &str, curve: &[CurvePoint]) -> Result<()> {
+        let last = curve.len().saturating_sub(1).max(1);
+        self.log_curve(run, curve, |_, i| (PROGRESS, i * PROGRESS_END / last))
+    }
+
+    /// Logs a reference value (the expert's return, the random policy's) as a line over
+    /// the whole of training, in the plot of `value`; drawn in `color` beside the learners.
+    pub fn reference_line(
+        &mut self,
+        name: &str,
+        label: &str,
+        value_name: &str,
+        value: f64,
+        color: [u8; 3],
+    ) -> Result<()> {
+        let run = format!("reference/{name}");
+        self.style(&run, label, color);
+        let point = |i| CurvePoint::new(i, 0).with(value_name, value);
+        self.curve_by_progress(&run, &[point(0), point(1)])
+    }
+
+    fn log_curve(
+        &self,
+        run: &str,
+        curve: &[CurvePoint],
+        time: impl Fn(&CurvePoint, usize) -> (&'static str, usize),
+    ) -> Result<()> {
+        let stream = self.curve_stream();
+        for (i, p) in curve.iter().enumerate() {
             for name in p.values.keys() {
-                if self.logged(run, |r| r.values.insert(name.clone())) {
-                    self.series_style(run, &format!("train/{run}/{name}"), name)?;
+                let entity = format!("train/{run}/{name}");
+                self.logged(run, |r| r.values.insert(name.clone()));
+                if self.first_time(&entity) {
+                    let (label, color) = self.label_and_color(run);
+                    self.series_style(stream, &entity, &label, color, false)?;
                 }
             }
-            self.at("iteration", p.iteration);
+            let (timeline, t) = time(p, i);
+            at(stream, timeline, t);
             for (name, value) in &p.values {
-                self.stream
+                stream
                     .log(format!("train/{run}/{name}"), &rerun::Scalars::single(*value))
                     .map_err(|e| self.err(e))?;
-            }
-        }
-        Ok(())
-    }
-
-    /// Logs the scalar `eval/<run>/<name>` at `step` on the `step` timeline.
-    fn scalar(&self, run: &str, name: &str, step: usize, value: f64) -> Result<()> {
-        let entity = format!("eval/{run}/{name}");
-        if self.logged(run, |r| r.eval.insert(name.to_string())) {
-            self.series_style(run, &entity, name)?;
-        }
-        self.at("step", step);
-        self.stream
-            .log(entity, &rerun::Scalars::single(value))
-            .map_err(|e| self.err(e))
-    }
-
-    /// Runs `policy` on one episode per seed as evaluation does (Gaussian heads act with
-    /// their means, categorical heads sample, seeded by the first episode's seed) and
-    /// records them as [`Recording::episodes`] does.
-    pub fn policy_episodes(
-        &self,
-        run: &str,
-        kind: EnvKind,
-        options: &EnvOptions,
-        seeds: &[u64],
-        policy: &mut dyn BatchPolicy,
-    ) -> Result<Vec<f64>> {
-        use rand::SeedableRng;
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seeds.first().copied().unwrap_or(0));
-        self.episodes(run, kind, options, seeds, |obs, envs| {
-            let rows: Vec<&[f64]> = obs.iter().map(|o| o.imitator.as_slice()).collect();
-            let latents: Vec<Vec<f64>> = envs.envs().iter().map(|e| e.latent()).collect();
-            let dists = policy.distributions(&rows, &latents)?;
-            let actions = dists
-                .iter()
-                .map(|d| agents::acting::head::sample_action(policy.head(), d, None, &mut rng))
-                .collect::<agents::Result<Vec<OwnedAction>>>()?;
-            policy.taken(&actions);
-            Ok((actions, policy.beliefs()))
-        })
-    }
-
-    /// Runs one episode per seed in lockstep, `act` choosing every step's actions (and
-    /// optionally reporting the policy's beliefs θ̂), and records the first episode: its 3D
-    /// scene at every step, speed against target speed or the goal, and the belief through
-    /// a linear probe θ ≈ W·θ̂ + b fitted on all the episodes. Returns every episode's return.
-    pub fn episodes<F>(
-        &self,
-        run: &str,
-        kind: EnvKind,
-        options: &EnvOptions,
-        seeds: &[u64],
-        mut act: F,
-    ) -> Result<Vec<f64>>
-    where
-        F: FnMut(&[Observation], &VecEnv) -> agents::Result<(Vec<OwnedAction>, Option<Vec<Vec<f32>>>)>,
-    {
-        let mut latents: Option<Vec<Vec<f64>>> = None;
-        // (episode, step, θ̂ₜ), for the probe.
-        let mut beliefs: Vec<(usize, usize, Vec<f32>)> = Vec::new();
-        let mut previous_x: Option<f64> = None;
-        let as_agent = |e: RecordingError| agents::AgentError::Config(e.to_string());
-        // Each call sees the state before step t: the scene of step t is logged then.
-        let rollouts = agents::acting::eval::rollout_lockstep(kind, options, seeds, |obs, envs| {
-            let first = &envs.envs()[0];
-            let t = first.t();
-            let theta = latents.get_or_insert_with(|| envs.envs().iter().map(|e| e.latent()).collect());
-            if t == 0 {
-                self.static_scene(run, kind, envs, &theta[0]).map_err(as_agent)?;
-            }
-            if let Some(data) = first.physics() {
-                self.scene(run, t, data).map_err(as_agent)?;
-                let x = data.qpos()[0];
-                if let (EnvKind::HalfCheetahSpeed, Some(x0)) = (kind, previous_x) {
-                    let dt = first.spec().frame_skip as f64 * data.model().timestep();
-                    self.scalar(run, "speed", t - 1, (x - x0) / dt).map_err(as_agent)?;
-                    self.scalar(run, "target_speed", t - 1, theta[0][0]).map_err(as_agent)?;
-                }
-                previous_x = Some(x);
-            }
-            let (actions, b) = act(obs, envs)?;
-            // The bandit has no scene: its record is the arm pulled beside the best arm.
-            if let (Some(OwnedAction::Discrete(arm)), None) = (actions.first(), first.physics()) {
-                self.scalar(run, "arm", t, *arm as f64).map_err(as_agent)?;
-                // θ is the best arm, one-hot.
-                let best = theta[0].iter().position(|&x| x == 1.0).unwrap_or(0);
-                self.scalar(run, "best_arm", t, best as f64).map_err(as_agent)?;
-            }
-            if let Some(b) = b {
-                beliefs.extend(b.into_iter().enumerate().map(|(i, mu)| (i, t, mu)));
-            }
-            Ok(actions)
-        })?;
-        if let Some(theta) = &latents {
-            self.probe(run, &beliefs, theta)?;
-        }
-        Ok(rollouts.results.iter().map(|r| r.ret).collect())
-    }
-
-    /// The floor and, for `ant-goal`, the goal marker: logged once.
-    fn static_scene(&self, run: &str, kind: EnvKind, envs: &VecEnv, latent: &[f64]) -> Result<()> {
-        if envs.envs()[0].physics().is_none() {
-            return Ok(());
-        }
-        if kind == EnvKind::AntGoal && latent.len() >= 2 {
-            self.stream
-                .log_static(
-                    format!("eval/{run}/scene/goal"),
-                    &rerun::Ellipsoids3D::from_centers_and_radii([(latent[0] as f32, latent[1] as f32, 0.0)], [0.4])
-                        .with_colors([rerun::Color::from_rgb(230, 40, 40)]),
-                )
-                .map_err(|e| self.err(e))?;
-        }
-        Ok(())
-    }
-
-    /// Every geom at its current pose: capsules, boxes and spheres/ellipsoids; the plane as
-    /// a thin box.
-    fn scene(&self, run: &str, t: usize, data: &Data) -> Result<()> {
-        let model = data.model();
-        let (sizes, rgba) = (model.geom_size(), model.geom_rgba());
-        let (pos, mat) = (data.geom_xpos(), data.geom_xmat());
-        let mut capsules = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        let mut boxes = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        let mut balls = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        let mut floor = (Vec::new(), Vec::new(), Vec::new());
-        // A styled run's robot takes its learner's colour, as in the plots.
-        let own = self
-            .styles
-            .get(run)
-            .map(|(_, [r, g, b])| rerun::Color::from_rgb(*r, *g, *b));
-        for g in 0..model.ngeom() {
-            let q = quat_from_mat(&mat[g]);
-            let c = rgba[g].map(|x| (x.clamp(0.0, 1.0) * 255.0) as u8);
-            let color = own.unwrap_or(rerun::Color::from_unmultiplied_rgba(c[0], c[1], c[2], c[3]));
-            let p = pos[g].map(|x| x as f32);
-            let s = sizes[g].map(|x| x as f32);
-            match model.geom_type(g) {
-                GeomType::Capsule | GeomType::Cylinder => {
-                    // rerun's capsule runs from its translation along local +z; MuJoCo's is
-                    // centred with half-length s[1] along its local z.
-                    let axis = [mat[g][2], mat[g][5], mat[g][8]].map(|x| x as f32);
-                    let start = [0, 1, 2].map(|k| p[k] - axis[k] * s[1]);
-                    capsules.0.push(2.0 * s[1]);
-                    capsules.1.push(s[0]);
-                    capsules.2.push(start);
-                    capsules.3.push(rerun::Quaternion::from_xyzw(q));
-                    capsules.4.push(color);
-                }
-                GeomType::Box => {
-                    boxes.0.push(p);
-                    boxes.1.push(s);
-                    boxes.2.push(rerun::Quaternion::from_xyzw(q));
-                    boxes.3.push(color);
-                }
-                GeomType::Sphere | GeomType::Ellipsoid => {
-                    let radii = if model.geom_type(g) == GeomType::Sphere {
-                        [s[0]; 3]
-                    } else {
-                        s
-                    };
-                    balls.0.push(p);
-                    balls.1.push(radii);
-                    balls.2.push(rerun::Quaternion::from_xyzw(q));
-                    balls.3.push(color);
-                }
-                GeomType::Plane => {
-                    // A plane of size 0 is infinite in MuJoCo: draw 20 m around the origin.
-                    let half = |x: f32| if x > 0.0 { x } else { 20.0 };
-                    floor.0.push([p[0], p[1], p[2] - 0.01]);
-                    floor.1.push([half(s[0]), half(s[1]), 0.01]);
-                    floor.2.push(rerun::Quaternion::from_xyzw(q));
-                }
-                GeomType::Other => {}
-            }
-        }
-        self.at("step", t);
-        let base = format!("eval/{run}/scene");
-        // The floor does not move: logged once, without time.
-        if self.logged(run, |r| !std::mem::replace(&mut r.scene, true)) && !floor.0.is_empty() {
-            self.stream
-                .log_static(
-                    format!("{base}/floor"),
-                    &rerun::Boxes3D::from_centers_and_half_sizes(floor.0, floor.1)
-                        .with_quaternions(floor.2)
-                        .with_colors([rerun::Color::from_rgb(200, 200, 200)])
-                        .with_fill_mode(rerun::FillMode::Solid),
-                )
-                .map_err(|e| self.err(e))?;
-        }
-        let log =
-            |entity: String, value: &dyn rerun::AsComponents| self.stream.log(entity, value).map_err(|e| self.err(e));
-        if !capsules.0.is_empty() {
-            log(
-                format!("{base}/capsules"),
-                &rerun::Capsules3D::from_lengths_and_radii(capsules.0, capsules.1)
-                    .with_translations(capsules.2)
-                    .with_quaternions(capsules.3)
-                    .with_colors(capsules.4),
-            )?;
-        }
-        if !boxes.0.is_empty() {
-            log(
-                format!("{base}/boxes"),
-                &rerun::Boxes3D::from_centers_and_half_sizes(boxes.0, boxes.1)
-                    .with_quaternions(boxes.2)
-                    .with_colors(boxes.3)
-                    .with_fill_mode(rerun::FillMode::Solid),
-            )?;
-        }
-        if !balls.0.is_empty() {
-            log(
-                format!("{base}/spheres"),
-                &rerun::Ellipsoids3D::from_centers_and_half_sizes(balls.0, balls.1)
-                    .with_quaternions(balls.2)
-                    .with_colors(balls.3)
-                    .with_fill_mode(rerun::FillMode::Solid),
-            )?;
-        }
-        Ok(())
-    }
-
-    /// Fits θ ≈ W·θ̂ + b by least squares over every (episode, step) and logs the probe's
-    /// reading of the first episode's belief against its true θ.
-    fn probe(&self, run: &str, beliefs: &[(usize, usize, Vec<f32>)], latents: &[Vec<f64>]) -> Result<()> {
-        let x: Vec<Vec<f64>> = beliefs
-            .iter()
-            .map(|b| b.2.iter().map(|&v| f64::from(v)).collect())
-            .collect();
-        let y: Vec<Vec<f64>> = beliefs.iter().map(|b| latents[b.0].clone()).collect();
-        if x.is_empty() {
-            return Ok(());
-        }
-        let probe = agents::numerics::probe::LinearProbe::fit(&x, &y);
-        for ((episode, t, _), xi) in beliefs.iter().zip(&x).filter(|(b, _)| b.0 == 0) {
-            for (k, guess) in probe.predict(xi).into_iter().enumerate() {
-                self.scalar(run, &format!("belief/theta_{k}_probe"), *t, guess)?;
-                self.scalar(run, &format!("belief/theta_{k}_true"), *t, latents[*episode][k])?;
             }
         }
         Ok(())
@@ -461,11 +350,34 @@ impl Recording {
     }
 }
 
-/// Unit quaternion `[x, y, z, w]` of a row-major 3×3 rotation matrix (MuJoCo's `xmat`).
-fn quat_from_mat(m: &[f64; 9]) -> [f32; 4] {
-    let rotation = nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_row_slice(m));
-    let q = nalgebra::UnitQuaternion::from_rotation_matrix(&rotation);
-    [q.i as f32, q.j as f32, q.k as f32, q.w as f32]
+/// A view of a recording's layout: its name, the entity it is rooted at and the queries
+/// that pick its entities (`+ /path`, `+ /path/**`, `$origin/**`).
+#[derive(Debug, Clone, Default)]
+pub struct LaidOutView {
+    pub name: String,
+    pub origin: String,
+    pub queries: Vec<String>,
+}
+
+impl LaidOutView {
+    /// The queries of the view that pick none of `entities`.
+    pub fn unmatched<'a>(&'a self, entities: &BTreeSet<String>) -> Vec<&'a str> {
+        let origin = self.origin.trim_end_matches('/');
+        self.queries
+            .iter()
+            .filter(|q| {
+                let path = q.trim_start_matches("+ ").replace("$origin", origin);
+                let found = match path.strip_suffix("/**") {
+                    Some(prefix) => entities
+                        .iter()
+                        .any(|e| e == prefix || e.starts_with(&format!("{prefix}/"))),
+                    None => entities.contains(&path),
+                };
+                !found
+            })
+            .map(String::as_str)
+            .collect()
+    }
 }
 
 /// What a recording file holds, read back with rerun's decoder.
@@ -475,8 +387,14 @@ pub struct Contents {
     pub entities: std::collections::BTreeSet<String>,
     /// The recording carries its viewer layout (a blueprint).
     pub has_layout: bool,
-    /// The recording's application id.
-    pub application_id: Option<String>,
+    /// The application ids of the recordings in the file (a bench's: its episodes and its
+    /// curves), and their recording ids.
+    pub application_ids: BTreeSet<String>,
+    pub recording_ids: BTreeSet<String>,
+    /// The text of every text document (the scores table), by entity.
+    pub texts: BTreeMap<String, String>,
+    /// The views of the layouts, by their blueprint path.
+    pub views: BTreeMap<String, LaidOutView>,
     /// The timelines each entity was logged on (none for static data).
     pub timelines: std::collections::BTreeMap<String, std::collections::BTreeSet<String>>,
     /// The first and last `iteration` each entity was logged at.
@@ -542,6 +460,18 @@ pub fn read_back(path: &Path) -> Result<Contents> {
     decoded.unwrap_or_else(|_| Err(io_err(path, "is damaged: its contents do not decode")))
 }
 
+/// Every message of the recording at `path` (checked as [`read_back`] checks it), for a
+/// live recording that continues it.
+pub(crate) fn read_messages(path: &Path) -> Result<Vec<rerun::log::LogMsg>> {
+    read_back(path)?;
+    let bytes = std::fs::read(path).map_err(|e| io_err(path, format!("cannot open: {e}")))?;
+    let decoder = re_log_encoding::DecoderApp::decode_eager(bytes.as_slice())
+        .map_err(|e| io_err(path, format!("not a readable recording: {e}")))?;
+    decoder
+        .map(|m| m.map_err(|e| io_err(path, format!("is damaged: {e}"))))
+        .collect()
+}
+
 fn decode(path: &Path, bytes: &[u8]) -> Result<Contents> {
     use rerun::log::LogMsg;
     let decoder = re_log_encoding::DecoderApp::decode_eager(bytes)
@@ -550,13 +480,17 @@ fn decode(path: &Path, bytes: &[u8]) -> Result<Contents> {
     for msg in decoder {
         let msg = msg.map_err(|e| io_err(path, format!("is damaged: {e}")))?;
         contents.messages += 1;
-        if let LogMsg::ArrowMsg(store, _) = &msg {
+        if let LogMsg::ArrowMsg(store, arrow) = &msg {
             if store.kind() == rerun::StoreKind::Blueprint {
                 // The viewer layout, not recorded data.
                 contents.has_layout = true;
+                let chunk =
+                    rerun::log::Chunk::from_arrow_msg(arrow).map_err(|e| io_err(path, format!("is damaged: {e}")))?;
+                read_view(&chunk, &mut contents.views);
                 continue;
             }
-            contents.application_id = Some(store.application_id().to_string());
+            contents.application_ids.insert(store.application_id().to_string());
+            contents.recording_ids.insert(store.recording_id().to_string());
         }
         if let LogMsg::ArrowMsg(_, arrow) = &msg {
             let chunk =
@@ -575,6 +509,12 @@ fn decode(path: &Path, bytes: &[u8]) -> Result<Contents> {
                 let range = contents.iterations.entry(entity.clone()).or_insert((first, last));
                 *range = (range.0.min(first), range.1.max(last));
             }
+            let text = rerun::TextDocument::descriptor_text().component;
+            for row in chunk.iter_component::<rerun::components::Text>(text) {
+                for t in row.as_slice() {
+                    contents.texts.insert(entity.clone(), t.as_str().to_string());
+                }
+            }
             contents.entities.insert(entity);
         }
     }
@@ -587,22 +527,39 @@ fn decode(path: &Path, bytes: &[u8]) -> Result<Contents> {
     Ok(contents)
 }
 
+/// What a blueprint chunk says of a view: its name and origin, or its queries.
+fn read_view(chunk: &rerun::log::Chunk, views: &mut BTreeMap<String, LaidOutView>) {
+    use re_sdk_types::blueprint::archetypes::{ViewBlueprint, ViewContents};
+    use rerun::blueprint::components::{QueryExpression, ViewOrigin};
+    let entity = chunk.entity_path().to_string();
+    let entity = entity.trim_start_matches('/');
+    if let Some(view) = entity.strip_suffix("/ViewContents").filter(|v| v.starts_with("view/")) {
+        let queries = chunk.iter_component::<QueryExpression>(ViewContents::descriptor_query().component);
+        let entry = views.entry(view.to_string()).or_default();
+        for row in queries {
+            entry.queries = row.as_slice().iter().map(|q| q.0.to_string()).collect();
+        }
+    } else if entity.starts_with("view/") && entity.matches('/').count() == 1 {
+        let entry = views.entry(entity.to_string()).or_default();
+        let names = chunk.iter_component::<rerun::components::Name>(ViewBlueprint::descriptor_display_name().component);
+        for row in names {
+            if let Some(name) = row.as_slice().first() {
+                entry.name = name.to_string();
+            }
+        }
+        let origins = chunk.iter_component::<ViewOrigin>(ViewBlueprint::descriptor_space_origin().component);
+        for row in origins {
+            if let Some(origin) = row.as_slice().first() {
+                entry.origin = origin.0.to_string();
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn quaternions_match_their_rotation_matrices() {
-        // 90° about z: x → y.
-        let q = quat_from_mat(&[0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
-        let h = std::f32::consts::FRAC_1_SQRT_2;
-        for (a, b) in q.iter().zip([0.0, 0.0, h, h]) {
-            assert!((a - b).abs() < 1e-6, "{q:?}");
-        }
-        // 180° about x exercises the non-positive-trace branch.
-        let q = quat_from_mat(&[1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0]);
-        assert!((q[0].abs() - 1.0).abs() < 1e-6, "{q:?}");
-    }
+    use envs::{EnvOptions, OwnedAction};
 
     #[test]
     fn a_recorded_episode_reads_back_with_its_scene_and_speeds() {
@@ -639,10 +596,12 @@ mod tests {
         let contents = read_back(&path).unwrap();
         for entity in [
             "/train/a/seed0/loss",
-            "/eval/a/seed0/scene/capsules",
-            "/eval/a/seed0/speed",
-            "/eval/a/seed0/target_speed",
-            "/eval/a/seed0/belief/theta_0_probe",
+            "/eval/episode0/a/seed0/scene/robot/capsules",
+            "/eval/episode0/a/seed0/scene/marks",
+            "/eval/episode1/a/seed0/speed",
+            "/eval/episode1/target_speed",
+            "/eval/episode0/theta/target_speed",
+            "/eval/episode0/a/seed0/belief/target_speed",
         ] {
             assert!(
                 contents.entities.contains(entity),
@@ -651,7 +610,13 @@ mod tests {
             );
         }
         assert!(contents.has_layout, "the recording carries its layout");
-        assert_eq!(contents.application_id.as_deref(), Some("deconfound-halfcheetah-speed"));
+        // The episodes and the curves: two recordings, each with its application's layout.
+        let apps: Vec<&str> = contents.application_ids.iter().map(String::as_str).collect();
+        assert_eq!(
+            apps,
+            ["deconfound-halfcheetah-speed", "deconfound-halfcheetah-speed-training"]
+        );
+        assert_eq!(contents.recording_ids.len(), 2);
         for property in ["/__properties/deconfound", "/summary"] {
             assert!(
                 contents.entities.contains(property),
@@ -659,21 +624,17 @@ mod tests {
                 contents.entities
             );
         }
-        assert!(contents.entities.contains("/eval/a/seed0/scene/floor"));
+        assert_eq!(markdown::check_tables(&contents.texts["/summary"]), Ok(()));
         for (entity, timelines) in &contents.timelines {
             let expected: &[&str] = if entity.starts_with("/train/") {
                 &["iteration"]
-            } else if entity.ends_with("/scene/floor") || entity.starts_with("/__properties") || entity == "/summary" {
-                &[] // static: the floor never moves, the properties and scores do not change
+            } else if entity.starts_with("/__properties") || entity == "/summary" {
+                &[] // static: the properties and scores do not change
             } else {
                 &["step"]
             };
-            // rerun's own wall-clock timeline aside.
-            let names: Vec<&str> = timelines
-                .iter()
-                .map(String::as_str)
-                .filter(|t| *t != "log_time")
-                .collect();
+            // No wall-clock timeline of the SDK's beside them.
+            let names: Vec<&str> = timelines.iter().map(String::as_str).collect();
             assert_eq!(names, expected, "{entity}");
         }
         std::fs::write(&path, b"garbage").unwrap();

@@ -1,6 +1,6 @@
 //! Recordings that stream while a run trains (`--rerun`): to an `.rrd` file that every
-//! flush extends by a whole stream of what was logged since (rerun reads concatenated
-//! streams as one recording), to a running viewer, or to a viewer started for the run. The
+//! flush rewrites whole with everything logged so far (so that the file is always one
+//! complete recording, which `rerun rrd verify` accepts), to a running viewer, or to a viewer started for the run. The
 //! curves are logged on the same entity paths, timelines, styles and layout as the
 //! recordings written after the fact, so a live recording and a final one look alike.
 //!
@@ -26,7 +26,7 @@ const CLOSE_TIMEOUT: Duration = Duration::from_secs(15);
 /// Where `--rerun` streams.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Sink {
-    /// `save:FILE.rrd`: the file, extended at every flush. A recording that is there
+    /// `save:FILE.rrd`: the file, rewritten at every flush. A recording that is there
     /// already is kept: the new one follows it (a resumed run appends).
     Save(PathBuf),
     /// `connect[:HOST:PORT]`: a running viewer, by the URL of its gRPC proxy.
@@ -77,7 +77,7 @@ impl Recording {
             .duration_since(std::time::UNIX_EPOCH)
             .unwrap_or_default();
         let id = format!("{name} {}.{}", since_epoch.as_millis(), std::process::id());
-        let builder = crate::builder(kind, name, &id, &sink.to_string())?;
+        let builder = crate::builder(kind, "-live", name, &id, &sink.to_string())?;
         // The SDK's messages may run over several lines (install hints): the first says it.
         let started = |e: rerun::RecordingStreamError| {
             let text = e.to_string();
@@ -95,20 +95,22 @@ impl Recording {
             Sink::Save(path) => {
                 agents::orchestration::checkpoint::check_replaceable(path)?;
                 // Never replaced: a recording there is kept and followed; anything else is refused.
-                if std::fs::symlink_metadata(path).is_ok() {
-                    crate::read_back(path)?;
-                }
+                let messages = match std::fs::symlink_metadata(path) {
+                    Ok(_) => crate::read_messages(path)?,
+                    Err(_) => Vec::new(),
+                };
                 let (stream, storage) = builder.memory().map_err(started)?;
-                let target = Target::Appended {
+                let target = Target::Rewritten {
                     path: path.clone(),
                     storage,
+                    messages,
                 };
                 (stream, target)
             }
             Sink::Connect(url) => (builder.connect_grpc_opts(url.clone()).map_err(started)?, Target::Viewer),
             Sink::Spawn => (builder.spawn().map_err(started)?, Target::Viewer),
         };
-        Recording::open(stream, target, kind, name, &sink.to_string())
+        Recording::open(stream, target, kind, name, &id, &sink.to_string())
     }
 
     /// Sends the layout when the runs logged changed since it was last sent, then makes
@@ -116,49 +118,61 @@ impl Recording {
     /// nothing changed (a finished file's, which always carries one).
     pub(crate) fn flush(&mut self, layout_anyway: bool) -> Result<()> {
         let runs = self.runs.lock().unwrap_or_else(|p| p.into_inner()).clone();
+        // A file of episodes alone (a rollout's) holds no recording of curves.
+        let has_curves = runs.values().any(|r| !r.values.is_empty());
         if layout_anyway || runs != self.laid_out {
-            layout::blueprint(&runs, self.summary)
-                .send(&self.stream, rerun::blueprint::BlueprintActivation::default())
-                .map_err(|e| self.err(e))?;
+            let shown = self.shown.lock().unwrap_or_else(|p| p.into_inner()).clone();
+            let serial = self.layouts_sent;
+            let send = |stream, id: &str, part| {
+                layout::send(stream, id, serial, self.kind, &runs, &shown, self.summary, part).map_err(|e| self.err(e))
+            };
+            match &self.curves {
+                Some(curves) => {
+                    send(&self.stream, &self.id, layout::Part::Episodes)?;
+                    if has_curves {
+                        send(&curves.stream, &curves.id, layout::Part::Training(crate::PROGRESS))?;
+                    }
+                }
+                None => send(&self.stream, &self.id, layout::Part::Training("iteration"))?,
+            }
+            self.layouts_sent += 1;
             self.laid_out = runs;
         }
-        match &self.target {
+        match &mut self.target {
             Target::File { path, storage } => {
-                let bytes = storage.drain_as_bytes().map_err(|e| self.err(e))?;
+                // The viewer opens on the last recording of a file: the episodes.
+                let mut storages: Vec<&rerun::sink::MemorySinkStorage> = self
+                    .curves
+                    .as_ref()
+                    .filter(|_| has_curves)
+                    .map(|c| &c.storage)
+                    .into_iter()
+                    .collect();
+                storages.push(storage);
+                let bytes = rerun::sink::MemorySinkStorage::concat_memory_sinks_as_bytes(&storages)
+                    .map_err(|e| crate::io_err(path, format!("cannot encode: {e}")))?;
                 Ok(agents::orchestration::checkpoint::write_atomic(path, &bytes)?)
             }
-            Target::Appended { path, storage } => {
-                if storage.num_msgs() == 0 {
+            Target::Rewritten {
+                path,
+                storage,
+                messages,
+            } => {
+                let before = messages.len();
+                messages.extend(storage.take());
+                if messages.len() == before && before > 0 {
                     return Ok(());
                 }
-                append(path, &storage.drain_as_bytes().map_err(|e| self.err(e))?)
+                let bytes = re_log_encoding::Encoder::encode(messages.iter().map(Ok))
+                    .map_err(|e| crate::io_err(path, format!("cannot encode: {e}")))?;
+                Ok(agents::orchestration::checkpoint::write_atomic(path, &bytes)?)
             }
             Target::Viewer => self
                 .stream
                 .flush_with_timeout(VIEWER_FLUSH_TIMEOUT)
-                .map_err(|e| self.err(e)),
+                .map_err(|e| crate::place_err(&self.place, e)),
         }
     }
-}
-
-/// Appends `bytes` to the file at `path` (created with its folder if need be); a write
-/// that fails part way is cut off again, leaving the file as it was.
-fn append(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
-    use std::io::Write;
-    let failed = |what: &str, e: std::io::Error| crate::io_err(path, format!("{what}: {e}"));
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|e| failed("cannot create its folder", e))?;
-    }
-    let mut file = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(path)
-        .map_err(|e| failed("cannot open", e))?;
-    let whole = file.metadata().map_err(|e| failed("cannot read", e))?.len();
-    file.write_all(bytes).map_err(|e| {
-        let _ = file.set_len(whole);
-        failed("cannot write", e)
-    })
 }
 
 enum Message {

@@ -106,7 +106,7 @@ fn bandit_expert_episodes(options: &EnvOptions, seeds: &[u64]) -> anyhow::Result
         .collect()
 }
 
-/// Replays the same policy on the same seeds into a rerun recording, one run per episode.
+/// Replays the same policy on the same seeds into a rerun recording, one episode at a time.
 fn record(
     path: &Path,
     args: &RolloutArgs,
@@ -127,8 +127,12 @@ fn record(
         (None, "expert") => Some(expert_for(kind, None)?),
         (None, dir) => Some(Box::new(Expert::load(Path::new(dir), kind)?)),
     };
+    // The policy's name (`expert`, `random`, or the folder it was loaded from): each
+    // episode is recorded under its own `eval/episode<k>`.
+    let run = Path::new(&args.policy)
+        .file_name()
+        .map_or_else(|| args.policy.clone(), |n| n.to_string_lossy().into_owned());
     for &seed in seeds {
-        let run = format!("seed{seed}");
         let mut rng = ChaCha8Rng::seed_from_u64(policy_seed(seed));
         if let Some(imitator) = imitator {
             rec.policy_episodes(&run, kind, options, &[seed], imitator.actor(1)?.as_mut())?;

@@ -57,3 +57,20 @@ impl Drop for Running {
         let _ = self.0.wait();
     }
 }
+
+/// `rerun rrd verify` accepts the file as one whole recording, where the 0.36.3 CLI is on
+/// PATH (`scripts/test.sh` installs it; without it there is nothing to ask).
+pub fn rrd_verify(path: &std::path::Path) {
+    let Ok(verify) = std::process::Command::new("rerun")
+        .args(["rrd", "verify", path.to_str().unwrap()])
+        .output()
+    else {
+        return;
+    };
+    assert!(
+        verify.status.success(),
+        "rerun rrd verify {}: {}",
+        path.display(),
+        String::from_utf8_lossy(&verify.stderr)
+    );
+}

@@ -12,14 +12,23 @@ use envs::EnvKind;
 use std::collections::BTreeMap;
 use std::path::Path;
 
-/// Evaluation episodes recorded per learner (seed 0) in the bench's recording.
+/// Evaluation episodes replayed per learner (seed 0) in the bench's recording, chosen
+/// among all the evaluation episodes to spread over θ.
 const RECORDED_EPISODES: usize = 4;
 
-/// The bench's rerun recording: every cell's learning curve, and seed 0 of every learner
-/// replayed from its checkpoint on the first evaluation seeds (3D scenes, speeds, beliefs).
+/// The bench's rerun recording: every learner's learning curve (the mean over its seeds,
+/// from start to end of training) beside the expert's and the random policy's returns, and
+/// seed 0 of every learner replayed from its checkpoint on evaluation episodes spread over
+/// θ (3D scenes, the task's quantity, beliefs). Its name and id carry the env's options
+/// and its folder, so that no two benches' recordings merge in a viewer.
 pub(super) fn record(path: &Path, summary: &Summary, cells: &[Cell], cells_dir: &Path) -> anyhow::Result<()> {
     let kind: EnvKind = summary.env.parse().map_err(anyhow::Error::msg)?;
-    let mut rec = recording::Recording::create(path, kind, &format!("deconfound bench {kind} {}", summary.preset))?;
+    let name = format!(
+        "deconfound bench {kind} {}{}",
+        summary.preset,
+        option_flags(&summary.env_options)
+    );
+    let mut rec = recording::Recording::create(path, kind, &name)?;
     rec.properties(&[
         ("env", summary.env.clone()),
         ("preset", summary.preset.clone()),
@@ -27,33 +36,78 @@ pub(super) fn record(path: &Path, summary: &Summary, cells: &[Cell], cells_dir: 
         ("command", summary.command.clone()),
     ])?;
     rec.summary(&markdown(summary))?;
-    for cell in cells {
+    let rgb = super::super::plot::rgb;
+    if kind != EnvKind::Bandit {
+        for (name, value) in [("expert", summary.expert_return), ("random", summary.random_return)] {
+            let label = format!("{name} (evaluation return)");
+            rec.reference_line(name, &label, "rollout_return", value, rgb(color_of(name)))?;
+        }
+    }
+    let mut learners: Vec<&str> = cells.iter().map(|c| c.algo.as_str()).collect();
+    learners.dedup();
+    for learner in &learners {
+        let mine: Vec<&Cell> = cells.iter().filter(|c| c.algo == *learner).collect();
+        let label = format!("{learner} (mean of {} seeds)", mine.len());
+        rec.style(learner, &label, rgb(color_of(learner)));
+        rec.curve_by_progress(learner, &mean_curve(&mine))?;
+    }
+    let options = summary.env_options.with_horizon(summary.budget.horizon);
+    let candidates = eval_seeds(summary.eval_episodes);
+    let seeds = recording::spread_seeds(kind, &options, &candidates, RECORDED_EPISODES)?;
+    for cell in cells.iter().filter(|c| c.seed == 0) {
         let (run, label, color) = run_style(&cell.algo, cell.seed);
         rec.style(&run, &label, color);
-        rec.curve(&run, &cell.curve)?;
-        rec.curve(&run, &[scores(&cell.curve, cell.online_return, cell.metric)])?;
-        if cell.seed == 0 {
-            let (imitator, meta) = learners::load(&cells_dir.join(format!("{}-seed0", cell.algo)), Some(kind))?;
-            let seeds = eval_seeds(RECORDED_EPISODES);
-            rec.policy_episodes(&run, kind, &meta.env(), &seeds, imitator.actor(seeds.len())?.as_mut())?;
-        }
+        let (imitator, meta) = learners::load(&cells_dir.join(format!("{}-seed0", cell.algo)), Some(kind))?;
+        rec.policy_episodes(&run, kind, &meta.env(), &seeds, imitator.actor(seeds.len())?.as_mut())?;
     }
     rec.finish()?;
     Ok(())
 }
 
-/// The mean over seeds of one named value of the learning curves, against `x`.
-fn mean_series(cells: &[&Cell], value: &str, x: fn(&CurvePoint) -> f64) -> Vec<(f64, f64)> {
+/// The env options as the flags that set them (none for the defaults).
+fn option_flags(options: &envs::EnvOptions) -> String {
+    let mut flags = String::new();
+    if let Some(indicator) = options.indicator {
+        flags.push_str(&format!(" --indicator {indicator}"));
+    }
+    if let Some(noise) = options.indicator_noise {
+        flags.push_str(&format!(" --indicator-noise {noise}"));
+    }
+    if let Some(horizon) = options.horizon {
+        flags.push_str(&format!(" --horizon {horizon}"));
+    }
+    flags
+}
+
+/// The mean over seeds of the learning curves: at each point the curves all have, every
+/// value they all have.
+fn mean_curve(cells: &[&Cell]) -> Vec<CurvePoint> {
     let len = cells.iter().map(|c| c.curve.len()).min().unwrap_or(0);
     (0..len)
-        .filter_map(|i| {
-            let ys: Vec<f64> = cells
-                .iter()
-                .filter_map(|c| c.curve[i].values.get(value).copied())
-                .collect();
-            (ys.len() == cells.len() && !ys.is_empty())
-                .then(|| (x(&cells[0].curve[i]), ys.iter().sum::<f64>() / ys.len() as f64))
+        .map(|i| {
+            let first = &cells[0].curve[i];
+            let mut point = CurvePoint::new(first.iteration, first.grad_steps);
+            for name in first.values.keys() {
+                let ys: Vec<f64> = cells
+                    .iter()
+                    .filter_map(|c| c.curve[i].values.get(name).copied())
+                    .collect();
+                if ys.len() == cells.len() {
+                    point
+                        .values
+                        .insert(name.clone(), ys.iter().sum::<f64>() / ys.len() as f64);
+                }
+            }
+            point
         })
+        .collect()
+}
+
+/// The mean over seeds of one named value of the learning curves, against `x`.
+fn mean_series(cells: &[&Cell], value: &str, x: fn(&CurvePoint) -> f64) -> Vec<(f64, f64)> {
+    mean_curve(cells)
+        .iter()
+        .filter_map(|p| p.values.get(value).map(|y| (x(p), *y)))
         .collect()
 }
 
@@ -81,16 +135,19 @@ pub(crate) fn scores(curve: &[CurvePoint], eval_return: f64, eval_metric: f64) -
 }
 
 /// A learner's (or reference's) colour, the same in every panel and every env's figure:
-/// its slot in plotters' Palette99, in the order expert, random, then `Algo::ALL`. GAIL
-/// skips slot 8 (lime), too close to true-conditional's yellow, for 12 (brown).
+/// a slot in plotters' Palette99, in the order expert, random, then `Algo::ALL`. The six
+/// learners of a robot bench take hues far apart (green oracle BC, purple naive BC, blue
+/// DAgger, red deconfounded, brown GAIL, teal exact-belief); the references are navy and
+/// grey, and the bandit's exact answers yellow and cyan.
 pub(super) fn color_of(name: &str) -> usize {
-    const SLOTS: [usize; Algo::ALL.len() + 2] = [0, 1, 2, 3, 4, 5, 6, 7, 12, 9];
+    const SLOTS: [usize; Algo::ALL.len() + 2] = [18, 19, 2, 6, 1, 5, 3, 0, 12, 10];
     ["expert", "random"]
         .into_iter()
         .chain(Algo::ALL.iter().map(|a| a.name()))
         .position(|n| n == name)
         .and_then(|i| SLOTS.get(i).copied())
-        .unwrap_or(SLOTS.len())
+        // Anything else (a learner added later): olive, unused above.
+        .unwrap_or(16)
 }
 
 /// The figure of a bench: the imitation loss of every learner over training, and either
@@ -195,11 +252,12 @@ pub(super) fn markdown(s: &Summary) -> String {
     } else {
         md.push_str(&format!(
             "| learner | return (mean ± sem over seeds) | normalised [95% CI] | IQM | {} | wall s (all seeds) |\n",
-            s.metric_name
+            recording::markdown::cell(&s.metric_name)
         ));
         md.push_str("| --- | --- | --- | --- | --- | --- |\n");
     }
     for (name, a) in &s.algos {
+        let name = recording::markdown::cell(name);
         match (&a.gap_to_true_conditional, &a.gap_to_true_interventional) {
             (Some(c), Some(i)) => md.push_str(&format!(
                 "| {name} | {:.2} ± {:.2} | {:.3} [{:.3}, {:.3}] | {:.3} | {:.3} | {:.3} / {:.3} | {:.3} / {:.3} | {:.1} |\n",

@@ -335,7 +335,7 @@ fn markdown(s: &SweepSummary) -> String {
         s.commit,
         s.knob_meaning,
         s.cells_wall_s,
-        algos.iter().map(|a| a.as_str()).collect::<Vec<_>>().join(" | "),
+        algos.iter().map(|a| recording::markdown::cell(a)).collect::<Vec<_>>().join(" | "),
         " --- |".repeat(algos.len()),
     );
     for p in &s.points {

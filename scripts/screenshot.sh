@@ -1,0 +1,51 @@
+#!/usr/bin/env bash
+# Screenshots a recording as the rerun viewer shows it: the viewer (the `rerun` on PATH,
+# `pip install rerun-sdk==0.36.3`) runs on FILE.rrd in a virtual X display of its own
+# (Xvfb, software Vulkan), the whole screen is saved as OUT.png after WAIT_SECONDS
+# (default 10) and everything is stopped again, also on failure.
+#
+#   scripts/screenshot.sh FILE.rrd WIDTHxHEIGHT OUT.png [WAIT_SECONDS] [CLICK ...]
+#
+# Each CLICK, done in order after the wait with 3 s between them, is `X,Y`: a left click
+# at that pixel (a tab, or a bench's training recording in the Sources panel). The
+# pointer then leaves the picture's views (no hover tooltips).
+# E.g. scripts/screenshot.sh results/ant-goal/recording.rrd 1920x1080 /tmp/ant.png 10 600,41
+#
+# The viewer gets an empty HOME (no saved layout or state of an earlier viewer is
+# reused) and a free gRPC port (the file is never handed to a viewer already running,
+# and no SDK finds this one). Installs xvfb, mesa-vulkan-drivers, imagemagick and
+# xdotool when missing (Debian). The viewer auto-plays the timeline: the step shown
+# depends on the wait.
+set -euo pipefail
+
+usage="usage: $0 FILE.rrd WIDTHxHEIGHT OUT.png [WAIT_SECONDS] [X,Y ...]"
+if (($# < 3)); then
+  echo "$usage" >&2
+  exit 2
+fi
+file=$1 size=$2 out=$3
+wait_s=${4:-10}
+clicks=("${@:5}")
+[[ -f $file ]] || { echo "error: $file: no such file" >&2; exit 2; }
+[[ $size =~ ^([0-9]+)x([0-9]+)$ ]] || { echo "error: size must be WIDTHxHEIGHT, e.g. 1920x1080" >&2; exit 2; }
+width=${BASH_REMATCH[1]} height=${BASH_REMATCH[2]}
+[[ $wait_s =~ ^[0-9]+([.][0-9]+)?$ ]] || { echo "error: WAIT_SECONDS must be a number" >&2; exit 2; }
+for point in "${clicks[@]}"; do
+  [[ $point =~ ^[0-9]+,[0-9]+$ ]] || { echo "error: a click is X,Y, not '$point'" >&2; exit 2; }
+  # Hover first: the viewer (egui) may miss a click whose move comes in the same frame.
+  xdotool mousemove "${point%,*}" "${point#*,}"
+  sleep 0.5
+  xdotool click 1
+  sleep 3
+done
+# The pointer out of the way (no hover tooltips in the picture).
+xdotool mousemove "$((width - 1))" "$((height - 1))"
+sleep 1
+
+if ! kill -0 "$viewer_pid" 2>/dev/null; then
+  echo "error: the viewer exited early:" >&2
+  tail -n 30 "$work/viewer.log" >&2
+  exit 1
+fi
+import -window root "$out"
+echo "$out: ${width}x${height}, $((SECONDS - start)) s after the viewer started" >&2
