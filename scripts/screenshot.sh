@@ -32,6 +32,72 @@ width=${BASH_REMATCH[1]} height=${BASH_REMATCH[2]}
 [[ $wait_s =~ ^[0-9]+([.][0-9]+)?$ ]] || { echo "error: WAIT_SECONDS must be a number" >&2; exit 2; }
 for point in "${clicks[@]}"; do
   [[ $point =~ ^[0-9]+,[0-9]+$ ]] || { echo "error: a click is X,Y, not '$point'" >&2; exit 2; }
+done
+file=$(realpath "$file")
+out=$(realpath -m "$out")
+mkdir -p "$(dirname "$out")"
+command -v rerun >/dev/null 2>&1 || { echo "error: no rerun viewer on PATH: pip install rerun-sdk==0.36.3" >&2; exit 1; }
+
+# What is missing, from Debian's packages.
+packages=(xvfb mesa-vulkan-drivers libvulkan1 imagemagick xdotool)
+missing=()
+for p in "${packages[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+if ((${#missing[@]})); then
+  sudo=""
+  if [ "$(id -u)" -ne 0 ]; then sudo="sudo"; fi
+  echo "installing ${missing[*]} ..." >&2
+  $sudo apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}" >&2
+fi
+
+work=$(mktemp -d)
+xvfb_pid="" viewer_pid=""
+cleanup() {
+  if [[ -n $viewer_pid ]]; then kill -- "-$viewer_pid" 2>/dev/null || kill "$viewer_pid" 2>/dev/null || true; fi
+  if [[ -n $xvfb_pid ]]; then kill "$xvfb_pid" 2>/dev/null || true; fi
+  wait 2>/dev/null || true
+  rm -rf "$work"
+}
+trap cleanup EXIT
+
+# A display of its own: Xvfb picks a free number and writes it to the pipe.
+exec {display_fd}<> <(:)
+Xvfb -displayfd "$display_fd" -screen 0 "${width}x${height}x24" -extension Composite -nolisten tcp \
+  >"$work/xvfb.log" 2>&1 &
+xvfb_pid=$!
+read -r -t 30 number <&"$display_fd" || { echo "error: Xvfb did not start:" >&2; cat "$work/xvfb.log" >&2; exit 1; }
+export DISPLAY=":$number"
+
+# A free port for the viewer's gRPC server.
+port=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+
+mkdir -m 700 "$work/home" "$work/runtime"
+start=$SECONDS
+HOME="$work/home" XDG_CONFIG_HOME="$work/home/.config" XDG_DATA_HOME="$work/home/.local/share" \
+  XDG_CACHE_HOME="$work/home/.cache" XDG_RUNTIME_DIR="$work/runtime" \
+  setsid rerun --port "$port" --bind 127.0.0.1 --hide-welcome-screen \
+  --window-size "${width}x${height}" "$file" >"$work/viewer.log" 2>&1 </dev/null &
+viewer_pid=$!
+
+# The window, placed over the whole screen (there is no window manager to maximise it).
+window=""
+for _ in $(seq 1 120); do
+  window=$(xdotool search --onlyvisible --name . 2>/dev/null | head -n 1 || true)
+  [[ -n $window ]] && break
+  if ! kill -0 "$viewer_pid" 2>/dev/null; then break; fi
+  sleep 0.5
+done
+if [[ -z $window ]]; then
+  echo "error: the viewer opened no window:" >&2
+  tail -n 30 "$work/viewer.log" >&2
+  exit 1
+fi
+xdotool windowmove "$window" 0 0 windowsize "$window" "$width" "$height" 2>/dev/null || true
+
+sleep "$wait_s"
+for point in "${clicks[@]}"; do
   # Hover first: the viewer (egui) may miss a click whose move comes in the same frame.
   xdotool mousemove "${point%,*}" "${point#*,}"
   sleep 0.5

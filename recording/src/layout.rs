@@ -103,7 +103,8 @@ fn camera(kind: EnvKind, theta: &[f64]) -> bp::EyeControls3D {
             let (gx, gy) = (*gx as f32, *gy as f32);
             let far = gx.hypot(gy).max(1.0);
             let (ux, uy) = (gx / far, gy / far);
-            let target = [gx / 2.0, gy / 2.0, 0.0];
+            // Nearer the goal than the start: the far side of the view has room beyond it.
+            let target = [0.58 * gx, 0.58 * gy, 0.0];
             let back = 0.5 * far + 3.0;
             ([target[0] - ux * back, target[1] - uy * back, 0.75 * far + 3.5], target)
         }
