@@ -105,8 +105,8 @@ fn camera(kind: EnvKind, theta: &[f64]) -> bp::EyeControls3D {
             let (ux, uy) = (gx / far, gy / far);
             // Nearer the goal than the start: the far side of the view has room beyond it.
             let target = [0.58 * gx, 0.58 * gy, 0.0];
-            let back = 0.5 * far + 3.0;
-            ([target[0] - ux * back, target[1] - uy * back, 0.75 * far + 3.5], target)
+            let back = 0.6 * far + 3.5;
+            ([target[0] - ux * back, target[1] - uy * back, 0.85 * far + 4.0], target)
         }
         _ => ([0.4, -2.6, 0.9], [0.2, 0.0, 0.3]),
     };
