@@ -95,6 +95,8 @@ if [[ -z $window ]]; then
   exit 1
 fi
 xdotool windowmove "$window" 0 0 windowsize "$window" "$width" "$height" 2>/dev/null || true
+# The pointer starts in the middle of the screen, over a view: on the title bar instead.
+xdotool mousemove "$((width / 2))" 2
 
 sleep "$wait_s"
 for point in "${clicks[@]}"; do
@@ -105,8 +107,8 @@ for point in "${clicks[@]}"; do
   sleep 3
 done
 # The pointer out of the way (no hover tooltips in the picture).
-xdotool mousemove "$((width - 1))" "$((height - 1))"
-sleep 1
+xdotool mousemove "$((width / 2))" 2
+sleep 3
 
 if ! kill -0 "$viewer_pid" 2>/dev/null; then
   echo "error: the viewer exited early:" >&2

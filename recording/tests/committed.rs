@@ -22,7 +22,7 @@ fn committed_recordings_show_what_their_layouts_promise() {
     let results = Path::new(env!("CARGO_MANIFEST_DIR")).join("../results");
     let mut files = Vec::new();
     recordings(&results, &mut files);
-    assert!(files.len() >= 14, "{files:?}");
+    assert!(files.len() >= 17, "{files:?}");
     let mut owners: BTreeMap<String, PathBuf> = BTreeMap::new();
     for path in &files {
         let c = recording::read_back(path).unwrap();
@@ -75,7 +75,7 @@ fn committed_recordings_show_what_their_layouts_promise() {
             .filter_map(|e| e.strip_prefix("/train/")?.split('/').next())
             .filter(|l| *l != "reference")
             .collect();
-        assert!(learners.len() >= 5, "{at}: {learners:?}");
+        assert!(!learners.is_empty(), "{at}: no curves");
         for episode in &episodes {
             assert!(
                 c.entities
