@@ -317,7 +317,8 @@ fn log_node(node: &Node, stream: &RecordingStream, next: &mut u64) -> rerun::Rec
 
 /// Sends the layout of `part` of `runs` and `shown` through `recording`, as blueprint
 /// `serial` of the recording `id` (a live recording sends a new one whenever its runs
-/// change; the viewer shows the last). The panels beside the views start collapsed.
+/// change; the viewer shows the last). The selection and time panels start collapsed;
+/// the left one, which lists the file's recordings, stays open.
 #[allow(clippy::too_many_arguments)]
 pub fn send(
     recording: &RecordingStream,
@@ -337,7 +338,8 @@ pub fn send(
         .recording_id(format!("{id} · layout {serial}"))
         .blueprint()
         .memory()?;
-    // The viewer reads blueprint data on its `blueprint` timeline.
+    // The viewer reads blueprint data on its `blueprint` timeline, and on no other.
+    stream.set_log_time_enabled(false);
     stream.set_time_sequence("blueprint", 0);
     let root = container(
         ContainerKind::Tabs,
@@ -359,7 +361,6 @@ pub fn send(
         Part::Episodes => "step",
         Part::Training(timeline) => timeline,
     };
-    // The left panel lists the recordings of the file (episodes, training), so it stays.
     let collapsed = || bp::PanelBlueprint::new().with_state(PanelState::Collapsed);
     stream.log("selection_panel", &collapsed())?;
     stream.log(
