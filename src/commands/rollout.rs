@@ -127,11 +127,26 @@ fn record(
         (None, "expert") => Some(expert_for(kind, None)?),
         (None, dir) => Some(Box::new(Expert::load(Path::new(dir), kind)?)),
     };
-    // The policy's name (`expert`, `random`, or the folder it was loaded from): each
-    // episode is recorded under its own `eval/episode<k>`.
-    let run = Path::new(&args.policy)
+    // The policy's name (`expert`, `random`, or the folder it was loaded from), as one
+    // entity path part: each episode is recorded under its own `eval/episode<k>`.
+    let name = Path::new(&args.policy)
         .file_name()
         .map_or_else(|| args.policy.clone(), |n| n.to_string_lossy().into_owned());
+    let run: String = name
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || "-_.".contains(c) {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    let run = if run.trim_matches('.').is_empty() {
+        "policy".to_string()
+    } else {
+        run
+    };
     for &seed in seeds {
         let mut rng = ChaCha8Rng::seed_from_u64(policy_seed(seed));
         if let Some(imitator) = imitator {
