@@ -38,19 +38,9 @@ out=$(realpath -m "$out")
 mkdir -p "$(dirname "$out")"
 command -v rerun >/dev/null 2>&1 || { echo "error: no rerun viewer on PATH: pip install rerun-sdk==0.36.3" >&2; exit 1; }
 
-# What is missing, from Debian's packages.
-packages=(xvfb mesa-vulkan-drivers libvulkan1 imagemagick xdotool)
-missing=()
-for p in "${packages[@]}"; do
-  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
-done
-if ((${#missing[@]})); then
-  sudo=""
-  if [ "$(id -u)" -ne 0 ]; then sudo="sudo"; fi
-  echo "installing ${missing[*]} ..." >&2
-  $sudo apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}" >&2
-fi
+# shellcheck source=scripts/install-missing.sh
+source "$(dirname "${BASH_SOURCE[0]}")/install-missing.sh"
+install_missing xvfb mesa-vulkan-drivers libvulkan1 imagemagick xdotool
 
 work=$(mktemp -d)
 xvfb_pid="" viewer_pid=""

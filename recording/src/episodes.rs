@@ -9,7 +9,7 @@ use crate::{Recording, RecordingError, Result};
 use agents::acting::policy::BatchPolicy;
 use envs::{EnvKind, EnvOptions, Observation, OwnedAction, VecEnv};
 
-/// One recorded episode: its env seed, θ and length.
+/// One recorded episode: its env seed and θ.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct Shown {
     pub seed: u64,
@@ -122,7 +122,7 @@ impl Recording {
             // The second reference of a pair is lighter, as its probe's line is.
             let grey = if i % 2 == 0 { [200, 200, 200] } else { [130, 130, 130] };
             if self.first_time(&entity) {
-                self.series_style(&self.stream, &entity, label, Some(grey), false)?;
+                self.series_style(&self.stream, &entity, label, Some(grey))?;
             }
             for t in [0, last] {
                 self.at("step", t);
@@ -152,7 +152,7 @@ impl Recording {
                 }
                 None => (label, color),
             };
-            self.series_style(&self.stream, &entity, &label, color, false)?;
+            self.series_style(&self.stream, &entity, &label, color)?;
         }
         self.at("step", step);
         self.stream
@@ -220,7 +220,10 @@ impl Recording {
                     if env.physics().is_some() {
                         self.static_scene(&format!("{}/{run}/scene", episode_path(k)), kind, &theta)
                             .map_err(as_agent)?;
-                        self.logged(run, |r| !std::mem::replace(&mut r.scene, true));
+                        self.logged(run, |r| {
+                            r.scene = true;
+                            true
+                        });
                     }
                     shown.push((k, theta));
                 }

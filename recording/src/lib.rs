@@ -108,6 +108,16 @@ fn at(stream: &RecordingStream, timeline: &'static str, t: usize) {
     stream.set_time_sequence(timeline, t as i64);
 }
 
+/// Names a new recording's `stream` and keeps the SDK's wall-clock timeline out of it
+/// (it would put curves and episodes on one axis).
+fn start(stream: &RecordingStream, name: &str, place: &str) -> Result<()> {
+    stream
+        .send_recording_name(name)
+        .map_err(|e| place_err(place, format!("cannot start: {e}")))?;
+    stream.set_log_time_enabled(false);
+    Ok(())
+}
+
 fn io_err(path: &Path, detail: impl std::fmt::Display) -> RecordingError {
     place_err(&path.display().to_string(), detail)
 }
@@ -155,10 +165,7 @@ impl Recording {
         let (curves, curves_storage) = builder(kind, "-training", &curves_name, &curves_id, &place)?
             .memory()
             .map_err(|e| io_err(path, format!("cannot start: {e}")))?;
-        curves
-            .send_recording_name(curves_name.as_str())
-            .map_err(|e| io_err(path, format!("cannot start: {e}")))?;
-        curves.set_log_time_enabled(false);
+        start(&curves, &curves_name, &place)?;
         let mut recording = Recording::open(stream, target, kind, name, &id, &place)?;
         recording.curves = Some(Curves {
             stream: curves,
@@ -176,11 +183,7 @@ impl Recording {
         id: &str,
         place: &str,
     ) -> Result<Recording> {
-        stream
-            .send_recording_name(name)
-            .map_err(|e| place_err(place, format!("cannot start: {e}")))?;
-        // The SDK's wall-clock timeline would put curves and episodes on one axis.
-        stream.set_log_time_enabled(false);
+        start(&stream, name, place)?;
         Ok(Recording {
             stream,
             curves: None,
@@ -260,31 +263,13 @@ impl Recording {
         }
     }
 
-    /// The style of the series at `entity`: its name in legends, its colour and whether
-    /// it is drawn as points (single values, which a line would not show) or a line.
-    fn series_style(
-        &self,
-        stream: &RecordingStream,
-        entity: &str,
-        label: &str,
-        color: Option<[u8; 3]>,
-        points: bool,
-    ) -> Result<()> {
-        let color = color.map(|[r, g, b]| rerun::Color::from_rgb(r, g, b));
-        let logged = if points {
-            let mut points = rerun::SeriesPoints::new().with_names([label]).with_marker_sizes([6.0]);
-            if let Some(c) = color {
-                points = points.with_colors([c]);
-            }
-            stream.log_static(entity, &points)
-        } else {
-            let mut lines = rerun::SeriesLines::new().with_names([label]);
-            if let Some(c) = color {
-                lines = lines.with_colors([c]);
-            }
-            stream.log_static(entity, &lines)
-        };
-        logged.map_err(|e| self.err(e))
+    /// The style of the line at `entity`: its name in legends and its colour.
+    fn series_style(&self, stream: &RecordingStream, entity: &str, label: &str, color: Option<[u8; 3]>) -> Result<()> {
+        let mut lines = rerun::SeriesLines::new().with_names([label]);
+        if let Some([r, g, b]) = color {
+            lines = lines.with_colors([rerun::Color::from_rgb(r, g, b)]);
+        }
+        stream.log_static(entity, &lines).map_err(|e| self.err(e))
     }
 
     /// Logs a learning curve: every named value on the `iteration` timeline (a live
@@ -330,7 +315,7 @@ impl Recording {
                 self.logged(run, |r| r.values.insert(name.clone()));
                 if self.first_time(&entity) {
                     let (label, color) = self.label_and_color(run);
-                    self.series_style(stream, &entity, &label, color, false)?;
+                    self.series_style(stream, &entity, &label, color)?;
                 }
             }
             let (timeline, t) = time(p, i);

@@ -1,8 +1,9 @@
 //! Recordings that stream while a run trains (`--rerun`): to an `.rrd` file that every
 //! flush rewrites whole with everything logged so far (so that the file is always one
-//! complete recording, which `rerun rrd verify` accepts), to a running viewer, or to a viewer started for the run. The
-//! curves are logged on the same entity paths, timelines, styles and layout as the
-//! recordings written after the fact, so a live recording and a final one look alike.
+//! complete recording, which `rerun rrd verify` accepts), to a running viewer, or to a
+//! viewer started for the run. The curves are logged with the labels and colours of the
+//! recordings written after the fact, per seed on the `iteration` timeline (the length
+//! of training is not known while it runs), under a layout of their own.
 //!
 //! The logging runs on a thread of its own, fed through a channel: training only queues
 //! its points, so a slow disk or a vanished viewer never holds it up. The first failure

@@ -43,10 +43,9 @@ pub(super) fn record(path: &Path, summary: &Summary, cells: &[Cell], cells_dir: 
             rec.reference_line(name, &label, "rollout_return", value, rgb(color_of(name)))?;
         }
     }
-    let mut learners: Vec<&str> = cells.iter().map(|c| c.algo.as_str()).collect();
-    learners.dedup();
-    for learner in &learners {
-        let mine: Vec<&Cell> = cells.iter().filter(|c| c.algo == *learner).collect();
+    let learners: std::collections::BTreeSet<&str> = cells.iter().map(|c| c.algo.as_str()).collect();
+    for learner in learners {
+        let mine: Vec<&Cell> = cells.iter().filter(|c| c.algo == learner).collect();
         let label = format!("{learner} (mean of {} seeds)", mine.len());
         rec.style(learner, &label, rgb(color_of(learner)));
         rec.curve_by_progress(learner, &mean_curve(&mine))?;
