@@ -1,5 +1,6 @@
-//! What each imitator may see: θ never enters an imitator's input (oracle BC aside), and
-//! the deconfounded imitator never queries the expert after the demonstrations.
+//! What each imitator may see: θ never enters an imitator's input (oracle BC aside), the
+//! deconfounded imitator never queries the expert after the demonstrations, and its
+//! offline variant neither queries the expert nor steps an environment.
 
 use agents::acting::episode::Episode;
 use agents::acting::head::ActionHead;
@@ -31,6 +32,7 @@ fn learners_ask_the_expert_only_where_their_algorithm_says() {
     let env = EnvOptions::default();
     for (algo, queries_on_own_states) in [
         (Algo::Deconfounded, false),
+        (Algo::DeconfoundedOffline, false),
         (Algo::ExactBelief, false),
         (Algo::NaiveBc, false),
         (Algo::Dagger, true),
@@ -295,4 +297,52 @@ fn dagger_learns_the_experts_labels_on_its_own_states() {
         (mean - 0.5).abs() < 0.05 && worst < 0.3,
         "mean action {mean}, worst {worst}"
     );
+}
+
+/// The env layer's count of training steps and the expert's labels, as every cell records
+/// them: none at all for the offline imitator on each env; the counts of their schedules
+/// for the learners that act (so the count is not a constant).
+#[test]
+fn the_offline_imitator_takes_no_env_step_and_no_expert_label_while_it_trains() {
+    agents::configure_threads(0);
+    for kind in [EnvKind::Bandit, EnvKind::HalfCheetahSpeed, EnvKind::AntGoal] {
+        let b = budget(kind, Preset::Smoke);
+        let horizon = kind.spec(&b.env_options(&EnvOptions::default())).unwrap().horizon as u64;
+        let expert: Box<dyn ExpertPolicy> = match kind {
+            EnvKind::Bandit => Box::new(agents::bandit::truth::BanditExpert(Default::default())),
+            _ => Box::new(Walker(kind.spec(&EnvOptions::default()).unwrap().action_dim)),
+        };
+        let run = |algo| {
+            train(kind, algo, &b, &EnvOptions::default(), 0, expert.as_ref(), &mut |_| {})
+                .unwrap()
+                .interaction
+        };
+        let offline = run(Algo::DeconfoundedOffline);
+        assert_eq!(offline.env_steps_in_training, 0, "{kind}: {offline:?}");
+        assert_eq!(offline.expert_queries_in_training, 0, "{kind}: {offline:?}");
+        let d = &b.deconfounded;
+        let online = run(Algo::Deconfounded);
+        assert_eq!(
+            online.env_steps_in_training,
+            (d.iterations * d.episodes_per_iteration) as u64 * horizon,
+            "{kind}: the online imitator's own rollouts"
+        );
+        assert_eq!(online.expert_queries_in_training, 0, "{kind}");
+        let dagger = run(Algo::Dagger);
+        let rounds = (b.dagger.iterations * b.dagger.episodes_per_iteration) as u64 * horizon;
+        assert_eq!(dagger.env_steps_in_training, rounds, "{kind}: DAgger's rounds");
+        assert_eq!(
+            dagger.expert_queries_in_training, rounds,
+            "{kind}: a label per visited state"
+        );
+    }
+}
+
+/// A continuous expert that pushes every actuator a little.
+struct Walker(usize);
+
+impl ExpertPolicy for Walker {
+    fn act(&self, obs: &[Observation], _rng: &mut ChaCha8Rng) -> agents::Result<Vec<OwnedAction>> {
+        Ok(obs.iter().map(|_| OwnedAction::Continuous(vec![0.3; self.0])).collect())
+    }
 }

@@ -7,6 +7,7 @@
 mod ant;
 mod bandit;
 mod halfcheetah;
+mod ledger;
 pub mod perf;
 mod rollout;
 mod sim;
@@ -15,6 +16,7 @@ mod vec_env;
 pub use ant::{ant_reward, AntGoal, AntIndicator, AntParams, CARTESIAN_STD, POLAR_STD};
 pub use bandit::{Bandit, BanditParams};
 pub use halfcheetah::{halfcheetah_reward, HalfCheetahParams, HalfCheetahSpeed};
+pub use ledger::StepLedger;
 pub use mujoco_sys::{Data, GeomType, MjError, Model};
 pub use rollout::{run_episode, EpisodeResult};
 pub use vec_env::VecEnv;
@@ -241,6 +243,7 @@ impl EnvKind {
             horizon: Some(options.horizon.unwrap_or(horizon)),
             indicator_noise,
             indicator,
+            ledger: StepLedger::default(),
         }
     }
 
@@ -253,7 +256,7 @@ impl EnvKind {
             });
         }
         let resolved = self.resolve(options);
-        Ok(match self {
+        let env: Box<dyn Env> = match self {
             EnvKind::HalfCheetahSpeed => {
                 let mut p = HalfCheetahParams::default();
                 p.horizon = resolved.horizon.unwrap_or(p.horizon);
@@ -280,7 +283,8 @@ impl EnvKind {
                 options.no_encoding("bandit")?;
                 Box::new(Bandit::new(p)?)
             }
-        })
+        };
+        Ok(options.ledger.attach(env))
     }
 }
 
@@ -318,6 +322,10 @@ pub struct EnvOptions {
     /// Ant: the indicator's encoding (its noise defaults to the encoding's own σ).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub indicator: Option<AntIndicator>,
+    /// Where the environments made from these options count their steps (not saved; off
+    /// unless set).
+    #[serde(skip)]
+    pub ledger: StepLedger,
 }
 
 impl EnvOptions {

@@ -672,3 +672,55 @@ fn bad_parameters_and_names_are_errors() {
     );
     assert_eq!("ant-goal".parse::<EnvKind>(), Ok(EnvKind::AntGoal));
 }
+
+#[test]
+fn a_counting_ledger_counts_every_step_of_every_env_made_from_its_options() {
+    use envs::{StepLedger, VecEnv};
+    let ledger = StepLedger::counting();
+    let counted = EnvOptions {
+        horizon: Some(20),
+        ledger: ledger.clone(),
+        ..Default::default()
+    };
+    let plain = EnvOptions {
+        horizon: Some(20),
+        ..Default::default()
+    };
+    assert_eq!(counted, plain, "a ledger is not part of what the options describe");
+    assert_eq!(
+        serde_json::to_string(&counted).unwrap(),
+        serde_json::to_string(&plain).unwrap(),
+        "nor of what is saved"
+    );
+    for kind in EnvKind::ALL {
+        let before = ledger.steps();
+        let mut one = kind.make(&counted).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut buf = Vec::new();
+        one.reset(3).unwrap();
+        for _ in 0..5 {
+            let space = one.spec().action_space.clone();
+            one.step(space.sample(&mut rng, &mut buf)).unwrap();
+        }
+        let mut batch = VecEnv::new((0..3).map(|_| kind.make(&counted).unwrap()).collect());
+        batch.reset(&[1, 2, 3]).unwrap();
+        let space = batch.spec().unwrap().action_space.clone();
+        for _ in 0..4 {
+            let actions: Vec<_> = (0..3).map(|_| space.sample_owned(&mut rng)).collect();
+            let actions: Vec<_> = actions.iter().map(|a| a.as_action()).collect();
+            for r in batch.step(&actions) {
+                r.unwrap();
+            }
+        }
+        let mut uncounted = kind.make(&plain).unwrap();
+        uncounted.reset(3).unwrap();
+        uncounted.step(space.sample(&mut rng, &mut buf)).unwrap();
+        assert_eq!(
+            ledger.steps() - before,
+            5 + 3 * 4,
+            "{kind}: one env and a batch of three"
+        );
+    }
+    assert_eq!(StepLedger::default().steps(), 0);
+    assert!(!StepLedger::default().is_counting());
+}

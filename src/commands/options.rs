@@ -25,6 +25,7 @@ impl EnvArgs {
             horizon: None,
             indicator_noise: self.indicator_noise,
             indicator: self.indicator,
+            ..Default::default()
         };
         kind.make(&options)?;
         Ok(options)

@@ -193,6 +193,7 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
         horizon: args.horizon.or(trained_in.horizon),
         indicator_noise: given.indicator_noise.or(trained_in.indicator_noise),
         indicator: given.indicator.or(trained_in.indicator),
+        ..Default::default()
     };
     let spec = args.env.spec(&options).context("cannot build the environment")?;
     let seeds: Vec<u64> = (0..args.episodes).map(|i| args.seed + i).collect();
@@ -238,12 +239,8 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
         eprintln!("wrote the recording {}", path.display());
     }
     let n = episodes.len() as f64;
-    let belief_check = match &imitator {
-        Some((agents::orchestration::learners::Imitator::Deconfounded(d), _))
-            if args.env.is_mujoco() && seeds.len() > 1 =>
-        {
-            Some(d.belief_check(args.env, &options, &seeds, &[])?)
-        }
+    let belief_check = match imitator.as_ref().and_then(|(i, _)| i.deconfounded()) {
+        Some(d) if args.env.is_mujoco() && seeds.len() > 1 => Some(d.belief_check(args.env, &options, &seeds, &[])?),
         _ => None,
     };
     let out = RolloutOut {

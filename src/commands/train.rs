@@ -53,9 +53,12 @@ struct TrainOut {
     sem_return: f64,
     metric_name: String,
     mean_metric: f64,
-    /// The deconfounded imitator on MuJoCo: its scores with shuffled beliefs.
+    /// The deconfounded imitators on MuJoCo: their scores with shuffled beliefs.
     #[serde(skip_serializing_if = "Option::is_none")]
     belief_check: Option<agents::algorithms::deconfounded::BeliefCheck>,
+    /// The env steps and expert labels training took, counted outside the learner.
+    #[serde(flatten)]
+    interaction: learners::Interaction,
     env_options: envs::EnvOptions,
     commit: &'static str,
 }
@@ -140,12 +143,11 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         sem_return,
         metric_name: args.env.spec(&env)?.metric_name.to_string(),
         mean_metric: rollouts.results.iter().map(|r| r.metric).sum::<f64>() / seeds.len().max(1) as f64,
-        belief_check: match &trained.imitator {
-            learners::Imitator::Deconfounded(d) if args.env.is_mujoco() => {
-                Some(d.belief_check(args.env, &env, &seeds, &trained.demos)?)
-            }
+        belief_check: match trained.imitator.deconfounded() {
+            Some(d) if args.env.is_mujoco() => Some(d.belief_check(args.env, &env, &seeds, &trained.demos)?),
             _ => None,
         },
+        interaction: trained.interaction,
         env_options: env,
         commit: COMMIT,
     };

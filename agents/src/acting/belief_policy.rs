@@ -45,8 +45,13 @@ impl BeliefPolicy {
     /// The head's outputs for `rows` (each `width` long, concatenated).
     pub fn forward(&self, rows: Vec<f32>) -> Result<Tensor> {
         let n = rows.len() / self.width;
-        self.mlp
-            .forward(&Tensor::from_vec(rows, (n, self.width), &Device::Cpu)?)
+        self.forward_tensor(&Tensor::from_vec(rows, (n, self.width), &Device::Cpu)?)
+    }
+
+    /// The head's outputs for `[n, width]` rows, differentiable in the rows (a belief that
+    /// is itself being learned).
+    pub fn forward_tensor(&self, rows: &Tensor) -> Result<Tensor> {
+        self.mlp.forward(rows)
     }
 
     /// The action distributions for `rows`.

@@ -339,7 +339,7 @@ impl BeliefEncoder {
 
     /// `[B·T, 2·latent]` outputs at every step of each episode (`[B·(T + 1), …]` with the
     /// step after the last action when `with_last`).
-    fn outputs_of(&self, episodes: &[&Episode], with_last: bool) -> Result<Tensor> {
+    pub(crate) fn outputs_of(&self, episodes: &[&Episode], with_last: bool) -> Result<Tensor> {
         match self {
             BeliefEncoder::Recurrent(r) => r.sequence_outputs(&if with_last {
                 r.sequence_inputs_with_last(episodes)?
@@ -394,7 +394,7 @@ pub struct DeconfoundedImitator {
     pub config: DeconfoundedConfig,
     pub encoder: BeliefEncoder,
     pub model_params: Params,
-    decoder: Mlp,
+    pub(crate) decoder: Mlp,
     pub policy: BeliefPolicy,
     obs_dim: usize,
     /// Per observation dimension, 1 / (size of its group).
@@ -403,10 +403,10 @@ pub struct DeconfoundedImitator {
 
 /// An episode in the form the ELBO reads it: normalised observations o₀ … o_T and the
 /// actions as network inputs, computed once when it enters the replay.
-struct Prepared {
-    obs: Vec<f32>,
-    actions: Vec<f32>,
-    len: usize,
+pub(crate) struct Prepared {
+    pub(crate) obs: Vec<f32>,
+    pub(crate) actions: Vec<f32>,
+    pub(crate) len: usize,
 }
 
 impl DeconfoundedImitator {
@@ -475,12 +475,12 @@ impl DeconfoundedImitator {
     }
 
     /// (mean, log σ) of the encoder's output rows.
-    fn split(&self, out: &Tensor) -> Result<(Tensor, Tensor)> {
+    pub(crate) fn split(&self, out: &Tensor) -> Result<(Tensor, Tensor)> {
         let l = self.config.latent;
         Ok((out.narrow(1, 0, l)?, out.narrow(1, l, l)?.clamp(-5.0, 2.0)?))
     }
 
-    fn prepare(&self, e: &Episode) -> Result<Prepared> {
+    pub(crate) fn prepare(&self, e: &Episode) -> Result<Prepared> {
         let mut obs = Vec::with_capacity((e.obs.len() + 1) * self.obs_dim);
         for o in e.obs.iter().chain(std::iter::once(&e.last_obs)) {
             self.encoder.obs_norm().normalize_into(o, &mut obs);
@@ -498,19 +498,22 @@ impl DeconfoundedImitator {
 
     /// Decoder inputs without θ̂, targets, the weight of each target entry (its group's
     /// 1/size; 0 past the episode's end), and for every input row the encoder row
-    /// (b·T + t) whose θ̂ it takes.
-    fn prediction_rows(&self, batch: &[&Prepared], rng: &mut ChaCha8Rng) -> Result<(Tensor, Tensor, Tensor, Vec<u32>)> {
-        let (k, a, o) = (
-            self.config.prediction_steps,
-            self.policy.head.kind.outputs(),
-            self.obs_dim,
-        );
+    /// (b·T + t) whose θ̂ it takes: `per_episode` steps of each episode (0: every step),
+    /// each predicting `k` steps ahead.
+    pub(crate) fn prediction_rows(
+        &self,
+        batch: &[&Prepared],
+        per_episode: usize,
+        k: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<(Tensor, Tensor, Tensor, Vec<u32>)> {
+        let (a, o) = (self.policy.head.kind.outputs(), self.obs_dim);
         let (mut inputs, mut targets, mut mask, mut anchors) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let t_len = batch.first().map_or(0, |p| p.len);
         for (b, p) in batch.iter().enumerate() {
             let obs = |t: usize| &p.obs[t * o..(t + 1) * o];
             let act = |t: usize| &p.actions[t * a..(t + 1) * a];
-            let times: Vec<usize> = match self.config.anchors {
+            let times: Vec<usize> = match per_episode {
                 n if n == 0 || n >= p.len => (0..p.len).collect(),
                 n => {
                     let mut picked = sample(rng, p.len, n).into_vec();
@@ -564,13 +567,19 @@ impl DeconfoundedImitator {
 
     /// The negative ELBO on a batch of the imitator's own episodes: (reconstruction per
     /// anchor step, KL per step).
-    fn elbo(&self, episodes: &[&Episode], prepared: &[&Prepared], rng: &mut ChaCha8Rng) -> Result<(Tensor, Tensor)> {
+    pub(crate) fn elbo(
+        &self,
+        episodes: &[&Episode],
+        prepared: &[&Prepared],
+        rng: &mut ChaCha8Rng,
+    ) -> Result<(Tensor, Tensor)> {
         let (b, t, l) = (episodes.len(), episodes[0].actions.len(), self.config.latent);
         let out = self.encoder.outputs_of(episodes, false)?;
         let (mu, log_sigma) = self.split(&out)?;
         let eps: Vec<f32> = (0..b * t * l).map(|_| StandardNormal.sample(rng)).collect();
         let z = (&mu + (log_sigma.exp()? * Tensor::from_vec(eps, (b * t, l), &Device::Cpu)?)?)?;
-        let (inputs, target, weights, anchors) = self.prediction_rows(prepared, rng)?;
+        let (inputs, target, weights, anchors) =
+            self.prediction_rows(prepared, self.config.anchors, self.config.prediction_steps, rng)?;
         let anchor_steps = match self.config.decoder {
             Decoder::MultiStep => anchors.len(),
             Decoder::Rolled => anchors.windows(2).filter(|w| w[0] != w[1]).count() + 1,
@@ -594,7 +603,7 @@ impl DeconfoundedImitator {
 
     /// The policy's input rows of every step of each demonstration, normalised observation
     /// ⊕ the belief it is cloned on (no gradient reaches the encoder).
-    fn policy_rows(&self, demos: &[Episode]) -> Result<Vec<Vec<f32>>> {
+    pub(crate) fn policy_rows(&self, demos: &[Episode]) -> Result<Vec<Vec<f32>>> {
         let (l, o) = (self.config.latent, self.obs_dim);
         let hindsight = self.config.policy_latent == PolicyLatent::Hindsight;
         let means = self.posterior_means(demos, hindsight)?;

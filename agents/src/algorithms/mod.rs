@@ -2,6 +2,7 @@
 
 pub mod dagger;
 pub mod deconfounded;
+pub mod deconfounded_offline;
 pub mod exact_belief;
 pub mod gail;
 pub mod naive_bc;

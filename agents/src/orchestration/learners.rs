@@ -7,6 +7,7 @@ use crate::acting::policy::{demonstrations, BatchPolicy, ExpertPolicy};
 use crate::acting::recurrent::{RecurrentActor, RecurrentConfig, RecurrentPolicy};
 use crate::algorithms::dagger::{self, DaggerConfig};
 use crate::algorithms::deconfounded::{DeconfoundedActor, DeconfoundedConfig, DeconfoundedImitator};
+use crate::algorithms::deconfounded_offline::{OfflineConfig, OfflineImitator};
 use crate::algorithms::exact_belief::{ExactBeliefActor, ExactBeliefImitator};
 use crate::algorithms::gail::{GailConfig, GailImitator};
 use crate::algorithms::naive_bc::{self, BcConfig};
@@ -36,19 +37,22 @@ pub enum Algo {
     NaiveBc,
     Dagger,
     Deconfounded,
+    /// The deconfounded imitator from the demonstrations alone (Algorithm 5).
+    DeconfoundedOffline,
     Gail,
     /// The deconfounded imitator's policy on the exact posterior of θ (a reference).
     ExactBelief,
 }
 
 impl Algo {
-    pub const ALL: [Algo; 8] = [
+    pub const ALL: [Algo; 9] = [
         Algo::TrueConditional,
         Algo::TrueInterventional,
         Algo::OracleBc,
         Algo::NaiveBc,
         Algo::Dagger,
         Algo::Deconfounded,
+        Algo::DeconfoundedOffline,
         Algo::Gail,
         Algo::ExactBelief,
     ];
@@ -61,6 +65,7 @@ impl Algo {
             Algo::NaiveBc => "naive-bc",
             Algo::Dagger => "dagger",
             Algo::Deconfounded => "deconfounded",
+            Algo::DeconfoundedOffline => "deconfounded-offline",
             Algo::Gail => "gail",
             Algo::ExactBelief => "exact-belief",
         }
@@ -141,6 +146,9 @@ pub struct Budget {
     /// Checkpoints written before GAIL existed read the paper's GAIL here.
     #[serde(default)]
     pub gail: GailConfig,
+    /// Budgets written before the offline imitator existed read its `paper` preset here.
+    #[serde(default)]
+    pub deconfounded_offline: OfflineConfig,
 }
 
 impl Budget {
@@ -155,6 +163,7 @@ impl Budget {
             Algo::NaiveBc => json!({"policy": self.policy, "bc": self.bc}),
             Algo::Dagger => json!({"policy": self.policy, "dagger": self.dagger}),
             Algo::Deconfounded => json!({"deconfounded": self.deconfounded}),
+            Algo::DeconfoundedOffline => json!({"deconfounded_offline": self.deconfounded_offline}),
             // It has no encoder: the encoder's kind does not change what it trains.
             Algo::ExactBelief => json!({"deconfounded": crate::algorithms::deconfounded::DeconfoundedConfig {
                 encoder_kind: Default::default(),
@@ -198,6 +207,7 @@ pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
         dagger: DaggerConfig::preset(kind, preset),
         deconfounded: DeconfoundedConfig::preset(kind, preset),
         gail: GailConfig::preset(kind, preset),
+        deconfounded_offline: OfflineConfig::preset(kind, preset),
     }
 }
 
@@ -208,6 +218,7 @@ pub enum Imitator {
     Recurrent(RecurrentPolicy),
     Oracle(OracleBc),
     Deconfounded(DeconfoundedImitator),
+    DeconfoundedOffline(OfflineImitator),
     ExactBelief(ExactBeliefImitator),
     Gail(GailImitator),
 }
@@ -274,6 +285,13 @@ impl Imitator {
                 budget.deconfounded.clone(),
                 seed,
             )?),
+            Algo::DeconfoundedOffline => Imitator::DeconfoundedOffline(OfflineImitator::new(
+                shapes.obs_dim,
+                shapes.head,
+                &shapes.obs_groups.iter().map(|g| g.1).collect::<Vec<_>>(),
+                budget.deconfounded_offline.clone(),
+                seed,
+            )?),
             Algo::ExactBelief => Imitator::ExactBelief(ExactBeliefImitator::new(
                 kind,
                 options,
@@ -299,27 +317,44 @@ impl Imitator {
             Imitator::Recurrent(p) => Box::new(RecurrentActor::batched(p, batch)?),
             Imitator::Oracle(p) => Box::new(OracleActor { policy: p }),
             Imitator::Deconfounded(d) => Box::new(DeconfoundedActor::batched(d, batch)?),
+            Imitator::DeconfoundedOffline(o) => Box::new(DeconfoundedActor::batched(&o.imitator, batch)?),
             Imitator::ExactBelief(e) => Box::new(ExactBeliefActor::batched(e, batch)),
             Imitator::Gail(g) => Box::new(RecurrentActor::batched(&g.generator.policy, batch)?),
         })
     }
 
+    /// The online deconfounded imitator, or the one the offline imitator acts with: what
+    /// a belief check reads.
+    pub fn deconfounded(&self) -> Option<&DeconfoundedImitator> {
+        match self {
+            Imitator::Deconfounded(d) => Some(d),
+            Imitator::DeconfoundedOffline(o) => Some(&o.imitator),
+            _ => None,
+        }
+    }
+
     /// Every trainable tensor, by a name unique across the imitator's parts.
     fn vars(&self) -> Vec<(String, candle_core::Var)> {
-        let prefixed = |prefix: &str, p: &crate::numerics::nn::Params| {
+        fn prefixed(prefix: &str, p: &crate::numerics::nn::Params) -> Vec<(String, candle_core::Var)> {
             p.vars()
                 .into_iter()
                 .map(|(n, v)| (format!("{prefix}.{n}"), v))
-                .collect::<Vec<_>>()
-        };
+                .collect()
+        }
+        fn deconfounded_vars(d: &DeconfoundedImitator) -> Vec<(String, candle_core::Var)> {
+            let mut v = prefixed("encoder", d.encoder.params());
+            v.extend(prefixed("model", &d.model_params));
+            v.extend(prefixed("policy", &d.policy.params));
+            v
+        }
         match self {
             Imitator::Exact(_) => Vec::new(),
             Imitator::Recurrent(p) => prefixed("policy", &p.params),
             Imitator::Oracle(p) => prefixed("oracle", &p.params),
-            Imitator::Deconfounded(d) => {
-                let mut v = prefixed("encoder", d.encoder.params());
-                v.extend(prefixed("model", &d.model_params));
-                v.extend(prefixed("policy", &d.policy.params));
+            Imitator::Deconfounded(d) => deconfounded_vars(d),
+            Imitator::DeconfoundedOffline(o) => {
+                let mut v = deconfounded_vars(&o.imitator);
+                v.extend(prefixed("offline_encoder", &o.offline_encoder.params));
                 v
             }
             Imitator::ExactBelief(e) => prefixed("policy", &e.policy.params),
@@ -338,6 +373,7 @@ impl Imitator {
             Imitator::Recurrent(p) => Some(&p.obs_norm),
             Imitator::Oracle(p) => Some(&p.norm),
             Imitator::Deconfounded(d) => Some(d.encoder.obs_norm()),
+            Imitator::DeconfoundedOffline(o) => Some(o.obs_norm()),
             Imitator::ExactBelief(e) => Some(&e.obs_norm),
             Imitator::Gail(g) => Some(&g.generator.policy.obs_norm),
         }
@@ -349,6 +385,7 @@ impl Imitator {
             Imitator::Recurrent(p) => p.obs_norm = norm,
             Imitator::Oracle(p) => p.norm = norm,
             Imitator::Deconfounded(d) => d.encoder.set_obs_norm(norm),
+            Imitator::DeconfoundedOffline(o) => o.set_obs_norm(norm),
             Imitator::ExactBelief(e) => e.obs_norm = norm,
             Imitator::Gail(g) => g.generator.set_normalizer(norm),
         }
@@ -379,6 +416,31 @@ pub struct Trained {
     pub wall_s: f64,
     /// The demonstrations it learned from (none for the exact answers).
     pub demos: Vec<Episode>,
+    pub interaction: Interaction,
+}
+
+/// What a learner took from the world while it trained, counted outside the learner: the
+/// steps of every environment made from its options (by the env layer's
+/// [`envs::StepLedger`]) and the observations it asked the expert to label. Collecting the
+/// demonstrations comes before training and is not counted.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Interaction {
+    pub env_steps_in_training: u64,
+    pub expert_queries_in_training: u64,
+}
+
+/// An expert that counts the observations it labels.
+struct CountingExpert<'a> {
+    expert: &'a dyn ExpertPolicy,
+    queries: std::sync::atomic::AtomicU64,
+}
+
+impl ExpertPolicy for CountingExpert<'_> {
+    fn act(&self, obs: &[envs::Observation], rng: &mut rand_chacha::ChaCha8Rng) -> Result<Vec<envs::OwnedAction>> {
+        self.queries
+            .fetch_add(obs.len() as u64, std::sync::atomic::Ordering::Relaxed);
+        self.expert.act(obs, rng)
+    }
 }
 
 /// Trains `algo` on `kind` with `budget`, in the environment `env` (options beside the
@@ -406,6 +468,7 @@ pub fn train(
             curve: Vec::new(),
             demos: Vec::new(),
             wall_s: start.elapsed().as_secs_f64(),
+            interaction: Interaction::default(),
         });
     }
     let demos = demos_for(kind, budget, env, expert, seed)?;
@@ -417,6 +480,16 @@ pub fn train(
         imitator.set_normalizer(norm);
     }
     let train_seed = streams::training(seed);
+    // From here on every env step and expert label is counted.
+    let ledger = envs::StepLedger::counting();
+    let options = EnvOptions {
+        ledger: ledger.clone(),
+        ..options
+    };
+    let counted = CountingExpert {
+        expert,
+        queries: Default::default(),
+    };
     let curve = match &imitator {
         Imitator::Exact(_) => Vec::new(),
         Imitator::Recurrent(p) if algo == Algo::NaiveBc => {
@@ -428,7 +501,7 @@ pub fn train(
             &budget.dagger,
             kind,
             &options,
-            |obs, rng| expert.act(obs, rng),
+            |obs, rng| counted.act(obs, rng),
             train_seed,
             on_point,
         )?,
@@ -438,17 +511,23 @@ pub fn train(
             "loss",
         ),
         Imitator::Deconfounded(d) => d.train(&demos, kind, &options, train_seed, on_point)?,
+        Imitator::DeconfoundedOffline(o) => o.train(&demos, train_seed, on_point)?,
         Imitator::ExactBelief(e) => e.train(&demos, train_seed, on_point)?,
         Imitator::Gail(g) => g.train(&demos, kind, &options, train_seed, on_point)?,
     };
     if let Some(bad) = curve.iter().flat_map(|p| p.values.iter()).find(|(_, v)| !v.is_finite()) {
         return Err(AgentError::Diverged(format!("{} became {}", bad.0, bad.1)));
     }
+    let interaction = Interaction {
+        env_steps_in_training: ledger.steps(),
+        expert_queries_in_training: counted.queries.into_inner(),
+    };
     Ok(Trained {
         imitator,
         curve,
         demos,
         wall_s: start.elapsed().as_secs_f64(),
+        interaction,
     })
 }
 
@@ -497,6 +576,24 @@ pub fn cost_estimate(algo: Algo, budget: &Budget, horizon: usize) -> f64 {
             let elbo = supervised(d.encoder_steps, d.batch_episodes) * (1.0 + MLP_ROW * d.prediction_steps as f64);
             let policy = MLP_ROW * supervised(d.policy_steps, d.batch_episodes);
             d.iterations as f64 * (elbo + policy + ENV_STEP * d.episodes_per_iteration as f64 * t)
+        }
+        Algo::DeconfoundedOffline => {
+            let o = &budget.deconfounded_offline;
+            let d = &o.pieces;
+            let synthetic = match o.synthetic_horizon {
+                0 => t,
+                h => h as f64,
+            };
+            // The VAE reads every step through q_off and π_η; q_on's ELBO runs on the
+            // synthetic trajectories; generating them is an MLP row per step.
+            let vae = 3.0 * MLP_ROW * supervised(d.policy_steps, d.batch_episodes);
+            let elbo = MLP_ROW
+                * d.encoder_steps as f64
+                * d.batch_episodes as f64
+                * synthetic
+                * (1.0 + d.prediction_steps as f64);
+            let generate = 2.0 * MLP_ROW * d.episodes_per_iteration as f64 * synthetic;
+            d.iterations as f64 * (vae + elbo + generate)
         }
         Algo::ExactBelief => {
             let d = &budget.deconfounded;

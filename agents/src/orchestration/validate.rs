@@ -103,6 +103,34 @@ fn recurrent_parameters(input: usize, c: &crate::acting::recurrent::RecurrentCon
     (input as f64 + 1.0) * e + 3.0 * (e + g + 2.0) * g + mlp_parameters(c.gru, &c.head, output)
 }
 
+/// The deconfounded imitators' shared pieces and schedule, under `name`.
+fn pieces(c: &mut Checker, name: &str, d: &crate::algorithms::deconfounded::DeconfoundedConfig, horizon: usize) {
+    c.count(&format!("{name}.latent"), d.latent, 1, MAX_LATENT);
+    c.widths(&format!("{name}.decoder_hidden"), &d.decoder_hidden);
+    c.widths(&format!("{name}.policy_hidden"), &d.policy_hidden);
+    c.count(&format!("{name}.iterations"), d.iterations, 1, MAX_STEPS);
+    c.count(
+        &format!("{name}.episodes_per_iteration"),
+        d.episodes_per_iteration,
+        1,
+        MAX_EPISODES,
+    );
+    c.count(&format!("{name}.replay_episodes"), d.replay_episodes, 1, MAX_EPISODES);
+    c.count(&format!("{name}.encoder_steps"), d.encoder_steps, 1, MAX_STEPS);
+    c.count(&format!("{name}.policy_steps"), d.policy_steps, 1, MAX_STEPS);
+    c.count(&format!("{name}.batch_episodes"), d.batch_episodes, 1, MAX_EPISODES);
+    c.real(&format!("{name}.lr"), d.lr, 0.0, 10.0, true);
+    c.real(&format!("{name}.beta"), d.beta, 0.0, 1e6, false);
+    c.real(&format!("{name}.recon_std"), d.recon_std, 0.0, 1e6, true);
+    c.count(
+        &format!("{name}.prediction_steps"),
+        d.prediction_steps,
+        1,
+        horizon.max(1),
+    );
+    c.count(&format!("{name}.anchors"), d.anchors, 0, horizon);
+}
+
 impl Budget {
     /// Every field in range and every allocation it implies affordable, for `kind` with
     /// `env` (the budget's horizon applies over it); otherwise the first field that is not.
@@ -118,6 +146,10 @@ impl Budget {
         for (name, r) in [
             ("policy", &self.policy),
             ("deconfounded.encoder", &self.deconfounded.encoder),
+            (
+                "deconfounded_offline.pieces.encoder",
+                &self.deconfounded_offline.pieces.encoder,
+            ),
         ] {
             c.count(&format!("{name}.embed"), r.embed, 1, MAX_WIDTH);
             c.count(&format!("{name}.gru"), r.gru, 1, MAX_WIDTH);
@@ -138,31 +170,18 @@ impl Budget {
             1,
             MAX_EPISODES,
         );
-        let d = &self.deconfounded;
-        c.count("deconfounded.latent", d.latent, 1, MAX_LATENT);
-        c.widths("deconfounded.decoder_hidden", &d.decoder_hidden);
-        c.widths("deconfounded.policy_hidden", &d.policy_hidden);
-        c.count("deconfounded.iterations", d.iterations, 1, MAX_STEPS);
+        pieces(&mut c, "deconfounded", &self.deconfounded, spec.horizon);
+        let offline = &self.deconfounded_offline;
+        pieces(&mut c, "deconfounded_offline.pieces", &offline.pieces, spec.horizon);
         c.count(
-            "deconfounded.episodes_per_iteration",
-            d.episodes_per_iteration,
-            1,
-            MAX_EPISODES,
+            "deconfounded_offline.synthetic_horizon",
+            offline.synthetic_horizon,
+            0,
+            spec.horizon,
         );
-        c.count("deconfounded.replay_episodes", d.replay_episodes, 1, MAX_EPISODES);
-        c.count("deconfounded.encoder_steps", d.encoder_steps, 1, MAX_STEPS);
-        c.count("deconfounded.policy_steps", d.policy_steps, 1, MAX_STEPS);
-        c.count("deconfounded.batch_episodes", d.batch_episodes, 1, MAX_EPISODES);
-        c.real("deconfounded.lr", d.lr, 0.0, 10.0, true);
-        c.real("deconfounded.beta", d.beta, 0.0, 1e6, false);
-        c.real("deconfounded.recon_std", d.recon_std, 0.0, 1e6, true);
-        c.count(
-            "deconfounded.prediction_steps",
-            d.prediction_steps,
-            1,
-            spec.horizon.max(1),
-        );
-        c.count("deconfounded.anchors", d.anchors, 0, spec.horizon);
+        if let Err(e) = offline.check() {
+            c.fail("deconfounded_offline.pieces.decoder", offline.pieces.decoder, &e);
+        }
         let g = &self.gail;
         let p = &g.ppo;
         c.count("gail.ppo.num_envs", p.num_envs, 1, MAX_ENVS);
@@ -242,11 +261,12 @@ impl Budget {
             + self.eval_episodes as f64
             + self.dagger.iterations as f64 * self.dagger.episodes_per_iteration as f64
             + d.replay_episodes as f64
+            + self.deconfounded_offline.pieces.replay_episodes as f64
             + self.gail.ppo.num_envs as f64;
         let bytes = held * episode_bytes;
         if bytes > MAX_EPISODE_BYTES {
             return Err(format!(
-                "the episodes it holds (demos, evaluation, DAgger's rounds, the replay, GAIL's rollouts: {held:.0} of {} steps) need {:.1} GiB; at most {:.0} GiB",
+                "the episodes it holds (demos, evaluation, DAgger's rounds, the replays, GAIL's rollouts: {held:.0} of {} steps) need {:.1} GiB; at most {:.0} GiB",
                 spec.horizon,
                 bytes / (1u64 << 30) as f64,
                 MAX_EPISODE_BYTES / (1u64 << 30) as f64

@@ -52,6 +52,10 @@ pub struct Cell {
     /// The expert's folder given with `--expert` (none: the shipped expert).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub expert: Option<PathBuf>,
+    /// The env steps and expert labels its training took, counted outside the learner
+    /// (none in cells written before they were counted).
+    #[serde(default, flatten, skip_serializing_if = "Option::is_none")]
+    pub interaction: Option<learners::Interaction>,
 }
 
 /// A plan and the expert its learners imitate: what every cell of one bench shares.
@@ -108,6 +112,7 @@ fn run_cell(setup: &Setup, id: CellId, dir: &Path) -> anyhow::Result<Cell> {
         budget: Some(b.clone()),
         env_options: plan.env_options.clone(),
         expert: plan.expert.clone(),
+        interaction: Some(trained.interaction),
     };
     score(plan, &trained.imitator, &mut cell)?;
     cell.wall_s = start.elapsed().as_secs_f64();

@@ -58,6 +58,10 @@ pub struct Decomposition {
     pub encoder_gap: Option<GapStats>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub cloning_gap: Option<GapStats>,
+    /// What learning from the demonstrations alone costs: the online deconfounded
+    /// imitator's score minus its offline variant's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub offline_gap: Option<GapStats>,
 }
 
 #[derive(Serialize)]
@@ -113,6 +117,7 @@ fn gap(a: &[f64], b: &[f64]) -> f64 {
 #[derive(Serialize)]
 struct BeliefAblation {
     env: String,
+    algo: String,
     commit: &'static str,
     command: String,
     method: &'static str,
@@ -144,15 +149,22 @@ struct BeliefAblationCell {
     demo_probe_r2_by_step: Option<ProbeByStep>,
 }
 
-fn belief_ablation(setup: &Setup, cells_dir: &Path, random: f64, expert: f64) -> anyhow::Result<BeliefAblation> {
+/// The belief ablation of `algo`'s cells (the online or the offline deconfounded imitator).
+fn belief_ablation(
+    setup: &Setup,
+    algo: Algo,
+    cells_dir: &Path,
+    random: f64,
+    expert: f64,
+) -> anyhow::Result<BeliefAblation> {
     let plan = setup.plan;
     let normalize = |r: f64| (r - random) / (expert - random);
     let eval = eval_seeds(plan.budget.eval_episodes);
     let mut out = Vec::new();
     for seed in 0..plan.seeds {
-        let (imitator, _) = learners::load(&cells_dir.join(format!("deconfounded-seed{seed}")), Some(plan.kind))?;
-        let learners::Imitator::Deconfounded(d) = imitator else {
-            bail!("cells/deconfounded-seed{seed} does not hold a deconfounded imitator");
+        let (imitator, _) = learners::load(&cells_dir.join(format!("{algo}-seed{seed}")), Some(plan.kind))?;
+        let Some(d) = imitator.deconfounded() else {
+            bail!("cells/{algo}-seed{seed} does not hold a deconfounded imitator");
         };
         let demos = learners::demos_for(plan.kind, &plan.budget, &plan.env_options, setup.expert.as_ref(), seed)?;
         let check = d.belief_check(plan.kind, &plan.env(), &eval, &demos)?;
@@ -170,9 +182,10 @@ fn belief_ablation(setup: &Setup, cells_dir: &Path, random: f64, expert: f64) ->
     let avg = |f: fn(&BeliefAblationCell) -> f64| out.iter().map(f).sum::<f64>() / out.len().max(1) as f64;
     Ok(BeliefAblation {
         env: plan.kind.name().to_string(),
+        algo: algo.name().to_string(),
         commit: COMMIT,
         command: plan.command.clone(),
-        method: "each deconfounded cell is evaluated on the bench's evaluation seeds twice, in one lockstep batch each: as trained, and with the policy of episode i acting on the online belief of episode i + 1 (mod the number of episodes) while its own encoder keeps reading its own history; scores are normalised like the summary's. Probes: at each listed step t, the out-of-sample R² (two-fold, even and odd episodes) of a linear map from the belief held at t to θ, from the learned posterior mean and from the exact posterior mean (the exact-belief learner's) on the same episodes: the evaluation episodes as trained, and the cell's own demonstrations, where the exact posterior reads the indicators only",
+        method: "each cell is evaluated on the bench's evaluation seeds twice, in one lockstep batch each: as trained, and with the policy of episode i acting on the online belief of episode i + 1 (mod the number of episodes) while its own encoder keeps reading its own history; scores are normalised like the summary's. Probes: at each listed step t, the out-of-sample R² (two-fold, even and odd episodes) of a linear map from the belief held at t to θ, from the learned posterior mean and from the exact posterior mean (the exact-belief learner's) on the same episodes: the evaluation episodes as trained, and the cell's own demonstrations, where the exact posterior reads the indicators only",
         normal: avg(|c| c.normal),
         shuffled_belief: avg(|c| c.shuffled_belief),
         mean_metric_normal: avg(|c| c.metric_normal),
@@ -287,6 +300,8 @@ fn summarise(setup: &Setup, cells: &[Cell], start: Instant) -> anyhow::Result<Su
         Decomposition {
             encoder_gap: has(Algo::Deconfounded).then(|| gap_stats(&exact, &scores_of(Algo::Deconfounded))),
             cloning_gap: has(Algo::Dagger).then(|| gap_stats(&scores_of(Algo::Dagger), &exact)),
+            offline_gap: (has(Algo::Deconfounded) && has(Algo::DeconfoundedOffline))
+                .then(|| gap_stats(&scores_of(Algo::Deconfounded), &scores_of(Algo::DeconfoundedOffline))),
         }
     });
     let spec = kind.spec(&plan.env())?;
@@ -328,9 +343,14 @@ pub fn write_outputs(setup: &Setup, out: &Path, mut cells: Vec<Cell>, start: Ins
         .map(|c| with_episode_returns(plan, &cells_dir, c))
         .collect::<anyhow::Result<_>>()?;
     let summary = summarise(setup, &cells, start)?;
-    if plan.kind.is_mujoco() && plan.algos.contains(&Algo::Deconfounded) {
-        let ablation = belief_ablation(setup, &cells_dir, summary.random_return, summary.expert_return)?;
-        save_json(&out.join("belief_ablation.json"), &ablation)?;
+    for (algo, file) in [
+        (Algo::Deconfounded, "belief_ablation.json"),
+        (Algo::DeconfoundedOffline, "belief_ablation-deconfounded-offline.json"),
+    ] {
+        if plan.kind.is_mujoco() && plan.algos.contains(&algo) {
+            let ablation = belief_ablation(setup, algo, &cells_dir, summary.random_return, summary.expert_return)?;
+            save_json(&out.join(file), &ablation)?;
+        }
     }
     save_json(&out.join("summary.json"), &summary)?;
     write_atomic(&out.join("summary.md"), markdown(&summary).as_bytes())?;

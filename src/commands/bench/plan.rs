@@ -15,12 +15,13 @@ use std::path::{Path, PathBuf};
 const PLAN_FILE: &str = "plan.json";
 
 /// What a bench writes into its folder beside `plan.json`.
-const OUTPUTS: [&str; 8] = [
+const OUTPUTS: [&str; 9] = [
     "summary.json",
     "summary.md",
     "curves.png",
     "recording.rrd",
     "belief_ablation.json",
+    "belief_ablation-deconfounded-offline.json",
     "cells",
     "curves",
     "slurm",

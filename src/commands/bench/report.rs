@@ -136,10 +136,11 @@ pub(crate) fn scores(curve: &[CurvePoint], eval_return: f64, eval_metric: f64) -
 /// A learner's (or reference's) colour, the same in every panel and every env's figure:
 /// a slot in plotters' Palette99, in the order expert, random, then `Algo::ALL`. The six
 /// learners of a robot bench take hues far apart (green oracle BC, purple naive BC, blue
-/// DAgger, red deconfounded, brown GAIL, teal exact-belief); the references are navy and
-/// grey, and the bandit's exact answers yellow and cyan.
+/// DAgger, red deconfounded, orange for its offline variant, brown GAIL, teal
+/// exact-belief); the references are navy and grey, and the bandit's exact answers yellow
+/// and cyan.
 pub(super) fn color_of(name: &str) -> usize {
-    const SLOTS: [usize; Algo::ALL.len() + 2] = [18, 19, 2, 6, 1, 5, 3, 0, 12, 10];
+    const SLOTS: [usize; Algo::ALL.len() + 2] = [18, 19, 2, 6, 1, 5, 3, 0, 4, 12, 10];
     ["expert", "random"]
         .into_iter()
         .chain(Algo::ALL.iter().map(|a| a.name()))
@@ -163,7 +164,10 @@ pub(super) fn panels(s: &Summary, cells: &[Cell], algos: &[Algo]) -> Vec<super::
             .iter()
             .filter_map(|a| {
                 let mine = of(a);
-                let name = if *a == Algo::Deconfounded { "policy_nll" } else { "loss" };
+                let name = match a {
+                    Algo::Deconfounded | Algo::DeconfoundedOffline => "policy_nll",
+                    _ => "loss",
+                };
                 let points = mean_series(&mine, name, |p| p.grad_steps as f64);
                 (!points.is_empty()).then(|| Series {
                     name: a.name().to_string(),
@@ -301,6 +305,11 @@ pub(super) fn markdown(s: &Summary) -> String {
         md.push_str("\nDecomposition, in normalised score [95% CI]:\n\n");
         md.push_str(&line("encoder gap", "exact-belief − deconfounded", &d.encoder_gap));
         md.push_str(&line("cloning gap", "DAgger − exact-belief", &d.cloning_gap));
+        md.push_str(&line(
+            "offline gap",
+            "deconfounded − deconfounded-offline",
+            &d.offline_gap,
+        ));
     }
     md.push_str(&format!(
         "\nStatistics: {}. With {} seeds the intervals rest on few training runs.\n",

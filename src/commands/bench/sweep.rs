@@ -19,11 +19,12 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// The learners a sweep compares unless told otherwise.
-const DEFAULT_ALGOS: [Algo; 5] = [
+const DEFAULT_ALGOS: [Algo; 6] = [
     Algo::OracleBc,
     Algo::NaiveBc,
     Algo::Dagger,
     Algo::Deconfounded,
+    Algo::DeconfoundedOffline,
     Algo::ExactBelief,
 ];
 
@@ -37,7 +38,7 @@ pub struct SweepArgs {
     #[arg(long, value_delimiter = ',', value_name = "V1,V2,...")]
     values: Option<Vec<f64>>,
     /// Comma-separated learners (default: oracle-bc, naive-bc, dagger, deconfounded,
-    /// exact-belief where it runs).
+    /// deconfounded-offline, exact-belief where it runs).
     #[arg(long, value_delimiter = ',')]
     algos: Option<Vec<String>>,
     /// Training seeds per learner and strength.
