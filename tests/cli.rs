@@ -199,6 +199,7 @@ fn bandit_smoke_bench_writes_a_summary_and_resumes_without_redoing_cells() {
         "oracle-bc",
         "naive-bc",
         "deconfounded",
+        "deconfounded-offline",
         "gail",
     ] {
         let a = &first["algos"][algo];
@@ -234,7 +235,7 @@ fn bandit_smoke_bench_writes_a_summary_and_resumes_without_redoing_cells() {
     assert!(out2.status.success());
     let log = String::from_utf8_lossy(&out2.stderr);
     assert!(
-        log.contains("reusing 13 finished cells") && log.contains("training naive-bc seed 1"),
+        log.contains("reusing 15 finished cells") && log.contains("training naive-bc seed 1"),
         "{log}"
     );
     assert!(!log.contains("training naive-bc seed 0"), "{log}");
@@ -432,6 +433,7 @@ fn every_learner_trains_on_every_env_and_its_checkpoint_replays() {
             "naive-bc",
             "dagger",
             "deconfounded",
+            "deconfounded-offline",
             "gail",
             "exact-belief",
         ];
@@ -456,6 +458,14 @@ fn every_learner_trains_on_every_env_and_its_checkpoint_replays() {
             );
             let v: Value = serde_json::from_slice(&out.stdout).unwrap();
             assert!(v["mean_return"].as_f64().unwrap().is_finite(), "{env} {algo}: {v}");
+            // What training took from the world, as the env layer and the expert counted it.
+            let (steps, queries) = (
+                v["env_steps_in_training"].as_u64(),
+                v["expert_queries_in_training"].as_u64(),
+            );
+            let acts = matches!(algo, "dagger" | "deconfounded" | "gail");
+            assert_eq!(steps.map(|s| s > 0), Some(acts), "{env} {algo}: {v}");
+            assert_eq!(queries.map(|q| q > 0), Some(algo == "dagger"), "{env} {algo}: {v}");
             for f in ["imitator.json", "imitator.safetensors", "curve.csv", "eval.json"] {
                 assert!(dir.join(f).is_file(), "{env} {algo}: no {f}");
             }
@@ -540,6 +550,7 @@ fn mujoco_smoke_benches_write_summary_plot_and_recording_and_resume() {
             [
                 "dagger",
                 "deconfounded",
+                "deconfounded-offline",
                 "exact-belief",
                 "gail",
                 "naive-bc",
@@ -548,7 +559,7 @@ fn mujoco_smoke_benches_write_summary_plot_and_recording_and_resume() {
             "{env}"
         );
         // The reference's gaps, with their intervals.
-        for gap in ["encoder_gap", "cloning_gap"] {
+        for gap in ["encoder_gap", "cloning_gap", "offline_gap"] {
             let g = &first["decomposition"][gap];
             let (lo, hi) = (g["ci95"][0].as_f64().unwrap(), g["ci95"][1].as_f64().unwrap());
             assert!(
@@ -628,7 +639,7 @@ fn mujoco_smoke_benches_write_summary_plot_and_recording_and_resume() {
         let out2 = succeeds(&args);
         assert!(!half.exists(), "the killed run's temporary file is left");
         let log = String::from_utf8_lossy(&out2.stderr);
-        assert!(log.contains("reusing 11 finished cells"), "{log}");
+        assert!(log.contains("reusing 13 finished cells"), "{log}");
         let second: Value = serde_json::from_slice(&out2.stdout).unwrap();
         for (algo, a) in first["algos"].as_object().unwrap() {
             for key in ["mean_return", "sem_return", "normalized", "mean_metric"] {

@@ -13,7 +13,12 @@ const SEEDS: &str = "2";
 
 /// The learners whose ordering the suite guards (the exact-belief reference has no margin
 /// measured yet, and would add a minute).
-const ALGOS: &str = "oracle-bc,naive-bc,dagger,deconfounded,gail";
+const ALGOS: &str = "oracle-bc,naive-bc,dagger,deconfounded,deconfounded-offline,gail";
+
+/// The offline imitator's margins above naive BC (normalised), set from its four-seed
+/// spread as the others' were (docs/regression.md).
+const OFFLINE_MARGIN_HC: f64 = 0.1;
+const OFFLINE_MARGIN_ANT: f64 = 0.25;
 
 /// Runs the `regress` bench of `env` and returns its summary.
 fn bench(env: &str) -> Value {
@@ -48,7 +53,7 @@ fn score(s: &Value, algo: &str) -> (f64, f64, f64) {
 
 fn table(s: &Value) -> String {
     let mut t = format!(
-        "{} ({} preset, {} seeds, {:.0} s; random {:.1}, expert {:.1})\n{:<14} {:>10} {:>11} {:>9}\n",
+        "{} ({} preset, {} seeds, {:.0} s; random {:.1}, expert {:.1})\n{:<20} {:>10} {:>11} {:>9}\n",
         s["env"],
         s["preset"],
         s["seeds"],
@@ -60,9 +65,16 @@ fn table(s: &Value) -> String {
         "normalised",
         "metric"
     );
-    for algo in ["oracle-bc", "dagger", "deconfounded", "naive-bc", "gail"] {
+    for algo in [
+        "oracle-bc",
+        "dagger",
+        "deconfounded",
+        "deconfounded-offline",
+        "naive-bc",
+        "gail",
+    ] {
         let (n, r, m) = score(s, algo);
-        t.push_str(&format!("{algo:<14} {r:>10.2} {n:>11.3} {m:>9.3}\n"));
+        t.push_str(&format!("{algo:<20} {r:>10.2} {n:>11.3} {m:>9.3}\n"));
     }
     t
 }
@@ -74,13 +86,31 @@ fn check(s: &Value, claims: &[(String, bool)]) {
     eprintln!("{}", table(s));
 }
 
+/// The margins above naive BC (normalised score) of the remedies.
+struct Margins {
+    oracle: f64,
+    dagger: f64,
+    deconfounded: f64,
+    offline: f64,
+}
+
 /// The claims both robots share: the remedies clearly above naive BC and above the random
-/// policy; GAIL trained to a finite score no worse than half the expert–random gap below
-/// random (a diverged GAIL is NaN or far below).
-fn ordering(s: &Value, margin_oracle: f64, margin_dagger: f64, margin_deconfounded: f64) -> Vec<(String, bool)> {
+/// policy; the offline imitator's score falls when it reads another episode's belief; GAIL
+/// trained to a finite score no worse than half the expert–random gap below random (a
+/// diverged GAIL is NaN or far below).
+fn ordering(s: &Value, m: &Margins) -> Vec<(String, bool)> {
+    let (margin_oracle, margin_dagger, margin_deconfounded) = (m.oracle, m.dagger, m.deconfounded);
     let n = |a: &str| score(s, a).0;
     let naive = n("naive-bc");
     vec![
+        (
+            format!("deconfounded-offline ≥ naive-bc + {}", m.offline),
+            n("deconfounded-offline") >= naive + m.offline,
+        ),
+        (
+            "deconfounded-offline above random".into(),
+            n("deconfounded-offline") > 0.0,
+        ),
         (
             format!("oracle-bc ≥ naive-bc + {margin_oracle}"),
             n("oracle-bc") >= naive + margin_oracle,
@@ -106,7 +136,15 @@ fn ordering(s: &Value, margin_oracle: f64, margin_dagger: f64, margin_deconfound
 #[test]
 fn halfcheetah_speed_keeps_the_papers_ordering() {
     let s = bench("halfcheetah-speed");
-    let mut claims = ordering(&s, 0.3, 0.2, 0.1);
+    let mut claims = ordering(
+        &s,
+        &Margins {
+            oracle: 0.3,
+            dagger: 0.2,
+            deconfounded: 0.1,
+            offline: OFFLINE_MARGIN_HC,
+        },
+    );
     let speed_error = |a: &str| score(&s, a).2;
     claims.push((
         "deconfounded's speed error ≤ 0.7 × naive-bc's".into(),
@@ -118,7 +156,15 @@ fn halfcheetah_speed_keeps_the_papers_ordering() {
 #[test]
 fn ant_goal_keeps_the_papers_ordering() {
     let s = bench("ant-goal");
-    let mut claims = ordering(&s, 0.5, 0.4, 0.4);
+    let mut claims = ordering(
+        &s,
+        &Margins {
+            oracle: 0.5,
+            dagger: 0.4,
+            deconfounded: 0.4,
+            offline: OFFLINE_MARGIN_ANT,
+        },
+    );
     let distance = |a: &str| score(&s, a).2;
     claims.push((
         "deconfounded ends at least 2 m nearer the goal than naive-bc".into(),

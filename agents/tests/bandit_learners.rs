@@ -122,6 +122,67 @@ fn deconfounded_imitator_escapes_the_conditional_plateau() {
     );
 }
 
+/// The offline imitator learns from the demonstrations alone and still leaves the
+/// conditional plateau: its q_on reads only transitions of its learned model.
+#[test]
+fn offline_deconfounded_imitator_escapes_the_conditional_plateau() {
+    use agents::algorithms::deconfounded::DeconfoundedConfig;
+    use agents::algorithms::deconfounded_offline::{OfflineConfig, OfflineImitator};
+    agents::configure_threads(0);
+    let demos = demos(2000);
+    // The cpu preset with a quarter of its rounds and of its refit.
+    let cpu = budget(EnvKind::Bandit, Preset::Cpu).deconfounded_offline;
+    let config = OfflineConfig {
+        pieces: DeconfoundedConfig {
+            iterations: 20,
+            ..cpu.pieces
+        },
+        refit_steps: 500,
+        ..cpu
+    };
+    let shapes = Shapes::of(EnvKind::Bandit, &EnvOptions::default()).unwrap();
+    let mut imitator = OfflineImitator::new(1, shapes.head, &[1], config, 1).unwrap();
+    // The normaliser every learner gets: fitted on the demonstrations.
+    let mut norm = agents::numerics::normalizer::RunningNorm::new(1);
+    norm.update(&demos.iter().flat_map(|e| e.obs.iter().cloned()).collect::<Vec<_>>());
+    norm.frozen = true;
+    imitator.set_obs_norm(norm);
+    let t = Instant::now();
+    let curve = imitator.train(&demos, 3, &mut |_| {}).unwrap();
+    let last = curve
+        .iter()
+        .rev()
+        .find(|p| p.values.contains_key("synthetic_belief_r2"))
+        .unwrap();
+    eprintln!(
+        "offline: trained in {:.1} s; last round {:?}",
+        t.elapsed().as_secs_f64(),
+        last.values
+    );
+    let imitator = Imitator::DeconfoundedOffline(imitator);
+    let learned = best_arm_curves(|b| imitator.actor(b), 400, 10_000).unwrap();
+    let truth = best_arm_curves(exact(Evidence::Interventional), 400, 10_000).unwrap();
+    let cond = best_arm_curves(exact(Evidence::Conditional), 400, 10_000).unwrap();
+    eprintln!(
+        "gap to true-interventional: online {:.4}, expert {:.4}; to true-conditional online {:.4}",
+        mean_abs_gap(&learned.online, &truth.online),
+        mean_abs_gap(&learned.expert, &truth.expert),
+        mean_abs_gap(&learned.online, &cond.online)
+    );
+    let late = |c: &[f64]| c[80..].iter().sum::<f64>() / 20.0;
+    assert!(
+        last.values["synthetic_belief_r2"] > 0.1,
+        "q_on holds little of θ̃ on the model's own trajectories: {:?}",
+        last.values
+    );
+    assert!(
+        late(&learned.online) > late(&cond.online) + 0.03,
+        "offline online {:.3} does not beat the conditional plateau {:.3}",
+        late(&learned.online),
+        late(&cond.online)
+    );
+}
+
 #[test]
 fn every_learner_trains_and_round_trips_on_every_env_at_smoke_size() {
     agents::configure_threads(0);

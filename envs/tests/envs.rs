@@ -323,6 +323,7 @@ fn resolved_options_name_the_environment_they_build() {
         horizon,
         indicator_noise,
         indicator,
+        ..Default::default()
     };
     let polar = Some(envs::AntIndicator::Polar);
     let cartesian = Some(envs::AntIndicator::Cartesian);

@@ -577,3 +577,64 @@ impl OfflineImitator {
         Ok(two_fold_r2(&x, &y))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::acting::policy::{demonstrations, ExpertPolicy};
+    use envs::{EnvOptions, Observation};
+
+    /// Pushes every actuator a little.
+    struct Walker;
+
+    impl ExpertPolicy for Walker {
+        fn act(&self, obs: &[Observation], _rng: &mut ChaCha8Rng) -> Result<Vec<OwnedAction>> {
+            Ok(obs.iter().map(|_| OwnedAction::Continuous(vec![0.3; 6])).collect())
+        }
+    }
+
+    #[test]
+    fn synthetic_trajectories_draw_a_two_valued_indicator_from_its_two_values() {
+        let kind = EnvKind::HalfCheetahSpeed;
+        let options = EnvOptions {
+            horizon: Some(40),
+            ..Default::default()
+        };
+        let demos = demonstrations(&Walker, kind, &options, &[1, 2, 3, 4], 5).unwrap();
+        let o = demos[0].obs[0].len();
+        let config = OfflineConfig {
+            synthetic_horizon: 12,
+            ..OfflineConfig::preset(kind, Preset::Smoke)
+        };
+        let mut imitator = OfflineImitator::new(o, ActionHead::Gaussian(6), &[o - 1, 1], config, 0).unwrap();
+        let mut norm = RunningNorm::new(o);
+        norm.update(&demos.iter().flat_map(|e| e.obs.iter().cloned()).collect::<Vec<_>>());
+        norm.frozen = true;
+        imitator.set_obs_norm(norm);
+        imitator.train(&demos, 0, &mut |_| {}).unwrap();
+        let noise = imitator.fit_noise(&demos).unwrap();
+        assert!(
+            matches!(noise[o - 1], Noise::TwoValued { .. }),
+            "the sign indicator: {:?}",
+            noise[o - 1]
+        );
+        assert!(noise[..o - 1]
+            .iter()
+            .all(|n| matches!(n, Noise::Gaussian(s) if s.is_finite() && *s >= 0.0)));
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let synthetic = imitator.synthetic(&demos, &noise, 6, &mut rng).unwrap();
+        assert_eq!(synthetic.len(), 6);
+        for e in &synthetic {
+            assert_eq!((e.obs.len(), e.actions.len()), (12, 12));
+            assert_eq!(e.latent.len(), imitator.config.pieces.latent, "θ̃ is the latent");
+            for row in e.obs.iter().skip(1).chain(std::iter::once(&e.last_obs)) {
+                let indicator = row[o - 1];
+                assert!(
+                    (indicator.abs() - 1.0).abs() < 1e-4,
+                    "the indicator is ±1, not {indicator}"
+                );
+                assert!(row.iter().all(|v| v.is_finite()));
+            }
+        }
+    }
+}
