@@ -17,8 +17,8 @@ const ALGOS: &str = "oracle-bc,naive-bc,dagger,deconfounded,deconfounded-offline
 
 /// The offline imitator's margins above naive BC (normalised), set from its four-seed
 /// spread as the others' were (docs/regression.md).
-const OFFLINE_MARGIN_HC: f64 = 0.1;
-const OFFLINE_MARGIN_ANT: f64 = 0.25;
+const OFFLINE_MARGIN_HC: f64 = 0.13;
+const OFFLINE_MARGIN_ANT: f64 = 0.4;
 
 /// Runs the `regress` bench of `env` and returns its summary.
 fn bench(env: &str) -> Value {
