@@ -601,6 +601,29 @@ impl DeconfoundedImitator {
         Ok((recon, kl.sum(D::Minus1)?.mean_all()?))
     }
 
+    /// `encoder_steps` ELBO steps with `opt`, each on `batch_episodes` episodes drawn from
+    /// `replay`; the reconstruction and KL terms of the steps, summed.
+    pub(crate) fn elbo_steps(
+        &self,
+        opt: &mut AdamW,
+        replay: &[(Episode, Prepared)],
+        rng: &mut ChaCha8Rng,
+    ) -> Result<(f64, f64)> {
+        let c = &self.config;
+        let (mut recon_sum, mut kl_sum) = (0.0, 0.0);
+        for _ in 0..c.encoder_steps {
+            let idx = sample(rng, replay.len(), c.batch_episodes.min(replay.len()));
+            let episodes: Vec<&Episode> = idx.iter().map(|i| &replay[i].0).collect();
+            let prepared: Vec<&Prepared> = idx.iter().map(|i| &replay[i].1).collect();
+            let (recon, kl) = self.elbo(&episodes, &prepared, rng)?;
+            let loss = (&recon + (&kl * c.beta)?)?;
+            opt.step(&loss.backward()?, Some(1.0))?;
+            recon_sum += f64::from(recon.to_scalar::<f32>()?);
+            kl_sum += f64::from(kl.to_scalar::<f32>()?);
+        }
+        Ok((recon_sum, kl_sum))
+    }
+
     /// The policy's input rows of every step of each demonstration, normalised observation
     /// ⊕ the belief it is cloned on (no gradient reaches the encoder).
     pub(crate) fn policy_rows(&self, demos: &[Episode]) -> Result<Vec<Vec<f32>>> {
@@ -680,17 +703,8 @@ impl DeconfoundedImitator {
             let excess = replay.len().saturating_sub(c.replay_episodes);
             replay.drain(..excess);
             let rollout_s = clock.elapsed().as_secs_f64();
-            let (mut recon_sum, mut kl_sum, mut nll_sum) = (0.0, 0.0, 0.0);
-            for _ in 0..c.encoder_steps {
-                let idx = sample(&mut rng, replay.len(), c.batch_episodes.min(replay.len()));
-                let episodes: Vec<&Episode> = idx.iter().map(|i| &replay[i].0).collect();
-                let prepared: Vec<&Prepared> = idx.iter().map(|i| &replay[i].1).collect();
-                let (recon, kl) = self.elbo(&episodes, &prepared, &mut rng)?;
-                let loss = (&recon + (&kl * c.beta)?)?;
-                model_opt.step(&loss.backward()?, Some(1.0))?;
-                recon_sum += f64::from(recon.to_scalar::<f32>()?);
-                kl_sum += f64::from(kl.to_scalar::<f32>()?);
-            }
+            let mut nll_sum = 0.0;
+            let (recon_sum, kl_sum) = self.elbo_steps(&mut model_opt, &replay, &mut rng)?;
             let model_s = clock.elapsed().as_secs_f64() - rollout_s;
             if c.policy_steps > 0 {
                 // The encoder is fixed for the rest of the round: the beliefs on the

@@ -235,15 +235,21 @@ impl OfflineImitator {
         self.imitator.encoder.set_obs_norm(norm);
     }
 
-    /// q_off's sample of θ̃ per demonstration, `[B, latent]`, and KL(q_off ‖ N(0, I)) summed
-    /// over the latent, `[B]`.
-    fn offline_latents(&self, demos: &[&Episode], rng: &mut ChaCha8Rng) -> Result<(Tensor, Tensor)> {
-        let (b, l) = (demos.len(), self.config.pieces.latent);
+    /// q_off's posterior (mean, log σ) after each whole demonstration, `[B, latent]` each.
+    fn offline_posteriors(&self, demos: &[&Episode]) -> Result<(Tensor, Tensor)> {
+        let b = demos.len();
         let steps = demos[0].obs.len() + 1;
         let out = self.offline_encoder.sequence_outputs(demos, true)?;
         let last: Vec<u32> = (0..b).map(|i| (i * steps + steps - 1) as u32).collect();
         let out = out.index_select(&Tensor::from_vec(last, b, &Device::Cpu)?, 0)?;
-        let (mu, log_sigma) = self.imitator.split(&out)?;
+        self.imitator.split(&out)
+    }
+
+    /// q_off's sample of θ̃ per demonstration, `[B, latent]`, and KL(q_off ‖ N(0, I)) summed
+    /// over the latent, `[B]`.
+    fn offline_latents(&self, demos: &[&Episode], rng: &mut ChaCha8Rng) -> Result<(Tensor, Tensor)> {
+        let (b, l) = (demos.len(), self.config.pieces.latent);
+        let (mu, log_sigma) = self.offline_posteriors(demos)?;
         let eps: Vec<f32> = (0..b * l).map(|_| StandardNormal.sample(rng)).collect();
         let z = (&mu + (log_sigma.exp()? * Tensor::from_vec(eps, (b, l), &Device::Cpu)?)?)?;
         let kl = ((((mu.sqr()? + (&log_sigma * 2.0)?.exp()?)? - (&log_sigma * 2.0)?)? - 1.0)? * 0.5)?;
@@ -305,11 +311,7 @@ impl OfflineImitator {
         for chunk in subset.chunks(self.config.pieces.batch_episodes.max(1)) {
             let prepared: Vec<Prepared> = chunk.iter().map(|e| im.prepare(e)).collect::<Result<_>>()?;
             let refs: Vec<&Prepared> = prepared.iter().collect();
-            let out = self.offline_encoder.sequence_outputs(chunk, true)?;
-            let steps = chunk[0].obs.len() + 1;
-            let last: Vec<u32> = (0..chunk.len()).map(|i| (i * steps + steps - 1) as u32).collect();
-            let out = out.index_select(&Tensor::from_vec(last, chunk.len(), &Device::Cpu)?, 0)?;
-            let mu = im.split(&out)?.0.contiguous()?;
+            let mu = self.offline_posteriors(chunk)?.0.contiguous()?;
             let mut rng = ChaCha8Rng::seed_from_u64(0);
             let (inputs, target, _, anchors) = im.prediction_rows(&refs, 0, 1, &mut rng)?;
             let t = chunk[0].actions.len() as u32;
@@ -511,17 +513,7 @@ impl OfflineImitator {
                 .saturating_sub(c.replay_episodes.max(c.episodes_per_iteration));
             replay.drain(..excess);
             let synthetic_s = clock.elapsed().as_secs_f64() - vae_s;
-            let (mut recon_sum, mut kl_sum) = (0.0, 0.0);
-            for _ in 0..c.encoder_steps {
-                let idx = sample(&mut rng, replay.len(), c.batch_episodes.min(replay.len()));
-                let episodes: Vec<&Episode> = idx.iter().map(|i| &replay[i].0).collect();
-                let prep: Vec<&Prepared> = idx.iter().map(|i| &replay[i].1).collect();
-                let (recon, kl) = im.elbo(&episodes, &prep, &mut rng)?;
-                let loss = (&recon + (&kl * c.beta)?)?;
-                online_opt.step(&loss.backward()?, Some(1.0))?;
-                recon_sum += f64::from(recon.to_scalar::<f32>()?);
-                kl_sum += f64::from(kl.to_scalar::<f32>()?);
-            }
+            let (recon_sum, kl_sum) = im.elbo_steps(&mut online_opt, &replay, &mut rng)?;
             let encoder_s = clock.elapsed().as_secs_f64() - vae_s - synthetic_s;
             let per = |s: f64, n: usize| s / n.max(1) as f64;
             let point = CurvePoint::new(iteration, (iteration + 1) * (c.policy_steps + c.encoder_steps))
