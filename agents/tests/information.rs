@@ -6,7 +6,7 @@ use agents::acting::episode::Episode;
 use agents::acting::head::ActionHead;
 use agents::acting::policy::{BatchPolicy, ExpertPolicy};
 use agents::algorithms::deconfounded::{DeconfoundedActor, DeconfoundedConfig, DeconfoundedImitator, EncoderKind};
-use agents::orchestration::learners::{budget, train, Algo, Budget, Shapes};
+use agents::orchestration::learners::{budget, train, train_sharing, Algo, Budget, DemoCache, Shapes};
 use agents::orchestration::presets::Preset;
 use envs::{EnvKind, EnvOptions, Observation, OwnedAction};
 use rand_chacha::ChaCha8Rng;
@@ -54,6 +54,65 @@ fn learners_ask_the_expert_only_where_their_algorithm_says() {
             assert_eq!(calls, horizon, "{algo} queried the expert after its demonstrations");
         }
     }
+}
+
+#[test]
+fn the_cells_of_one_seed_collect_its_demonstrations_once() {
+    agents::configure_threads(0);
+    let b = budget(EnvKind::AntGoal, Preset::Smoke);
+    let horizon = b.horizon.unwrap_or(200);
+    let env = EnvOptions::default();
+    let cache = DemoCache::default();
+    let shared = CountingExpert {
+        calls: AtomicUsize::new(0),
+    };
+    let alone = CountingExpert {
+        calls: AtomicUsize::new(0),
+    };
+    for algo in [Algo::NaiveBc, Algo::OracleBc, Algo::NaiveBc] {
+        let from_cache = train_sharing(EnvKind::AntGoal, algo, &b, &env, 3, &shared, &cache, &mut |_| {}).unwrap();
+        let own = train(EnvKind::AntGoal, algo, &b, &env, 3, &alone, &mut |_| {}).unwrap();
+        assert_eq!(from_cache.demos.len(), own.demos.len());
+        for (a, o) in from_cache.demos.iter().zip(&own.demos) {
+            assert_eq!(a.obs, o.obs, "{algo}: the cached demonstrations are the seed's own");
+            assert_eq!(a.actions, o.actions);
+        }
+    }
+    // Naive BC's weights do not depend on where its demonstrations came from.
+    let a = train_sharing(
+        EnvKind::AntGoal,
+        Algo::NaiveBc,
+        &b,
+        &env,
+        3,
+        &shared,
+        &cache,
+        &mut |_| {},
+    )
+    .unwrap();
+    let o = train(EnvKind::AntGoal, Algo::NaiveBc, &b, &env, 3, &alone, &mut |_| {}).unwrap();
+    let weights = |t: &agents::orchestration::learners::Trained| match &t.imitator {
+        agents::orchestration::learners::Imitator::Recurrent(p) => values(&p.params.vars()),
+        _ => unreachable!("naive BC is recurrent"),
+    };
+    assert_eq!(weights(&a), weights(&o));
+    // One lockstep batch of demonstrations (one call per step) for four cells, against one
+    // per cell without the cache.
+    assert_eq!(shared.calls.load(Ordering::SeqCst), horizon);
+    assert_eq!(alone.calls.load(Ordering::SeqCst), 4 * horizon);
+    // Another seed is collected on its own.
+    train_sharing(
+        EnvKind::AntGoal,
+        Algo::OracleBc,
+        &b,
+        &env,
+        4,
+        &shared,
+        &cache,
+        &mut |_| {},
+    )
+    .unwrap();
+    assert_eq!(shared.calls.load(Ordering::SeqCst), 2 * horizon);
 }
 
 /// Every parameter's values, in order: what two trainings are compared by.

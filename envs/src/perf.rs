@@ -25,6 +25,10 @@ pub struct EnvThroughput {
 
 const ACTIONS: usize = 1024;
 
+/// The batch the all-cores rate is measured on: the learners' lockstep batches (the
+/// halfcheetah expert's PPO, GAIL, DAgger's and the deconfounded imitator's rounds) are 16.
+const VEC_ENVS: usize = 16;
+
 fn random_actions(dim: usize) -> Vec<Vec<f64>> {
     let mut rng = ChaCha8Rng::seed_from_u64(0x5EED);
     (0..ACTIONS)
@@ -107,10 +111,11 @@ fn vec_rate(vec_env: &mut VecEnv, actions: &[Vec<f64>], time: Duration) -> Resul
     Ok((batches * n) as f64 / start.elapsed().as_secs_f64())
 }
 
-/// Measures a MuJoCo environment for about `budget` in total. Env and raw loops run
-/// back to back in many short rounds; rates are the best round of each (the least
-/// disturbed by other work on a shared machine) and the ratio is the median of the
-/// per-round ratios, so slow drifts in machine speed cancel.
+/// Measures a MuJoCo environment for about `budget` in total. The env, raw and batch loops
+/// run back to back in many short rounds; rates are the best round of each (the least
+/// disturbed by other work on a shared machine), so the one-core and all-cores rates are
+/// taken alike, and env/raw is the median of the per-round ratios, so slow drifts in
+/// machine speed cancel.
 pub fn measure_env(kind: EnvKind, budget: Duration) -> Result<EnvThroughput, EnvError> {
     let mut env = kind.make(&EnvOptions::default())?;
     let spec = env.spec().clone();
@@ -126,38 +131,38 @@ pub fn measure_env(kind: EnvKind, budget: Duration) -> Result<EnvThroughput, Env
     let actions = random_actions(spec.action_dim);
     let mut data = Data::new(&model);
     let mut states = kind.make(&EnvOptions::default())?;
+    let threads = rayon::current_num_threads();
+    let envs = (0..VEC_ENVS)
+        .map(|_| kind.make(&EnvOptions::default()))
+        .collect::<Result<_, _>>()?;
+    let mut vec_env = VecEnv::new(envs);
+    // One round: env, raw and the batch, each for `slot`, in a rotating order so that none
+    // always gets the warmer cache; all three rates are the best round of each.
     let rounds = 12;
-    let slot = budget.mul_f64(0.8 / (2 * rounds) as f64);
-    let (mut best_env, mut best_raw) = (0.0f64, 0.0f64);
+    let slot = budget.mul_f64(1.0 / (3 * rounds) as f64);
+    let (mut best_env, mut best_raw, mut best_all) = (0.0f64, 0.0f64, 0.0f64);
     let mut ratios = Vec::with_capacity(rounds);
     for round in 0..rounds {
-        // Alternate which side goes first so neither always gets the warmer cache.
-        let (e, r) = if round % 2 == 0 {
-            let e = env_rate(env.as_mut(), &actions, slot)?;
-            (e, raw_rate(&mut data, states.as_mut(), &spec, &actions, slot)?)
-        } else {
-            let r = raw_rate(&mut data, states.as_mut(), &spec, &actions, slot)?;
-            (env_rate(env.as_mut(), &actions, slot)?, r)
-        };
+        let (mut e, mut r) = (0.0, 0.0);
+        for part in 0..3 {
+            match (round + part) % 3 {
+                0 => e = env_rate(env.as_mut(), &actions, slot)?,
+                1 => r = raw_rate(&mut data, states.as_mut(), &spec, &actions, slot)?,
+                _ => best_all = best_all.max(vec_rate(&mut vec_env, &actions, slot)?),
+            }
+        }
         best_env = best_env.max(e);
         best_raw = best_raw.max(r);
         ratios.push(e / r);
     }
     ratios.sort_by(f64::total_cmp);
     let median_ratio = (ratios[rounds / 2 - 1] + ratios[rounds / 2]) / 2.0;
-    let threads = rayon::current_num_threads();
-    let vec_envs = 4 * threads;
-    let envs = (0..vec_envs)
-        .map(|_| kind.make(&EnvOptions::default()))
-        .collect::<Result<_, _>>()?;
-    let mut vec_env = VecEnv::new(envs);
-    let all = vec_rate(&mut vec_env, &actions, budget.mul_f64(0.2))?;
     Ok(EnvThroughput {
         env_steps_per_s: best_env,
         raw_env_steps_per_s: best_raw,
-        env_steps_per_s_all_cores: all,
+        env_steps_per_s_all_cores: best_all,
         env_over_raw: median_ratio,
         threads,
-        vec_envs,
+        vec_envs: VEC_ENVS,
     })
 }

@@ -17,7 +17,27 @@ const EPS: f32 = 1e-5;
 /// forward pass, so the backward pass recomputes nothing.
 #[derive(Default)]
 pub struct EluLayerNorm {
-    saved: std::sync::Mutex<Vec<f32>>,
+    saved: std::sync::Mutex<Saved>,
+}
+
+/// What the forward pass of [`EluLayerNorm`] keeps: n and the slopes (rows × h each), 1/σ
+/// (rows).
+#[derive(Default)]
+struct Saved {
+    n: Vec<f32>,
+    slope: Vec<f32>,
+    inv: Vec<f32>,
+}
+
+/// Runs `f` on `t`'s values as one contiguous f32 slice, without copying them where they
+/// already are one (the gradients handed to a backward pass usually are).
+pub(crate) fn read_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> Result<R>) -> Result<R> {
+    let (storage, layout) = t.storage_and_layout();
+    if let (candle_core::Storage::Cpu(CpuStorage::F32(v)), Some((a, b))) = (&*storage, layout.contiguous_offsets()) {
+        return f(&v[a..b]);
+    }
+    drop(storage);
+    f(&t.flatten_all()?.to_vec1::<f32>()?)
 }
 
 /// The data of a custom op's input, which must be contiguous f32 (`op` names the op in
@@ -29,12 +49,15 @@ pub(crate) fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> Res
     }
 }
 
+/// ELU, branch-free so that a row's loop vectorises: the exponential is taken for every x
+/// (of min(x, 0), the same value wherever it is kept) and the sign picks the result.
 #[inline]
 fn elu(x: f32) -> f32 {
+    let negative = exp_nonpositive(if x > 0.0 { 0.0 } else { x }) - 1.0;
     if x > 0.0 {
         x
     } else {
-        exp_nonpositive(x) - 1.0
+        negative
     }
 }
 
@@ -91,26 +114,30 @@ impl CustomOp3 for EluLayerNorm {
         }
         let (gamma, beta) = affine.split_at(h);
         let rows = z.len() / h;
-        let mut out = vec![0.0f32; z.len()];
-        // n (rows × h), the slopes (rows × h), 1/σ (rows).
-        let mut saved = vec![0.0f32; 2 * z.len() + rows];
-        let (n_all, rest) = saved.split_at_mut(z.len());
-        let (slope_all, inv_all) = rest.split_at_mut(z.len());
-        let mut scratch = vec![0.0f32; h];
-        let parts = z
-            .chunks_exact(h)
-            .zip(out.chunks_exact_mut(h))
-            .zip(n_all.chunks_exact_mut(h).zip(slope_all.chunks_exact_mut(h)))
-            .zip(inv_all.iter_mut());
-        for (((zr, yr), (nr, sr)), inv_out) in parts {
-            let (mean, inv) = row_stats(zr, bias, yr, &mut scratch);
-            *inv_out = inv;
-            for ((((y, n), sl), g), b) in yr.iter_mut().zip(nr.iter_mut()).zip(sr.iter_mut()).zip(gamma).zip(beta) {
-                // ELU'(x) = 1 for x > 0, eˣ = ELU(x) + 1 otherwise.
-                *sl = if *y > 0.0 { 1.0 } else { *y + 1.0 };
-                *n = (*y - mean) * inv;
-                *y = *n * g + b;
-            }
+        // Filled by `extend`, never zeroed first: every value is written once.
+        let mut out = Vec::with_capacity(z.len());
+        let mut saved = Saved {
+            n: Vec::with_capacity(z.len()),
+            slope: Vec::with_capacity(z.len()),
+            inv: Vec::with_capacity(rows),
+        };
+        let (mut e, mut scratch) = (vec![0.0f32; h], vec![0.0f32; h]);
+        for zr in z.chunks_exact(h) {
+            let (mean, inv) = row_stats(zr, bias, &mut e, &mut scratch);
+            saved.inv.push(inv);
+            // ELU'(x) = 1 for x > 0, eˣ = ELU(x) + 1 otherwise.
+            saved
+                .slope
+                .extend(e.iter().map(|&y| if y > 0.0 { 1.0 } else { y + 1.0 }));
+            let start = saved.n.len();
+            saved.n.extend(e.iter().map(|&y| (y - mean) * inv));
+            out.extend(
+                saved.n[start..]
+                    .iter()
+                    .zip(gamma)
+                    .zip(beta)
+                    .map(|((n, g), b)| n * g + b),
+            );
         }
         *self.saved.lock().unwrap_or_else(|p| p.into_inner()) = saved;
         Ok((CpuStorage::F32(out), l1.shape().clone()))
@@ -128,40 +155,48 @@ impl CustomOp3 for EluLayerNorm {
         let len = z.elem_count();
         let rows = len / h;
         let saved = self.saved.lock().unwrap_or_else(|p| p.into_inner());
-        if saved.len() != 2 * len + rows {
+        if saved.n.len() != len || saved.inv.len() != rows {
             return Err(candle_core::Error::Msg(
                 "elu-layer-norm: backward before forward".into(),
             ));
         }
-        let (n_all, rest) = saved.split_at(len);
-        let (slope_all, inv_all) = rest.split_at(len);
-        let av = affine.flatten_all()?.to_vec1::<f32>()?;
-        let gv = grad.flatten_all()?.to_vec1::<f32>()?;
-        let gamma = &av[..h];
-        let mut dz = vec![0.0f32; len];
+        let (n_all, slope_all, inv_all) = (&saved.n, &saved.slope, &saved.inv);
+        let mut dz = Vec::with_capacity(len);
         let mut dbias = vec![0.0f32; h];
         let mut daffine = vec![0.0f32; 2 * h];
         let (dgamma, dbeta) = daffine.split_at_mut(h);
         let mut dn = vec![0.0f32; h];
         let mut dnn = vec![0.0f32; h];
-        for (r, &inv) in inv_all.iter().enumerate() {
-            let span = r * h..(r + 1) * h;
-            let (gr, nr, sr) = (&gv[span.clone()], &n_all[span.clone()], &slope_all[span.clone()]);
-            for ((((dn, dnn), g), n), gm) in dn.iter_mut().zip(dnn.iter_mut()).zip(gr).zip(nr).zip(gamma) {
-                *dn = g * gm;
-                *dnn = *dn * n;
-            }
-            for (((dga, dbe), g), n) in dgamma.iter_mut().zip(dbeta.iter_mut()).zip(gr).zip(nr) {
-                *dga += g * n;
-                *dbe += g;
-            }
-            let mean_dn = sum8(&dn) / h as f32;
-            let mean_dn_n = sum8(&dnn) / h as f32;
-            for ((((dz, db), dn), n), sl) in dz[span].iter_mut().zip(dbias.iter_mut()).zip(&dn).zip(nr).zip(sr) {
-                *dz = inv * (dn - mean_dn - n * mean_dn_n) * sl;
-                *db += *dz;
-            }
-        }
+        read_f32(affine, |av| {
+            read_f32(grad, |gv| {
+                let gamma = &av[..h];
+                for (r, &inv) in inv_all.iter().enumerate() {
+                    let span = r * h..(r + 1) * h;
+                    let (gr, nr, sr) = (&gv[span.clone()], &n_all[span.clone()], &slope_all[span]);
+                    for ((((dn, dnn), g), n), gm) in dn.iter_mut().zip(dnn.iter_mut()).zip(gr).zip(nr).zip(gamma) {
+                        *dn = g * gm;
+                        *dnn = *dn * n;
+                    }
+                    for (((dga, dbe), g), n) in dgamma.iter_mut().zip(dbeta.iter_mut()).zip(gr).zip(nr) {
+                        *dga += g * n;
+                        *dbe += g;
+                    }
+                    let mean_dn = sum8(&dn) / h as f32;
+                    let mean_dn_n = sum8(&dnn) / h as f32;
+                    let start = dz.len();
+                    dz.extend(
+                        dn.iter()
+                            .zip(nr)
+                            .zip(sr)
+                            .map(|((dn, n), sl)| inv * (dn - mean_dn - n * mean_dn_n) * sl),
+                    );
+                    for (db, d) in dbias.iter_mut().zip(&dz[start..]) {
+                        *db += *d;
+                    }
+                }
+                Ok(())
+            })
+        })?;
         let dev = z.device();
         Ok((
             Some(Tensor::from_vec(dz, z.shape(), dev)?),

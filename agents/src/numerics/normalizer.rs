@@ -98,12 +98,15 @@ impl RunningNorm {
         self.var[range].fill(pooled);
     }
 
-    /// Normalises one row into `out` as f32.
+    /// Normalises one row into `out` as f32. One `extend` of a map over the zipped slices,
+    /// not a push per value, so that the loop vectorises (it is run on every input row of
+    /// every gradient step).
     pub fn normalize_into(&self, row: &[f64], out: &mut Vec<f32>) {
-        for ((x, m), v) in row.iter().zip(&self.mean).zip(&self.var) {
+        let clip = self.clip;
+        out.extend(row.iter().zip(&self.mean).zip(&self.var).map(|((x, m), v)| {
             let z = (x - m) / (v + 1e-8).sqrt();
-            out.push(z.clamp(-self.clip, self.clip) as f32);
-        }
+            z.clamp(-clip, clip) as f32
+        }));
     }
 }
 

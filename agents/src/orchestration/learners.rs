@@ -26,6 +26,7 @@ use std::collections::HashMap;
 use std::fmt;
 use std::path::Path;
 use std::str::FromStr;
+use std::sync::Arc;
 use std::time::Instant;
 
 /// Every learner the harness knows.
@@ -455,6 +456,22 @@ pub fn train(
     expert: &dyn ExpertPolicy,
     on_point: &mut dyn FnMut(&CurvePoint),
 ) -> Result<Trained> {
+    train_sharing(kind, algo, budget, env, seed, expert, &DemoCache::default(), on_point)
+}
+
+/// [`train`], taking the demonstrations from `demos`, which collects each seed's once for
+/// every learner that shares it (the cells of one bench).
+#[allow(clippy::too_many_arguments)] // `train`'s arguments and the cache
+pub fn train_sharing(
+    kind: EnvKind,
+    algo: Algo,
+    budget: &Budget,
+    env: &EnvOptions,
+    seed: u64,
+    expert: &dyn ExpertPolicy,
+    demos: &DemoCache,
+    on_point: &mut dyn FnMut(&CurvePoint),
+) -> Result<Trained> {
     if !algo.applies_to(kind) {
         return Err(AgentError::Config(format!("`{algo}` does not run on {kind}")));
     }
@@ -471,7 +488,7 @@ pub fn train(
             interaction: Interaction::default(),
         });
     }
-    let demos = demos_for(kind, budget, env, expert, seed)?;
+    let demos = demos.get(kind, budget, env, expert, seed)?;
     let obs_rows: Vec<Vec<f64>> = demos.iter().flat_map(|e| e.obs.iter().cloned()).collect();
     let norm = fitted(&shapes, &obs_rows);
     if let Imitator::Oracle(p) = &mut imitator {
@@ -550,6 +567,46 @@ pub fn demos_for(
         &seeds,
         streams::demo_actions(seed),
     )
+}
+
+/// The demonstrations of every seed one bench trains on, collected once each: all of a
+/// seed's learners learn from the same episodes ([`demos_for`] of that seed), and on the
+/// robots collecting them was 15–40% of a cell's time. One cache serves one env, budget
+/// and expert; a learner that asks for a seed another is collecting waits for it.
+#[derive(Default)]
+pub struct DemoCache {
+    by_seed: std::sync::Mutex<HashMap<u64, Arc<SeedDemos>>>,
+}
+
+/// One seed's demonstrations once collected; its lock is held while they are collected.
+type SeedDemos = std::sync::Mutex<Option<Arc<Vec<Episode>>>>;
+
+impl DemoCache {
+    /// [`demos_for`] of `seed`, collected at the first call and copied from then on.
+    pub fn get(
+        &self,
+        kind: EnvKind,
+        budget: &Budget,
+        env: &EnvOptions,
+        expert: &dyn ExpertPolicy,
+        seed: u64,
+    ) -> Result<Vec<Episode>> {
+        let slot = self
+            .by_seed
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .entry(seed)
+            .or_default()
+            .clone();
+        let mut slot = slot.lock().unwrap_or_else(|p| p.into_inner());
+        let demos = match &*slot {
+            Some(demos) => demos.clone(),
+            None => slot
+                .insert(Arc::new(demos_for(kind, budget, env, expert, seed)?))
+                .clone(),
+        };
+        Ok(demos.as_ref().clone())
+    }
 }
 
 /// A rough relative cost of training `algo` with `budget` on episodes of `horizon` steps, in

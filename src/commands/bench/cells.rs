@@ -64,6 +64,8 @@ pub struct Setup<'a> {
     pub expert: Box<dyn ExpertPolicy>,
     /// Where the cells' curves stream (`--rerun`; off unless the bench sets it).
     pub live: recording::live::LiveLog,
+    /// Each seed's demonstrations, collected once for all its cells.
+    pub demos: learners::DemoCache,
 }
 
 impl<'a> Setup<'a> {
@@ -72,6 +74,7 @@ impl<'a> Setup<'a> {
             plan,
             expert: expert_for(plan.kind, plan.expert.as_deref())?,
             live: recording::live::LiveLog::off(),
+            demos: learners::DemoCache::default(),
         })
     }
 }
@@ -85,13 +88,14 @@ fn run_cell(setup: &Setup, id: CellId, dir: &Path) -> anyhow::Result<Cell> {
     let (run, label, color) = super::run_style(algo.name(), seed);
     setup.live.begin(&run, &label, color);
     let mut stream = |p: &CurvePoint| setup.live.point(&run, p);
-    let trained = learners::train(
+    let trained = learners::train_sharing(
         kind,
         algo,
         b,
         &plan.env_options,
         seed,
         setup.expert.as_ref(),
+        &setup.demos,
         &mut stream,
     )?;
     let meta = ImitatorMeta::new(kind, algo, preset, seed, COMMIT, trained.wall_s, b, &plan.env_options)?;

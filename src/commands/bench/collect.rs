@@ -166,7 +166,9 @@ fn belief_ablation(
         let Some(d) = imitator.deconfounded() else {
             bail!("cells/{algo}-seed{seed} does not hold a deconfounded imitator");
         };
-        let demos = learners::demos_for(plan.kind, &plan.budget, &plan.env_options, setup.expert.as_ref(), seed)?;
+        let demos = setup
+            .demos
+            .get(plan.kind, &plan.budget, &plan.env_options, setup.expert.as_ref(), seed)?;
         let check = d.belief_check(plan.kind, &plan.env(), &eval, &demos)?;
         out.push(BeliefAblationCell {
             seed,
