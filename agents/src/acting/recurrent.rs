@@ -7,6 +7,7 @@
 
 use crate::acting::episode::Episode;
 use crate::acting::head::{push_action, ActionHead, PolicyHead, INITIAL_LOG_STD};
+use crate::numerics::fused::concat_columns;
 use crate::numerics::gru::Gru;
 use crate::numerics::nn::{Mlp, Params};
 use crate::numerics::normalizer::RunningNorm;
@@ -154,11 +155,8 @@ impl RecurrentPolicy {
     pub fn sequence_outputs(&self, inputs: &Tensor) -> Result<Tensor> {
         let (b, t, i) = inputs.dims3()?;
         let e = self.embed.forward(&inputs.reshape((b * t, i))?)?;
-        let h = self
-            .gru
-            .forward(&e.reshape((b, t, self.config.embed))?)?
-            .reshape((b * t, self.config.gru))?;
-        self.head.forward(&Tensor::cat(&[&h, &e], 1)?)
+        let h = self.gru.forward_rows(&e, b, t)?;
+        self.head.forward(&concat_columns(&h, &e)?)
     }
 
     /// The zero state for `batch` parallel histories.
@@ -170,7 +168,7 @@ impl RecurrentPolicy {
     pub fn step(&self, inputs: &Tensor, state: &Tensor) -> Result<(Tensor, Tensor)> {
         let e = self.embed.forward(inputs)?;
         let h = self.gru.step(&e, state)?;
-        Ok((self.head.forward(&Tensor::cat(&[&h, &e], 1)?)?, h))
+        Ok((self.head.forward(&concat_columns(&h, &e)?)?, h))
     }
 
     /// Behavioural-cloning loss: mean negative log-likelihood of the episodes' actions.

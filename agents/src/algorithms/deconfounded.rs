@@ -24,6 +24,7 @@ use crate::acting::head::{push_action, sample_action, ActionHead};
 use crate::acting::policy::act_lockstep;
 use crate::acting::recurrent::{RecurrentActor, RecurrentConfig, RecurrentPolicy};
 use crate::acting::transition_encoder::{TransitionActor, TransitionEncoder};
+use crate::numerics::fused::concat_columns;
 use crate::numerics::nn::{Mlp, Params};
 use crate::numerics::normalizer::RunningNorm;
 use crate::numerics::optim::{AdamW, AdamWConfig};
@@ -586,7 +587,7 @@ impl DeconfoundedImitator {
         };
         let rows = anchors.len();
         let z_rows = z.index_select(&Tensor::from_vec(anchors, rows, &Device::Cpu)?, 0)?;
-        let pred = self.decoder.forward(&Tensor::cat(&[inputs, z_rows], 1)?)?;
+        let pred = self.decoder.forward(&concat_columns(&inputs, &z_rows)?)?;
         let sq = crate::numerics::fused::weighted_squared_error(&pred, &target, &weights)?;
         let recon = (sq / (2.0 * self.config.recon_std.powi(2) * anchor_steps as f64))?;
         // Prior at t: the posterior at t − 1 (N(0, I) at t = 0).

@@ -42,6 +42,7 @@ use crate::acting::head::{push_action, sample_action, ActionHead};
 use crate::acting::recurrent::RecurrentConfig;
 use crate::acting::transition_encoder::TransitionEncoder;
 use crate::algorithms::deconfounded::{Decoder, DeconfoundedConfig, DeconfoundedImitator, EncoderKind, Prepared};
+use crate::numerics::fused::concat_columns;
 use crate::numerics::normalizer::RunningNorm;
 use crate::numerics::optim::{AdamW, AdamWConfig};
 use crate::numerics::probe::two_fold_r2;
@@ -267,7 +268,7 @@ impl OfflineImitator {
         let rows = anchors.len();
         let of_episode: Vec<u32> = anchors.iter().map(|&a| a / t as u32).collect();
         let z_rows = z.index_select(&Tensor::from_vec(of_episode, rows, &Device::Cpu)?, 0)?;
-        let pred = im.decoder.forward(&Tensor::cat(&[inputs, z_rows], 1)?)?;
+        let pred = im.decoder.forward(&concat_columns(&inputs, &z_rows)?)?;
         let sq = crate::numerics::fused::weighted_squared_error(&pred, &target, &weights)?;
         let recon = (sq / (2.0 * im.config.recon_std.powi(2) * rows as f64))?;
         // π_η on every step, reading the same θ̃.
@@ -275,7 +276,7 @@ impl OfflineImitator {
         let obs = Tensor::from_vec(obs, (b * t, o), &Device::Cpu)?;
         let step_episode: Vec<u32> = (0..b * t).map(|r| (r / t) as u32).collect();
         let z_steps = z.index_select(&Tensor::from_vec(step_episode, b * t, &Device::Cpu)?, 0)?;
-        let out = im.policy.forward_tensor(&Tensor::cat(&[obs, z_steps], 1)?)?;
+        let out = im.policy.forward_tensor(&concat_columns(&obs, &z_steps)?)?;
         let actions: Vec<&OwnedAction> = demos.iter().flat_map(|e| e.actions.iter()).collect();
         let nll = im.policy.head.log_prob(&out, &actions)?.mean_all()?.neg()?;
         Ok([recon, nll, (kl.mean_all()? / t as f64)?])
@@ -318,7 +319,7 @@ impl OfflineImitator {
             let rows = anchors.len();
             let of_episode: Vec<u32> = anchors.iter().map(|&a| a / t).collect();
             let z_rows = mu.index_select(&Tensor::from_vec(of_episode, rows, &Device::Cpu)?, 0)?;
-            let pred: Vec<Vec<f32>> = im.decoder.forward(&Tensor::cat(&[inputs, z_rows], 1)?)?.to_vec2()?;
+            let pred: Vec<Vec<f32>> = im.decoder.forward(&concat_columns(&inputs, &z_rows)?)?.to_vec2()?;
             let target: Vec<Vec<f32>> = target.to_vec2()?;
             for (p, y) in pred.iter().zip(&target) {
                 for (s, (a, b)) in sq.iter_mut().zip(p.iter().zip(y)) {

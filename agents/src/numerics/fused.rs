@@ -262,6 +262,60 @@ pub fn add_bias(z: &Tensor, bias: &Tensor) -> Result<Tensor> {
     z.contiguous()?.apply_op2(&bias.contiguous()?, AddBias)
 }
 
+/// `[a, b]` side by side, `[N, A + B]` from `[N, A]` and `[N, B]`, with a backward pass that
+/// hands each input its columns of the gradient as a contiguous tensor: candle's `cat`
+/// hands out strided views, which its gradient sum then walks element by element.
+struct ConcatColumns;
+
+impl CustomOp2 for ConcatColumns {
+    fn name(&self) -> &'static str {
+        "concat-columns"
+    }
+
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (a, b) = (
+            contiguous_f32(s1, l1, self.name())?,
+            contiguous_f32(s2, l2, self.name())?,
+        );
+        let (rows, wa, wb) = match (l1.dims(), l2.dims()) {
+            ([n, wa], [m, wb]) if n == m => (*n, *wa, *wb),
+            _ => {
+                return Err(candle_core::Error::Msg(
+                    "concat-columns: two matrices of as many rows".into(),
+                ))
+            }
+        };
+        let mut out = Vec::with_capacity(rows * (wa + wb));
+        for r in 0..rows {
+            out.extend_from_slice(&a[r * wa..(r + 1) * wa]);
+            out.extend_from_slice(&b[r * wb..(r + 1) * wb]);
+        }
+        Ok((CpuStorage::F32(out), Shape::from((rows, wa + wb))))
+    }
+
+    fn bwd(&self, a: &Tensor, b: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let (rows, wa) = a.dims2()?;
+        let wb = b.dim(1)?;
+        let (mut da, mut db) = (Vec::with_capacity(rows * wa), Vec::with_capacity(rows * wb));
+        read_f32(grad, |g| {
+            for row in g.chunks_exact(wa + wb) {
+                da.extend_from_slice(&row[..wa]);
+                db.extend_from_slice(&row[wa..]);
+            }
+            Ok(())
+        })?;
+        Ok((
+            Some(Tensor::from_vec(da, (rows, wa), a.device())?),
+            Some(Tensor::from_vec(db, (rows, wb), b.device())?),
+        ))
+    }
+}
+
+/// `[a, b]` along the columns (what `Tensor::cat(&[a, b], 1)` gives), for 2-D f32 `a`, `b`.
+pub fn concat_columns(a: &Tensor, b: &Tensor) -> Result<Tensor> {
+    a.contiguous()?.apply_op2(&b.contiguous()?, ConcatColumns)
+}
+
 /// ln 2π.
 pub const LN_2PI: f64 = 1.837_877_066_409_345_3;
 const HALF_LN_2PI: f32 = (LN_2PI / 2.0) as f32;
@@ -512,6 +566,30 @@ mod tests {
         let var = c.sqr()?.mean_keepdim(D::Minus1)?;
         let n = c.broadcast_div(&(var + EPS as f64)?.sqrt()?)?;
         n.broadcast_mul(&affine.get(0)?)?.broadcast_add(&affine.get(1)?)
+    }
+
+    #[test]
+    fn concat_columns_is_cat_forward_and_backward_bit_for_bit() {
+        let dev = Device::Cpu;
+        let a = Var::from_tensor(&Tensor::randn(0f32, 1.0, (7, 3), &dev).unwrap()).unwrap();
+        let b = Var::from_tensor(&Tensor::randn(0f32, 1.0, (7, 5), &dev).unwrap()).unwrap();
+        let w = Tensor::randn(0f32, 1.0, (7, 8), &dev).unwrap();
+        let fused = concat_columns(&a, &b).unwrap();
+        let plain = Tensor::cat(&[a.as_tensor(), b.as_tensor()], 1).unwrap();
+        let bits = |t: &Tensor| -> Vec<u32> {
+            let v: Vec<f32> = t.flatten_all().unwrap().to_vec1().unwrap();
+            v.iter().map(|x| x.to_bits()).collect()
+        };
+        assert_eq!(bits(&fused), bits(&plain));
+        let gf = (fused * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        let gp = (plain * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        for v in [&a, &b] {
+            assert_eq!(
+                bits(gf.get(v.as_tensor()).unwrap()),
+                bits(gp.get(v.as_tensor()).unwrap())
+            );
+        }
+        assert!(concat_columns(&a, &Tensor::zeros((6, 2), candle_core::DType::F32, &dev).unwrap()).is_err());
     }
 
     #[test]

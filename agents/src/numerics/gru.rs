@@ -10,7 +10,7 @@
 //! recomputed.
 
 use crate::numerics::fastmath::{sigmoid, tanh};
-use crate::numerics::fused::contiguous_f32;
+use crate::numerics::fused::{contiguous_f32, read_f32};
 use crate::numerics::nn::Params;
 use crate::Result;
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
@@ -159,12 +159,15 @@ pub fn gru_cell(xg: &Tensor, hg: &Tensor, h: &Tensor) -> Result<Tensor> {
 }
 
 /// The whole recurrence as one op: inputs are the input gates without their bias,
-/// `W_ih x` `[B, T, 3H]`, `W_hh` `[3H, H]` and both biases `[b_ih; b_hh]` `[6H]`; the output
-/// is every state `[B, T, H]` from the zero state. Batch-major in and out, so the layers
-/// around it need no transposes; the forward pass keeps r, z, n and h_n of every step
-/// (time-major) for the backward pass.
-#[derive(Default)]
+/// `W_ih x` `[B·T, 3H]` (batch-major rows: episode b's step t is row b·T + t), `W_hh`
+/// `[3H, H]` and both biases `[b_ih; b_hh]` `[6H]`; the output is every state `[B·T, H]`
+/// from the zero state, in the same rows. Rows in and out, so the layers around it need
+/// neither transposes nor reshapes (each reshape is a node whose gradient candle zeroes
+/// and adds); the forward pass keeps r, z, n and h_n of every step (time-major) for the
+/// backward pass.
 struct GruSequence {
+    batch: usize,
+    t_len: usize,
     activations: Mutex<Vec<f32>>,
 }
 
@@ -216,9 +219,10 @@ impl CustomOp3 for GruSequence {
             contiguous_f32(s2, l2, self.name())?,
             contiguous_f32(s3, l3, self.name())?,
         );
-        let (batch, t_len, g3) = match l1.dims() {
-            [b, t, g] => (*b, *t, *g),
-            _ => return Err(candle_core::Error::Msg("gru-sequence: gates must be [B, T, 3H]".into())),
+        let (batch, t_len) = (self.batch, self.t_len);
+        let g3 = match l1.dims() {
+            [rows, g] if *rows == batch * t_len => *g,
+            _ => return Err(candle_core::Error::Msg("gru-sequence: gates must be [B·T, 3H]".into())),
         };
         let hidden = g3 / 3;
         if l2.dims() != [g3, hidden] || biases.len() != 2 * g3 {
@@ -256,7 +260,7 @@ impl CustomOp3 for GruSequence {
             scatter_step(&h, t, t_len, hidden, &mut out);
         }
         *self.activations.lock().unwrap_or_else(|p| p.into_inner()) = acts;
-        Ok((CpuStorage::F32(out), Shape::from((batch, t_len, hidden))))
+        Ok((CpuStorage::F32(out), Shape::from((batch * t_len, hidden))))
     }
 
     fn bwd(
@@ -267,7 +271,8 @@ impl CustomOp3 for GruSequence {
         hs: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let (batch, t_len, g3) = xw.dims3()?;
+        let (batch, t_len) = (self.batch, self.t_len);
+        let g3 = xw.dim(1)?;
         let hidden = g3 / 3;
         let dev = xw.device().clone();
         let acts = self.activations.lock().unwrap_or_else(|p| p.into_inner());
@@ -276,43 +281,47 @@ impl CustomOp3 for GruSequence {
         if acts.len() != 4 * all {
             return Err(candle_core::Error::Msg("gru-sequence: backward before forward".into()));
         }
-        let hv = hs.flatten_all()?.to_vec1::<f32>()?;
-        let dy = grad.flatten_all()?.to_vec1::<f32>()?;
         // Previous states h_{t−1} of every t, time-major (zeros first).
         let mut h_prev = vec![0.0f32; all];
-        for t in 1..t_len {
-            gather_step(&hv, t - 1, t_len, hidden, None, &mut h_prev[t * step..(t + 1) * step]);
-        }
+        read_f32(hs, |hv| {
+            for t in 1..t_len {
+                gather_step(hv, t - 1, t_len, hidden, None, &mut h_prev[t * step..(t + 1) * step]);
+            }
+            Ok(())
+        })?;
         let w_c = w.contiguous()?;
         let mut dx = vec![0.0f32; t_len * step3];
         let mut dx_t = vec![0.0f32; step3];
         let mut dg = vec![0.0f32; t_len * step3];
         let mut dh = vec![0.0f32; step];
         let mut dy_t = vec![0.0f32; step];
-        for t in (0..t_len).rev() {
-            let span = t * step..(t + 1) * step;
-            gather_step(&dy, t, t_len, hidden, None, &mut dy_t);
-            for (d, y) in dh.iter_mut().zip(&dy_t) {
-                *d += y;
-            }
-            let at = |k: usize| &acts[k * all + span.start..k * all + span.end];
-            step_rows_backward(
-                [at(0), at(1), at(2), at(3)],
-                &h_prev[span.clone()],
-                &mut dh,
-                &mut dx_t,
-                &mut dg[t * step3..(t + 1) * step3],
-                hidden,
-            );
-            scatter_step(&dx_t, t, t_len, g3, &mut dx);
-            // Through W_hh into h_{t−1}.
-            if t > 0 {
-                let through = matmul(&dg[t * step3..(t + 1) * step3], batch, g3, &w_c)?;
-                for (a, b) in dh.iter_mut().zip(through) {
-                    *a += b;
+        read_f32(grad, |dy| {
+            for t in (0..t_len).rev() {
+                let span = t * step..(t + 1) * step;
+                gather_step(dy, t, t_len, hidden, None, &mut dy_t);
+                for (d, y) in dh.iter_mut().zip(&dy_t) {
+                    *d += y;
+                }
+                let at = |k: usize| &acts[k * all + span.start..k * all + span.end];
+                step_rows_backward(
+                    [at(0), at(1), at(2), at(3)],
+                    &h_prev[span.clone()],
+                    &mut dh,
+                    &mut dx_t,
+                    &mut dg[t * step3..(t + 1) * step3],
+                    hidden,
+                );
+                scatter_step(&dx_t, t, t_len, g3, &mut dx);
+                // Through W_hh into h_{t−1}.
+                if t > 0 {
+                    let through = matmul(&dg[t * step3..(t + 1) * step3], batch, g3, &w_c)?;
+                    for (a, b) in dh.iter_mut().zip(through) {
+                        *a += b;
+                    }
                 }
             }
-        }
+            Ok(())
+        })?;
         let dg_t = Tensor::from_slice(&dg, (t_len * batch, g3), &dev)?;
         let dw = dg_t
             .t()?
@@ -328,7 +337,7 @@ impl CustomOp3 for GruSequence {
             }
         }
         Ok((
-            Some(Tensor::from_vec(dx, (batch, t_len, g3), &dev)?),
+            Some(Tensor::from_vec(dx, xw.shape(), &dev)?),
             Some(dw),
             Some(Tensor::from_vec(db, 2 * g3, &dev)?),
         ))
@@ -376,12 +385,22 @@ impl Gru {
     /// Runs a `[B, T, inputs]` sequence from the zero state; returns `[B, T, H]`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let (b, t, i) = x.dims3()?;
-        let xw = x
-            .reshape((b * t, i))?
-            .matmul(&self.w_ih.t()?)?
-            .reshape((b, t, 3 * self.hidden))?;
+        Ok(self
+            .forward_rows(&x.reshape((b * t, i))?, b, t)?
+            .reshape((b, t, self.hidden))?)
+    }
+
+    /// [`Gru::forward`] on `batch` sequences of `t_len` steps given as rows `[B·T, inputs]`
+    /// (episode b's step t in row b·T + t); returns the states in the same rows `[B·T, H]`.
+    pub fn forward_rows(&self, x: &Tensor, batch: usize, t_len: usize) -> Result<Tensor> {
+        let xw = x.matmul(&self.w_ih.t()?)?;
         let biases = Tensor::cat(&[&self.b_ih, &self.b_hh], 0)?;
-        Ok(xw.apply_op3(&self.w_hh.contiguous()?, &biases, GruSequence::default())?)
+        let op = GruSequence {
+            batch,
+            t_len,
+            activations: Mutex::default(),
+        };
+        Ok(xw.apply_op3(&self.w_hh.contiguous()?, &biases, op)?)
     }
 }
 
