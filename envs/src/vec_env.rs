@@ -4,16 +4,16 @@
 //! the results of stepping the environments one by one, however the work is split.
 //!
 //! How the work is split was chosen by measurement (`envs/examples/scaling.rs`, 2 cores,
-//! 16 envs): rayon's `par_iter_mut` from the main thread reached 1.80–1.87× the one-core
-//! rate on halfcheetah-speed, while threads that each keep their own envs reach 2.0×.
-//! The gap is locality: work stealing hands an env to whichever core is free, so its
-//! MuJoCo data moves between the cores' caches. A fixed split, the calling thread taking
-//! the first share and a helper thread of this batch's own the next, keeps every env on
-//! one core and reached 1.88–1.93× on both robots. Inside rayon's pool (a bench trains
-//! two cells at once, one per worker) the other cores are busy with other cells, so
-//! stepping there stays with rayon, which leaves a busy core alone. A batch too cheap to
-//! be worth a hand-off (the bandit: 16 steps take about a microsecond) is stepped on the
-//! calling thread: a parallel step of it cost 20× the sequential one.
+//! 16 envs; docs/performance.md). Threads that each keep their own envs reach 1.93–2.0×
+//! the one-core rate; rayon's work-stealing `par_iter_mut` from the main thread reached
+//! 1.81–1.87×. A fixed split, the calling thread taking the first share and a helper
+//! thread of this batch's own the next, keeps every env on one core's cache and reached
+//! 1.87–1.88×: a little better on halfcheetah-speed, the same on ant-goal. What is left
+//! is the lockstep itself, each batch waiting for its slowest env. Inside rayon's pool (a
+//! bench trains two cells at once, one per worker) the other core is busy with another
+//! cell, so stepping there stays with rayon, which leaves a busy core alone. A batch too
+//! cheap to be worth a hand-off (the bandit: 16 steps take about a microsecond) is
+//! stepped on the calling thread: a parallel step of it cost 17× the sequential one.
 
 use crate::{Action, Env, EnvError, EnvSpec, Observation, Step};
 use rayon::prelude::*;
