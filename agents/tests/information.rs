@@ -69,49 +69,30 @@ fn the_cells_of_one_seed_collect_its_demonstrations_once() {
     let alone = CountingExpert {
         calls: AtomicUsize::new(0),
     };
+    let from_cache = |algo: Algo, seed: u64| {
+        train_sharing(EnvKind::AntGoal, algo, &b, &env, seed, &shared, &cache, &mut |_| {}).unwrap()
+    };
+    let own = |algo: Algo, seed: u64| train(EnvKind::AntGoal, algo, &b, &env, seed, &alone, &mut |_| {}).unwrap();
     for algo in [Algo::NaiveBc, Algo::OracleBc, Algo::NaiveBc] {
-        let from_cache = train_sharing(EnvKind::AntGoal, algo, &b, &env, 3, &shared, &cache, &mut |_| {}).unwrap();
-        let own = train(EnvKind::AntGoal, algo, &b, &env, 3, &alone, &mut |_| {}).unwrap();
-        assert_eq!(from_cache.demos.len(), own.demos.len());
-        for (a, o) in from_cache.demos.iter().zip(&own.demos) {
+        let (cached, collected) = (from_cache(algo, 3), own(algo, 3));
+        assert_eq!(cached.demos.len(), collected.demos.len());
+        for (a, o) in cached.demos.iter().zip(&collected.demos) {
             assert_eq!(a.obs, o.obs, "{algo}: the cached demonstrations are the seed's own");
             assert_eq!(a.actions, o.actions);
         }
     }
     // Naive BC's weights do not depend on where its demonstrations came from.
-    let a = train_sharing(
-        EnvKind::AntGoal,
-        Algo::NaiveBc,
-        &b,
-        &env,
-        3,
-        &shared,
-        &cache,
-        &mut |_| {},
-    )
-    .unwrap();
-    let o = train(EnvKind::AntGoal, Algo::NaiveBc, &b, &env, 3, &alone, &mut |_| {}).unwrap();
     let weights = |t: &agents::orchestration::learners::Trained| match &t.imitator {
         agents::orchestration::learners::Imitator::Recurrent(p) => values(&p.params.vars()),
         _ => unreachable!("naive BC is recurrent"),
     };
-    assert_eq!(weights(&a), weights(&o));
+    assert_eq!(weights(&from_cache(Algo::NaiveBc, 3)), weights(&own(Algo::NaiveBc, 3)));
     // One lockstep batch of demonstrations (one call per step) for four cells, against one
     // per cell without the cache.
     assert_eq!(shared.calls.load(Ordering::SeqCst), horizon);
     assert_eq!(alone.calls.load(Ordering::SeqCst), 4 * horizon);
     // Another seed is collected on its own.
-    train_sharing(
-        EnvKind::AntGoal,
-        Algo::OracleBc,
-        &b,
-        &env,
-        4,
-        &shared,
-        &cache,
-        &mut |_| {},
-    )
-    .unwrap();
+    from_cache(Algo::OracleBc, 4);
     assert_eq!(shared.calls.load(Ordering::SeqCst), 2 * horizon);
 }
 

@@ -49,15 +49,12 @@ pub(crate) fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> Res
     }
 }
 
-/// ELU, branch-free so that a row's loop vectorises: the exponential is taken for every x
-/// (of min(x, 0), the same value wherever it is kept) and the sign picks the result.
 #[inline]
 fn elu(x: f32) -> f32 {
-    let negative = exp_nonpositive(if x > 0.0 { 0.0 } else { x }) - 1.0;
     if x > 0.0 {
         x
     } else {
-        negative
+        exp_nonpositive(x) - 1.0
     }
 }
 
