@@ -1,5 +1,6 @@
 //! Records the git commit the binary was built from (with `-dirty` for uncommitted
-//! changes) so that every result can say which code produced it.
+//! changes) so that every result can say which code produced it. The Python package's
+//! crate (`python/`) builds with it too.
 
 use std::process::Command;
 
@@ -11,6 +12,9 @@ fn git(args: &[&str]) -> Option<String> {
 }
 
 fn main() {
+    // This package's folder or `python/`: the paths below are the repository's.
+    let here = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").unwrap_or_default());
+    let root = here.ancestors().find(|d| d.join(".git").exists()).unwrap_or(&here);
     for path in [
         ".git/HEAD",
         ".git/index",
@@ -21,8 +25,9 @@ fn main() {
         "agents/src",
         "experts/src",
         "recording/src",
+        "python/src",
     ] {
-        println!("cargo:rerun-if-changed={path}");
+        println!("cargo:rerun-if-changed={}", root.join(path).display());
     }
     let commit = match git(&["rev-parse", "HEAD"]) {
         Some(hash) => {

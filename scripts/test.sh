@@ -4,7 +4,8 @@
 # single-node Slurm cluster (scripts/slurm-cluster.sh), hence Slurm and munge. The tests
 # that write recordings have `rerun rrd verify` check them: the CLI of the rerun-sdk wheel
 # that matches the rerun crate, put in a throw-away virtual environment when PATH has
-# none (without it, those checks are skipped with a warning).
+# none (without it, those checks are skipped with a warning). Last, the Python package's
+# tests, in a virtual environment of their own.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 extra_packages=(slurm-wlm munge python3-venv)
@@ -20,3 +21,12 @@ if ! rerun --version 2>/dev/null | grep -q "rerun-cli $rerun_version "; then
   export PATH="$PWD/$venv/bin:$PATH"
 fi
 cargo test --release --locked --workspace "$@"
+
+# The Python package (python/): its wheel built and installed into a throw-away virtual
+# environment, then its tests, which compare it with the binary the line above built.
+pyenv=$(mktemp -d)
+trap 'rm -rf "$pyenv"' EXIT
+echo "building the Python package into $pyenv ..." >&2
+python3 -m venv "$pyenv"
+"$pyenv/bin/pip" install -q ./python "pytest>=7" >&2
+DECONFOUND_BIN="$PWD/target/release/deconfound" "$pyenv/bin/python" -m pytest -q -p no:cacheprovider python/tests

@@ -288,6 +288,16 @@ impl EnvKind {
     }
 }
 
+/// An error report on one line: MuJoCo's messages (and error chains holding them) span
+/// several, and a command line or a Python exception shows one.
+pub fn one_line(text: &str) -> String {
+    text.split('\n')
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
 /// The longest episode any environment runs: learners keep whole episodes in memory (the
 /// paper's longest is 1000 steps), so a typo such as 10⁸ must be an error, not 100 GB.
 pub const MAX_HORIZON: usize = 100_000;

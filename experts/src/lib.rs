@@ -222,6 +222,15 @@ impl Expert {
     }
 }
 
+/// The expert every learner imitates by default: the shipped PPO expert on the robots, the
+/// known stochastic one on the bandit.
+pub fn shipped_policy(kind: EnvKind) -> Result<Box<dyn agents::acting::policy::ExpertPolicy + Send>> {
+    Ok(match kind {
+        EnvKind::Bandit => Box::new(agents::bandit::truth::BanditExpert(envs::BanditParams::default())),
+        _ => Box::new(Expert::shipped(kind)?),
+    })
+}
+
 impl agents::acting::policy::ExpertPolicy for Expert {
     /// The expert acts deterministically: demonstrations are its mean actions.
     fn act(&self, obs: &[Observation], _rng: &mut rand_chacha::ChaCha8Rng) -> Result<Vec<OwnedAction>> {

@@ -9,7 +9,6 @@ mod perf;
 mod plot;
 mod review;
 mod rollout;
-mod stats;
 mod support;
 mod train;
 

@@ -9,14 +9,7 @@ pub fn command_line() -> String {
         .join(" ")
 }
 
-/// Error chains may carry MuJoCo's multi-line messages: keep the report on one line.
-pub fn one_line(text: &str) -> String {
-    text.split('\n')
-        .map(str::trim)
-        .filter(|l| !l.is_empty())
-        .collect::<Vec<_>>()
-        .join("; ")
-}
+pub use envs::one_line;
 
 /// The expert every learner imitates: the shipped PPO expert (or the one in `dir`), or the
 /// bandit's known one.
@@ -25,12 +18,11 @@ pub fn expert_for(
     dir: Option<&std::path::Path>,
 ) -> anyhow::Result<Box<dyn agents::acting::policy::ExpertPolicy>> {
     Ok(match (kind, dir) {
-        (envs::EnvKind::Bandit, None) => Box::new(agents::bandit::truth::BanditExpert(envs::BanditParams::default())),
         (envs::EnvKind::Bandit, Some(_)) => {
             anyhow::bail!("--expert: the bandit's expert is known exactly; it takes no folder")
         }
         (_, Some(dir)) => Box::new(experts::Expert::load(dir, kind)?),
-        (_, None) => Box::new(experts::Expert::shipped(kind)?),
+        (_, None) => experts::shipped_policy(kind)?,
     })
 }
 

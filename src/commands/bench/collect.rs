@@ -6,18 +6,16 @@ use super::cells::{with_episode_returns, Cell, Setup};
 use super::plan::Plan;
 use super::report::{markdown, panels, record};
 use super::{print_json, take_bench_folder, COMMIT};
-use crate::commands::stats::{gap_stats, probability_of_improvement, score_stats, GapStats};
-use agents::acting::eval::{eval_seeds, mean_sem, run_lockstep, EVAL_SEED_BASE};
+use agents::acting::eval::{eval_seeds, mean_sem, EVAL_SEED_BASE};
 use agents::algorithms::deconfounded::ProbeByStep;
-use agents::bandit::bench::return_at_best_arm_rate;
 use agents::bandit::truth::best_arm_curves;
 use agents::orchestration::checkpoint::{save_json, write_atomic};
 use agents::orchestration::learners::{self, Algo, Budget};
+use agents::orchestration::protocol::references;
+use agents::orchestration::stats::{gap_stats, probability_of_improvement, score_stats, GapStats};
 use anyhow::bail;
 use clap::Args;
-use envs::{BanditParams, EnvKind, EnvOptions};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
+use envs::{EnvKind, EnvOptions};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -202,36 +200,6 @@ fn belief_ablation(
     })
 }
 
-/// Mean return and metric of the random policy and of the expert on the evaluation seeds.
-fn references(setup: &Setup) -> anyhow::Result<(f64, f64, f64)> {
-    let (kind, b, expert) = (setup.plan.kind, &setup.plan.budget, setup.expert.as_ref());
-    if kind == EnvKind::Bandit {
-        let params = BanditParams::default();
-        return Ok((
-            return_at_best_arm_rate(&params, 1.0 / params.arms as f64),
-            return_at_best_arm_rate(&params, params.expert_p_good),
-            params.expert_p_good,
-        ));
-    }
-    let options = setup.plan.env();
-    let seeds = eval_seeds(b.eval_episodes);
-    let space = kind.spec(&options)?.action_space.clone();
-    let mut rng = ChaCha8Rng::seed_from_u64(EVAL_SEED_BASE);
-    let random = run_lockstep(kind, &options, &seeds, |obs, _| {
-        Ok(obs.iter().map(|_| space.sample_owned(&mut rng)).collect())
-    })?;
-    let mut rng = ChaCha8Rng::seed_from_u64(EVAL_SEED_BASE);
-    let by_expert = run_lockstep(kind, &options, &seeds, |obs, _| expert.act(obs, &mut rng))?;
-    let mean = |v: &[envs::EpisodeResult], f: fn(&envs::EpisodeResult) -> f64| {
-        v.iter().map(f).sum::<f64>() / v.len().max(1) as f64
-    };
-    Ok((
-        mean(&random, |e| e.ret),
-        mean(&by_expert, |e| e.ret),
-        mean(&by_expert, |e| e.metric),
-    ))
-}
-
 /// The method of a summary's statistics, as it says in docs/learners.md.
 pub const STATISTICS: &str = "normalised score of an episode = (return - random) / (expert - random); ci95: percentile bootstrap of the mean (2000 resamples: seeds with replacement, then each drawn seed's evaluation episodes with replacement); iqm: mean of the middle half of all seed x episode scores; p_deconfounded_beats_naive: share of (deconfounded seed, naive seed, evaluation episode) triples where the deconfounded episode scores higher, ties half; decomposition gaps: difference of mean normalised scores, percentile bootstrap drawing the evaluation episodes once for both learners and each learner's seeds on their own";
 
@@ -240,7 +208,8 @@ pub const STATISTICS: &str = "normalised score of an episode = (return - random)
 fn summarise(setup: &Setup, cells: &[Cell], start: Instant) -> anyhow::Result<Summary> {
     let plan = setup.plan;
     let (kind, b) = (plan.kind, &plan.budget);
-    let (random_return, expert_return, expert_metric) = references(setup)?;
+    let refs = references(kind, &plan.env(), b.eval_episodes, setup.expert.as_ref())?;
+    let (random_return, expert_return, expert_metric) = (refs.random_return, refs.expert_return, refs.expert_metric);
     let truth = |a: Algo| -> anyhow::Result<(Vec<f64>, Vec<f64>)> {
         let trained = learners::train(kind, a, b, &plan.env_options, 0, setup.expert.as_ref(), &mut |_| {})?;
         let c = best_arm_curves(|n| trained.imitator.actor(n), b.eval_episodes as u64, EVAL_SEED_BASE)?;

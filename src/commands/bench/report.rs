@@ -293,7 +293,7 @@ pub(super) fn markdown(s: &Summary) -> String {
         ));
     }
     if let Some(d) = &s.decomposition {
-        let line = |name: &str, what: &str, g: &Option<crate::commands::stats::GapStats>| {
+        let line = |name: &str, what: &str, g: &Option<agents::orchestration::stats::GapStats>| {
             g.map(|g| {
                 format!(
                     "- {name} ({what}): {:.3} [{:.3}, {:.3}]\n",
