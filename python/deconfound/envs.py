@@ -14,7 +14,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from . import _native
+from . import _checks, _native
 
 # Gymnasium id -> the harness's name (as in `deconfound envs` and every result).
 ENV_IDS = {
@@ -28,6 +28,8 @@ ENV_IDS_BY_NAME = {name: env_id for env_id, name in ENV_IDS.items()}
 
 def env_name(env: str) -> str:
     """The harness's name of ``env``, given as that name or as a Gymnasium id."""
+    if not isinstance(env, str):
+        env = repr(env)
     if env in ENV_IDS.values():
         return env
     if env in ENV_IDS:
@@ -47,29 +49,42 @@ def _observation_space(spec: dict) -> spaces.Box:
 
 
 def _box_action(action: Any, shape: tuple, name: str) -> np.ndarray:
-    """``action`` as float64 of ``shape``, or a one-line error saying what was wrong."""
-    try:
-        a = np.asarray(action, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise _native.Error(f"{name}: the action is not an array of numbers ({e})") from None
+    """``action`` as float64 of ``shape``, or a one-line error saying what was wrong.
+    Entries outside the action box are clipped into it, as on the command line."""
+    a = _checks.numbers(f"{name}: the action", action)
     if a.shape != shape:
         raise _native.Error(f"{name}: the action has shape {a.shape}; it takes shape {shape}")
     return a
 
 
-def _arm(action: Any, name: str) -> int:
+def _arms(action: Any, shape: tuple, arms: int, name: str) -> np.ndarray:
+    """Integer arms of ``shape`` (``()``: one arm), each in ``0..arms``."""
     a = np.asarray(action)
-    if a.shape != () or not np.issubdtype(a.dtype, np.integer):
-        raise _native.Error(f"{name}: the action must be one integer arm, got {action!r}")
-    return int(a)
+    if a.shape != shape or a.dtype.kind not in "iu":
+        raise _native.Error(f"{name}: the action must be integer arms of shape {shape}, got {action!r}")
+    bad = [int(x) for x in a.ravel() if not 0 <= int(x) < arms]
+    if bad:
+        raise _native.Error(f"arm {bad[0]} does not exist: {name} has arms 0..{arms}")
+    return a.astype("<i8")
+
+
+def _options(horizon, indicator_noise, indicator) -> tuple:
+    return (
+        _checks.optional_integer("horizon", horizon, 1, 2**63 - 1),
+        _checks.optional_real("indicator_noise", indicator_noise),
+        _checks.optional_text("indicator", indicator, "cartesian, polar"),
+    )
 
 
 class ConfoundedEnv(gym.Env):
     """One confounded environment (``halfcheetah-speed``, ``ant-goal`` or ``bandit``).
 
     ``reset(seed=s)`` starts the very episode the command line's
-    ``deconfound rollout --seed s`` starts; later resets without a seed take ``s + 1``,
-    ``s + 2``, … as that command's episodes do. Episodes end by truncation at the horizon;
+    ``deconfound rollout --seed s`` starts. A reset without a seed draws the episode's
+    seed from ``np_random`` (seeded by the last seeded reset), as Gymnasium's envs do, so
+    that workers a vector env seeds ``s + i`` never share episodes; ``info["episode_seed"]``
+    says which it took. Entries of an action outside the box are clipped into it, as on the
+    command line. Episodes end by truncation at the horizon;
     these tasks never terminate. The last step's ``info["metric"]`` is the episode's task
     metric (``env_spec["metric_name"]``).
     """
@@ -88,13 +103,12 @@ class ConfoundedEnv(gym.Env):
         if render_mode is not None:
             raise _native.Error(f"render_mode {render_mode!r}: these environments do not render; record with `deconfound rollout --record`")
         self.name = env_name(env)
-        self._env = _native.Env(self.name, horizon, indicator_noise, indicator)
+        self._env = _native.Env(self.name, *_options(horizon, indicator_noise, indicator))
         self.env_spec = self._env.spec()
         self.observation_space = _observation_space(self.env_spec)
         self.action_space = _action_space(self.env_spec)
         self.horizon = self.env_spec["horizon"]
         self._discrete = self.env_spec["action"] == "discrete"
-        self._next_seed: int | None = None
         self.episode_seed: int | None = None
 
     def _info(self, expert_obs, theta, t) -> dict:
@@ -106,17 +120,15 @@ class ConfoundedEnv(gym.Env):
         }
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            seed = _checks.integer("seed", seed, 0, _checks.SEED_MAX)
         super().reset(seed=seed)
         if options:
             raise _native.Error(f"{self.name}: reset takes no options, got {sorted(options)}")
         if seed is not None:
-            if not 0 <= seed < 2**64:
-                raise _native.Error(f"{self.name}: seed {seed} must lie in 0..2^64")
-            self._next_seed = seed
-        elif self._next_seed is None:
-            self._next_seed = int(self.np_random.integers(0, 2**63))
-        self.episode_seed = self._next_seed
-        self._next_seed = (self._next_seed + 1) % 2**64
+            self.episode_seed = _checks.integer("seed", seed, 0, _checks.SEED_MAX)
+        else:
+            self.episode_seed = int(self.np_random.integers(0, 2**63))
         imitator, expert, theta = self._env.reset(self.episode_seed)
         self._theta = theta
         self._t = 0
@@ -124,7 +136,7 @@ class ConfoundedEnv(gym.Env):
 
     def step(self, action):
         if self._discrete:
-            out = self._env.step_arm(_arm(action, self.name))
+            out = self._env.step_arm(int(_arms(action, (), self.action_space.n, self.name)))
         else:
             a = _box_action(action, self.action_space.shape, self.name)
             out = self._env.step_box(a.tolist())
@@ -144,9 +156,10 @@ class ConfoundedVectorEnv(VectorEnv):
     """``num_envs`` copies of one environment stepped together on the Rust side, on every
     core, with numpy arrays in and out. Autoreset is Gymnasium's next-step mode: the step
     after the episodes end starts new ones (its actions are ignored, its rewards are 0).
-    ``reset(seed=s)`` starts episodes ``s, s + 1, …, s + num_envs − 1``; each autoreset
-    takes the next ``num_envs`` seeds. All episodes of a batch share their horizon, so they
-    end together. ``info`` holds θ and the expert observations, batched (privileged).
+    ``reset(seed=s)`` starts episodes ``s, s + 1, …, s + num_envs − 1``; each autoreset and
+    each reset without a seed takes the next ``num_envs`` seeds. All episodes of a batch
+    share their horizon, so they end together. ``info`` holds θ and the expert
+    observations, batched (privileged), and each env's ``episode_seed``.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -167,10 +180,8 @@ class ConfoundedVectorEnv(VectorEnv):
         if max_episode_steps is not None:
             raise _native.Error("max_episode_steps: these environments end at their horizon; pass horizon=")
         self.name = env_name(env)
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
-            raise _native.Error(f"num_envs {num_envs!r} must be an integer")
-        self.num_envs = int(num_envs)
-        self._env = _native.VecEnv(self.name, self.num_envs, horizon, indicator_noise, indicator)
+        self.num_envs = _checks.integer("num_envs", num_envs, 1, 4096)
+        self._env = _native.VecEnv(self.name, self.num_envs, *_options(horizon, indicator_noise, indicator))
         self.env_spec = self._env.spec()
         self.single_observation_space = _observation_space(self.env_spec)
         self.single_action_space = _action_space(self.env_spec)
@@ -178,10 +189,10 @@ class ConfoundedVectorEnv(VectorEnv):
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
         self.horizon = self.env_spec["horizon"]
         self._discrete = self.env_spec["action"] == "discrete"
-        self._next_seed: int | None = None
+        self._seeded = False
 
     def _arrays(self, out):
-        imitator, expert, theta, rewards, reset, ended, metrics = out
+        imitator, expert, theta, rewards, reset, ended, metrics, first_seed = out
         n = self.num_envs
         obs = np.frombuffer(imitator, dtype="<f8").reshape(n, -1)
         info = {
@@ -189,6 +200,8 @@ class ConfoundedVectorEnv(VectorEnv):
             "_theta": np.ones(n, dtype=bool),
             "expert_observation": np.frombuffer(expert, dtype="<f8").reshape(n, -1),
             "_expert_observation": np.ones(n, dtype=bool),
+            "episode_seed": np.arange(n, dtype=np.uint64) + np.uint64(first_seed),
+            "_episode_seed": np.ones(n, dtype=bool),
         }
         if ended:
             info["metric"] = np.frombuffer(metrics, dtype="<f8")
@@ -198,26 +211,23 @@ class ConfoundedVectorEnv(VectorEnv):
     def reset(self, *, seed: int | list | None = None, options: dict | None = None):
         if options:
             raise _native.Error(f"{self.name}: reset takes no options (every env resets), got {sorted(options)}")
-        if isinstance(seed, (list, tuple)):
-            if len(seed) != self.num_envs or list(seed) != list(range(seed[0], seed[0] + len(seed))):
+        if isinstance(seed, (list, tuple, np.ndarray)):
+            seeds = [_checks.integer("seed", s, 0, _checks.SEED_MAX) for s in np.ravel(np.asarray(seed, dtype=object))]
+            if not seeds or seeds != list(range(seeds[0], seeds[0] + self.num_envs)):
                 raise _native.Error(f"{self.name}: seeds must be {self.num_envs} consecutive integers, or one")
-            seed = seed[0]
-        if seed is not None and not 0 <= seed < 2**64 - self.num_envs:
-            raise _native.Error(f"{self.name}: seed {seed} must lie in 0..2^64 - num_envs")
-        super().reset(seed=seed)
+            seed = seeds[0]
         if seed is not None:
-            self._next_seed = int(seed)
-        elif self._next_seed is None:
-            self._next_seed = int(self.np_random.integers(0, 2**63))
-        obs, _, _, _, info = self._arrays(self._env.reset(self._next_seed))
+            seed = _checks.integer("seed", seed, 0, _checks.SEED_MAX - self.num_envs)
+        super().reset(seed=seed)
+        if seed is None and not self._seeded:
+            seed = int(self.np_random.integers(0, 2**63))
+        self._seeded = True
+        obs, _, _, _, info = self._arrays(self._env.reset(seed))
         return obs, info
 
     def step(self, actions):
         if self._discrete:
-            a = np.asarray(actions)
-            if a.shape != (self.num_envs,) or not np.issubdtype(a.dtype, np.integer):
-                raise _native.Error(f"{self.name}: actions must be {self.num_envs} integer arms, got shape {a.shape}")
-            raw = a.astype("<i8").tobytes()
+            raw = _arms(actions, (self.num_envs,), self.single_action_space.n, self.name).tobytes()
         else:
             raw = _box_action(actions, self.action_space.shape, self.name).astype("<f8").tobytes()
         obs, rewards, reset, ended, info = self._arrays(self._env.step(raw))

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
 
-from . import _native
+from . import _checks, _native
 from .envs import ConfoundedEnv, ConfoundedVectorEnv, env_name
 
 STATISTICS = (
@@ -30,20 +31,26 @@ class Expert:
 
     def __init__(self, env: str, seed: int = 0):
         self.name = env_name(env)
-        self._native = _native.Expert(self.name, seed)
+        self._native = _native.Expert(self.name, _checks.integer("seed", seed, 0, _checks.SEED_MAX))
         spec = _native.Env(self.name).spec()
         self.expert_obs_dim = spec["expert_obs_dim"]
         self._discrete = spec["action"] == "discrete"
+        self._action_dim = 1 if self._discrete else len(spec["low"])
 
     def __call__(self, expert_observation: Any):
-        obs = np.asarray(expert_observation, dtype=np.float64)
+        obs = _checks.numbers(f"{self.name}: the expert observation", expert_observation)
         single = obs.ndim == 1
-        rows = obs.reshape(1, -1) if single else obs
-        if rows.ndim != 2 or rows.shape[1] != self.expert_obs_dim:
+        if obs.ndim not in (1, 2) or obs.shape[-1] != self.expert_obs_dim:
             raise _native.Error(
                 f"{self.name}: the expert takes expert observations of {self.expert_obs_dim} values "
                 f"(info['expert_observation']), one row or a batch of rows; got shape {obs.shape}"
             )
+        rows = obs.reshape(-1, self.expert_obs_dim)
+        theta = rows[:, 1:]
+        if self._discrete and not (((theta == 0) | (theta == 1)).all() and (theta.sum(1) == 1).all()):
+            raise _native.Error(f"{self.name}: an expert observation is the state, then θ one-hot over the arms")
+        if rows.shape[0] == 0:
+            return np.zeros(0, dtype=np.int64) if self._discrete else np.zeros((0, self._action_dim))
         raw = self._native.act(np.ascontiguousarray(rows, dtype="<f8").tobytes(), rows.shape[0])
         if self._discrete:
             actions = np.frombuffer(raw, dtype="<i8")
@@ -100,7 +107,14 @@ def demonstrations(
     """The demonstrations a Rust learner of training seed ``seed`` learns from under
     ``preset`` (its count, its horizon): the first ``n`` of them where ``n`` is given."""
     name = env_name(env)
-    raw = _native.demonstrations(name, preset, seed, n, indicator_noise, indicator)
+    raw = _native.demonstrations(
+        name,
+        _checks.text("preset", preset, PRESETS),
+        _checks.integer("seed", seed, 0, _checks.SEED_MAX),
+        _checks.optional_integer("n", n, 1, 100_000),
+        _checks.optional_real("indicator_noise", indicator_noise),
+        _checks.optional_text("indicator", indicator, "cartesian, polar"),
+    )
     spec = raw["spec"]
     count, horizon, d = len(raw["seeds"]), raw["horizon"], spec["imitator_obs_dim"]
     if spec["action"] == "discrete":
@@ -120,15 +134,21 @@ def demonstrations(
 
 
 _PROTOCOLS: dict = {}
+PRESETS = "paper, cpu, regress, smoke"
 
 
 def protocol(env: str, preset: str = "cpu", *, indicator_noise=None, indicator=None) -> dict:
     """The evaluation of ``preset`` on ``env``: the evaluation seeds, the horizon, and the
     random and expert references on them (computed once per process)."""
-    key = (env_name(env), preset, indicator_noise, indicator)
+    key = (
+        env_name(env),
+        _checks.text("preset", preset, PRESETS),
+        _checks.optional_real("indicator_noise", indicator_noise),
+        _checks.optional_text("indicator", indicator, "cartesian, polar"),
+    )
     if key not in _PROTOCOLS:
         _PROTOCOLS[key] = _native.protocol(*key)
-    return _PROTOCOLS[key]
+    return copy.deepcopy(_PROTOCOLS[key])
 
 
 def _mean(values) -> float:
@@ -193,6 +213,7 @@ def evaluate(
     """
     if observation not in ("imitator", "expert"):
         raise _native.Error(f"observation {observation!r}: choose 'imitator' or 'expert'")
+    batched = _checks.flag("batched", batched)
     if not callable(policy):
         raise _native.Error("policy must be callable: observation -> action")
     name = env_name(env)

@@ -42,6 +42,8 @@ fn err(e: impl Display) -> PyErr {
 const MAX_NUM_ENVS: usize = 4096;
 /// The most demonstrations one call collects.
 const MAX_DEMOS: usize = 100_000;
+/// The most values (observations and actions) one call hands back: 2 GiB of f64.
+const MAX_DEMO_VALUES: usize = 1 << 28;
 
 fn kind_of(name: &str) -> PyResult<EnvKind> {
     name.parse().map_err(err)
@@ -89,7 +91,7 @@ fn i64_bytes<'py>(py: Python<'py>, values: impl Iterator<Item = i64>) -> Bound<'
 
 /// `bytes` of `n` rows of `width` little-endian f64s, checked for size.
 fn read_f64(bytes: &[u8], rows: usize, width: usize, what: &str) -> PyResult<Vec<f64>> {
-    if bytes.len() != rows * width * 8 {
+    if Some(bytes.len()) != rows.checked_mul(width).and_then(|v| v.checked_mul(8)) {
         return Err(err(format!(
             "{what}: expected {rows} x {width} float64 values, got {} bytes",
             bytes.len()
@@ -102,7 +104,7 @@ fn read_f64(bytes: &[u8], rows: usize, width: usize, what: &str) -> PyResult<Vec
 }
 
 fn read_i64(bytes: &[u8], rows: usize, what: &str) -> PyResult<Vec<i64>> {
-    if bytes.len() != rows * 8 {
+    if Some(bytes.len()) != rows.checked_mul(8) {
         return Err(err(format!(
             "{what}: expected {rows} int64 values, got {} bytes",
             bytes.len()
@@ -155,6 +157,14 @@ fn actions_of(space: &ActionSpace, env: &'static str, bytes: &[u8], n: usize) ->
         ActionSpace::Box { low, .. } => {
             let dim = low.len();
             let flat = read_f64(bytes, n, dim, "actions")?;
+            // Every row is checked before any env steps: a refused batch changes nothing.
+            if let Some(i) = flat.iter().position(|x| !x.is_finite()) {
+                let bad = envs::EnvError::NonFiniteAction {
+                    index: i % dim,
+                    value: flat[i],
+                };
+                return Err(err(format!("{env}: env {}: {bad}", i / dim)));
+            }
             Ok(flat
                 .chunks_exact(dim)
                 .map(|a| OwnedAction::Continuous(a.to_vec()))
@@ -253,6 +263,8 @@ struct VecState {
     envs: envs::VecEnv,
     /// The seed the next episode of env 0 takes; env i takes `next_seed + i`.
     next_seed: u64,
+    /// The seed of env 0's current episode.
+    first_seed: u64,
     /// Every episode has ended: the next step resets.
     ended: bool,
     /// `reset` was called.
@@ -260,8 +272,8 @@ struct VecState {
 }
 
 /// What a batch step hands back: imitator and expert observations, θ, rewards (all f64
-/// bytes, row-major), whether this step reset the batch, whether the episodes ended, and
-/// each env's metric.
+/// bytes, row-major), whether this step reset the batch, whether the episodes ended, each
+/// env's metric, and env 0's episode seed.
 type VecOut<'py> = (
     Bound<'py, PyByteArray>,
     Bound<'py, PyByteArray>,
@@ -270,9 +282,12 @@ type VecOut<'py> = (
     bool,
     bool,
     Bound<'py, PyByteArray>,
+    u64,
 );
 
 struct Batch {
+    /// The seed of env 0's episode (env i's is this + i).
+    first_seed: u64,
     obs: Vec<Observation>,
     latents: Vec<Vec<f64>>,
     rewards: Vec<f64>,
@@ -291,6 +306,7 @@ impl Batch {
             self.reset,
             self.ended,
             f64_bytes(py, self.metrics.into_iter()),
+            self.first_seed,
         )
     }
 }
@@ -303,10 +319,12 @@ fn reset_batch(state: &mut VecState, seed: u64) -> Result<Batch, String> {
     let seeds: Vec<u64> = (seed..end).collect();
     let obs = state.envs.reset(&seeds).map_err(|e| e.to_string())?;
     state.next_seed = end;
+    state.first_seed = seed;
     state.ended = false;
     state.started = true;
     let envs = state.envs.envs();
     Ok(Batch {
+        first_seed: seed,
         latents: envs.iter().map(|e| e.latent()).collect(),
         metrics: envs.iter().map(|e| e.metric()).collect(),
         rewards: vec![0.0; obs.len()],
@@ -345,6 +363,7 @@ impl NativeVecEnv {
             state: Mutex::new(Some(VecState {
                 envs: envs::VecEnv::new(built),
                 next_seed: 0,
+                first_seed: 0,
                 ended: false,
                 started: false,
             })),
@@ -355,13 +374,19 @@ impl NativeVecEnv {
         spec_dict(py, self.kind, &self.options)
     }
 
-    /// Starts episodes `seed`, `seed + 1`, … in envs 0, 1, ….
-    fn reset<'py>(&self, py: Python<'py>, seed: u64) -> PyResult<VecOut<'py>> {
+    /// Starts episodes `seed`, `seed + 1`, … in envs 0, 1, …; without a seed, the next
+    /// `num_envs` seeds after the last batch's (autoresets included).
+    #[pyo3(signature = (seed=None))]
+    fn reset<'py>(&self, py: Python<'py>, seed: Option<u64>) -> PyResult<VecOut<'py>> {
         let batch = py.detach(|| {
             let mut guard = locked(&self.state);
             let state = guard
                 .as_mut()
                 .ok_or_else(|| format!("{}: the environment is closed; make a new one", self.kind))?;
+            if seed.is_none() && !state.started {
+                return Err(format!("{}: the first reset needs a seed", self.kind));
+            }
+            let seed = seed.unwrap_or(state.next_seed);
             reset_batch(state, seed)
         });
         Ok(batch.map_err(err)?.into_py(py))
@@ -370,35 +395,40 @@ impl NativeVecEnv {
     /// Steps every env with its row of `actions` (or, after the episodes ended, starts the
     /// next ones, ignoring `actions`).
     fn step<'py>(&self, py: Python<'py>, actions: &[u8]) -> PyResult<VecOut<'py>> {
-        let actions = actions_of(&self.space, self.kind.name(), actions, self.num_envs)?;
-        let batch = py.detach(|| {
+        let batch = py.detach(|| -> PyResult<Batch> {
             let mut guard = locked(&self.state);
-            let state = guard
-                .as_mut()
-                .ok_or_else(|| format!("{}: the environment is closed; make a new one", self.kind))?;
+            let state = guard.as_mut().ok_or_else(|| closed(self.kind))?;
             if !state.started {
-                return Err(format!("{}: call reset before step", self.kind));
+                return Err(err(format!("{}: call reset before step", self.kind)));
             }
             if state.ended {
-                return reset_batch(state, state.next_seed);
+                return reset_batch(state, state.next_seed).map_err(err);
             }
+            // Decoded here: the actions of the step that starts new episodes are ignored.
+            let actions = actions_of(&self.space, self.kind.name(), actions, self.num_envs)?;
             let borrowed: Vec<Action<'_>> = actions.iter().map(OwnedAction::as_action).collect();
-            let steps = state
-                .envs
-                .step(&borrowed)
-                .into_iter()
-                .collect::<Result<Vec<_>, _>>()
-                .map_err(|e| e.to_string())?;
-            let ended = steps.iter().all(|s| s.done);
-            if !ended && steps.iter().any(|s| s.done) {
-                return Err(format!("{}: the batch's episodes ended at different steps", self.kind));
-            }
+            let steps = state.envs.step(&borrowed).into_iter().collect::<Result<Vec<_>, _>>();
+            let ended = steps.as_ref().is_ok_and(|s| s.iter().all(|s| s.done));
+            let steps = match steps {
+                Ok(steps) if ended || steps.iter().all(|s| !s.done) => steps,
+                // Some envs stepped and one failed (a diverged simulation): the batch is no
+                // longer in lockstep, so only a reset goes on.
+                failed => {
+                    state.started = false;
+                    let why = failed.err().map_or_else(
+                        || "the episodes ended at different steps".to_string(),
+                        |e| e.to_string(),
+                    );
+                    return Err(err(format!("{}: {why}; call reset to go on", self.kind)));
+                }
+            };
             state.ended = ended;
             let envs = state.envs.envs();
             let metrics = envs.iter().map(|e| e.metric()).collect();
             let latents = envs.iter().map(|e| e.latent()).collect();
             let rewards = steps.iter().map(|s| s.reward).collect();
             Ok(Batch {
+                first_seed: state.first_seed,
                 obs: steps.into_iter().map(|s| s.obs).collect(),
                 latents,
                 rewards,
@@ -407,7 +437,7 @@ impl NativeVecEnv {
                 ended,
             })
         });
-        Ok(batch.map_err(err)?.into_py(py))
+        Ok(batch?.into_py(py))
     }
 
     fn close(&self) {
@@ -496,12 +526,22 @@ fn demonstrations<'py>(
         b.demos = n;
     }
     let options = options_of(kind, None, indicator_noise, indicator)?;
+    let env_options = b.env_options(&options);
+    let spec = kind.spec(&env_options).map_err(err)?;
+    let per_episode = spec.horizon * (spec.imitator_obs_dim + spec.action_dim);
+    if b.demos.saturating_mul(per_episode) > MAX_DEMO_VALUES {
+        return Err(err(format!(
+            "{} demonstrations of {} steps would take {:.1} GB; ask for at most {}",
+            b.demos,
+            spec.horizon,
+            (b.demos * per_episode * 8) as f64 / 1e9,
+            MAX_DEMO_VALUES / per_episode
+        )));
+    }
     let expert = experts::shipped_policy(kind).map_err(err)?;
     let demos: Vec<Episode> = py
         .detach(|| demos_for(kind, &b, &options, expert.as_ref(), seed))
         .map_err(err)?;
-    let env_options = b.env_options(&options);
-    let spec = kind.spec(&env_options).map_err(err)?;
     let d = PyDict::new(py);
     let seeds: Vec<u64> = (0..b.demos as u64)
         .map(|i| agents::seeds::imitation::demo_episode(seed, i))
@@ -579,6 +619,9 @@ fn protocol<'py>(
 /// (one training run: the bootstrap resamples its episodes), as a bench summary has them.
 #[pyfunction]
 fn score(scores: Vec<f64>) -> PyResult<(f64, [f64; 2], f64)> {
+    if scores.is_empty() {
+        return Err(err("no scores: evaluate needs at least one episode"));
+    }
     if let Some(bad) = scores.iter().find(|s| !s.is_finite()) {
         return Err(err(format!("scores hold {bad}: every episode needs a finite return")));
     }

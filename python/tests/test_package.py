@@ -82,7 +82,7 @@ def test_a_python_episode_equals_the_command_lines_rollout_bit_for_bit(env):
     for k, episode in enumerate(expected):
         # The bandit's expert samples from the stream rollout gives each episode.
         expert = deconfound.expert(env, seed=(seed + k) ^ POLICY_SEED_MASK)
-        obs, info = single.reset(seed=seed) if k == 0 else single.reset()
+        obs, info = single.reset(seed=seed + k)
         assert info["episode_seed"] == seed + k == episode["seed"]
         ret, truncated, length = 0.0, False, 0
         while not truncated:
@@ -92,6 +92,37 @@ def test_a_python_episode_equals_the_command_lines_rollout_bit_for_bit(env):
         assert ret == episode["return"], (env, k)
         assert length == episode["length"]
         assert same_float(info["metric"], episode["metric"])
+
+
+def test_unseeded_resets_follow_gymnasiums_generator_and_never_repeat_across_workers():
+    a, b = deconfound.ConfoundedEnv("bandit"), deconfound.ConfoundedEnv("bandit")
+    first = [a.reset(seed=3)[1]["episode_seed"]] + [a.reset()[1]["episode_seed"] for _ in range(3)]
+    again = [b.reset(seed=3)[1]["episode_seed"]] + [b.reset()[1]["episode_seed"] for _ in range(3)]
+    assert first == again and len(set(first)) == 4
+    # Gymnasium's own vectorisation seeds its workers s + i, then resets them unseeded.
+    sync = gym.make_vec("deconfound/Bandit-v0", num_envs=3, vectorization_mode="sync", horizon=2)
+    _, info = sync.reset(seed=0)
+    seen = list(info["episode_seed"])
+    for _ in range(6):
+        _, _, _, _, info = sync.step(np.zeros(3, dtype=np.int64))
+        seen += list(info["episode_seed"])
+    assert len(set(seen)) == 9, seen  # three episodes per worker, none shared
+
+
+def test_the_vector_env_refuses_a_bad_row_without_stepping_any_env():
+    vec = deconfound.ConfoundedVectorEnv("halfcheetah-speed", 2, horizon=3)
+    obs, info = vec.reset(seed=0)
+    assert list(info["episode_seed"]) == [0, 1]
+    bad = np.zeros((2, 6))
+    bad[1, 0] = np.inf
+    with pytest.raises(deconfound.Error, match="env 1: action entry 0 is inf"):
+        vec.step(bad)
+    for _ in range(3):
+        _, _, _, truncated, _ = vec.step(np.zeros((2, 6)))
+    assert truncated.all()  # still in lockstep: both ended at the horizon
+    vec.step(np.zeros((2, 6)))  # the autoreset takes seeds 2, 3
+    _, info = vec.reset()  # a reset without a seed goes on from there
+    assert list(info["episode_seed"]) == [4, 5]
 
 
 @pytest.mark.parametrize("env", ROBOTS)
@@ -124,8 +155,11 @@ def test_evaluate_recovers_the_committed_summarys_expert_and_random_returns(env)
     committed = summary(env)
     expert = deconfound.evaluate(deconfound.expert(env), env, "cpu", batched=True, observation="expert")
     assert expert["episodes"] == committed["eval_episodes"] and expert["horizon"] == committed["horizon"]
+    # The random policy's reference runs no network: it is the summary's to the last bit.
+    # The expert's is too on the machine kind that wrote the summary; another CPU's matrix
+    # kernels round differently (docs/design.md §2), hence the 0.5%.
     assert expert["random_return"] == committed["random_return"]
-    assert expert["expert_return"] == committed["expert_return"]
+    assert abs(expert["expert_return"] / committed["expert_return"] - 1) < 0.005
     assert abs(expert["mean_return"] / committed["expert_return"] - 1) < 0.005
     assert abs(expert["normalized"] - 1) < 0.005
     lo, hi = expert["ci95"]
@@ -194,6 +228,18 @@ def test_errors_reach_python_as_one_line_exceptions():
         "expert observations": lambda: deconfound.expert("ant-goal")(np.zeros(3)),
         "horizon": lambda: deconfound.ConfoundedEnv("ant-goal", horizon=0),
         "reset": lambda: deconfound.ConfoundedVectorEnv("ant-goal", 2).step(np.zeros((2, 8))),
+        "bool horizon": lambda: deconfound.ConfoundedEnv("bandit", horizon=True),
+        "negative horizon": lambda: deconfound.ConfoundedEnv("bandit", horizon=-1),
+        "huge arm": lambda: deconfound.ConfoundedEnv("bandit").step(2**63),
+        "string action": lambda: env.step(np.array(["1"] * 6)),
+        "None action": lambda: env.step(None),
+        "negative seed": lambda: env.reset(seed=-1),
+        "num_envs": lambda: deconfound.ConfoundedVectorEnv("bandit", -1),
+        "demonstrations n": lambda: deconfound.demonstrations("bandit", n=True),
+        "demonstrations memory": lambda: deconfound.demonstrations("ant-goal", n=100_000),
+        "preset type": lambda: deconfound.evaluate(lambda o: 0, "bandit", None),
+        "batched": lambda: deconfound.evaluate(lambda o: 0, "bandit", "smoke", batched="no"),
+        "bandit theta": lambda: deconfound.expert("bandit")(np.array([0, 1, 1, 0, 0, 0.0])),
     }
     for what, call in cases.items():
         with pytest.raises(deconfound.Error) as caught:
@@ -201,6 +247,10 @@ def test_errors_reach_python_as_one_line_exceptions():
         message = str(caught.value)
         assert "\n" not in message and message, what
     assert "finite" in str(pytest.raises(deconfound.Error, cases["NaN"]).value)
+    assert "GB" in str(pytest.raises(deconfound.Error, cases["demonstrations memory"]).value)
+    # What evaluate reads is not the caller's to change.
+    deconfound.protocol("bandit", "smoke")["expert_return"] = 0.0
+    assert deconfound.protocol("bandit", "smoke")["expert_return"] == pytest.approx(55.0)
     env.close()
     with pytest.raises(deconfound.Error, match="closed"):
         env.step(np.zeros(6))
