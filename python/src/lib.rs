@@ -53,7 +53,8 @@ fn preset_of(name: &str) -> PyResult<Preset> {
     name.parse().map_err(err)
 }
 
-/// The options a user passes as keyword arguments, checked by building the env once.
+/// The options a user passes as keyword arguments, checked by building the env once (the
+/// env refuses what it cannot take, with the command line's message).
 fn options_of(
     kind: EnvKind,
     horizon: Option<usize>,
@@ -61,14 +62,6 @@ fn options_of(
     indicator: Option<&str>,
 ) -> PyResult<EnvOptions> {
     let indicator = indicator.map(|s| s.parse::<AntIndicator>()).transpose().map_err(err)?;
-    if horizon == Some(0) {
-        return Err(err(format!("{kind}: a horizon must be at least one step")));
-    }
-    if let Some(noise) = indicator_noise.filter(|n| !n.is_finite() || *n < 0.0) {
-        return Err(err(format!(
-            "{kind}: indicator_noise {noise} must be a finite number ≥ 0"
-        )));
-    }
     let options = EnvOptions {
         horizon,
         indicator_noise,
@@ -227,10 +220,9 @@ impl NativeEnv {
         self.step(Action::Continuous(&action))
     }
 
-    /// One step pulling `arm`.
-    fn step_arm(&self, arm_index: i64) -> PyResult<StepOut> {
-        let arms = self.kind.spec(&self.options).map_err(err)?.action_dim;
-        self.step(Action::Discrete(arm(self.kind.name(), arm_index, arms)?))
+    /// One step pulling `arm` (the env refuses an arm it does not have).
+    fn step_arm(&self, arm: usize) -> PyResult<StepOut> {
+        self.step(Action::Discrete(arm))
     }
 
     fn close(&self) {
