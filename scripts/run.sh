@@ -5,6 +5,7 @@
 # `./scripts/run.sh --preset smoke` for a one-minute tour.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+extra_packages=(python3-venv) # for the Python package's virtual environment (docs/python.md)
 source scripts/ensure-deps.sh
 cargo build --release --locked
 ./target/release/deconfound envs

@@ -6,8 +6,9 @@
   ``indicator=``). θ and the expert observation are in ``info``: privileged.
 - ``expert(env)``: the shipped expert, a callable on expert observations.
 - ``demonstrations(env, n, seed)``: the demonstrations the Rust learners train on.
-- ``evaluate(policy, env, preset="cpu")``: the benchmark's score of a policy, comparable
-  with the committed tables.
+- ``evaluate(policy, env, preset="cpu")``: the benchmark's score of a policy on the
+  evaluation seeds; ``pool_seeds`` of several training seeds' evaluations gives a row of
+  the committed tables.
 
 Every error of the harness is a ``deconfound.Error`` (a ``ValueError``) with a one-line
 message.
@@ -15,7 +16,7 @@ message.
 
 from ._native import COMMIT, Error
 from .envs import ENV_IDS, ENV_IDS_BY_NAME, ConfoundedEnv, ConfoundedVectorEnv, env_name, register
-from .protocol import STATISTICS, Demonstrations, Expert, demonstrations, evaluate, expert, protocol
+from .protocol import STATISTICS, Demonstrations, Expert, demonstrations, evaluate, expert, pool_seeds, protocol
 
 register()
 
@@ -33,5 +34,6 @@ __all__ = [
     "env_name",
     "evaluate",
     "expert",
+    "pool_seeds",
     "protocol",
 ]

@@ -14,9 +14,11 @@ from .envs import ConfoundedEnv, ConfoundedVectorEnv, env_name
 
 STATISTICS = (
     "normalised score of an episode = (return - random) / (expert - random), with the random and "
-    "expert mean returns on the same evaluation seeds; ci95: percentile bootstrap of the mean over "
-    "the evaluation episodes (2000 resamples, fixed resampling seed); iqm: mean of the middle half "
-    "of the episode scores"
+    "expert references of the evaluation (robots: mean returns on the same evaluation seeds; "
+    "bandit: exact expectations); ci95: percentile bootstrap of the mean (2000 resamples, fixed "
+    "resampling seed) over the evaluation episodes, and for pool_seeds over the training seeds, "
+    "then each drawn seed's episodes, as a bench summary; iqm: mean of the middle half of all "
+    "episode scores"
 )
 
 
@@ -235,7 +237,7 @@ def evaluate(
             single.close()
     random, expert_ret = proto["random_return"], proto["expert_return"]
     scores = [(r - random) / (expert_ret - random) for r in returns]
-    mean, ci95, iqm = _native.score(scores)
+    mean, ci95, iqm = _native.score([scores])
     spec = proto["spec"]
     return {
         "env": name,
@@ -259,4 +261,36 @@ def evaluate(
         "statistics": STATISTICS,
         "commit": _native.COMMIT,
         "wall_s": time.perf_counter() - start,
+    }
+
+
+def pool_seeds(results: list) -> dict:
+    """The statistics a bench summary reports for one learner, from ``evaluate`` results of
+    its training seeds (same env, preset, options and observation): the mean normalised
+    score over every (seed, episode), its two-level bootstrap 95% interval (seeds, then each
+    drawn seed's episodes), the interquartile mean of the pooled scores, and the mean return
+    with its standard error over seeds. This, not one ``evaluate``, is what a table's row
+    is: set a new method's ``pool_seeds`` of three seeds beside it."""
+    if not isinstance(results, (list, tuple)) or not results or not all(isinstance(r, dict) for r in results):
+        raise _native.Error("pool_seeds takes a list of evaluate() results, one per training seed")
+    keys = ("env", "preset", "episodes", "horizon", "observation", "env_options", "seeds")
+    first = results[0]
+    for r in results[1:]:
+        differ = [k for k in keys if r.get(k) != first.get(k)]
+        if differ:
+            raise _native.Error(f"pool_seeds: the results differ in {', '.join(differ)}; pool one evaluation only")
+    random, expert_ret = first["random_return"], first["expert_return"]
+    scores = [[(x - random) / (expert_ret - random) for x in r["episode_returns"]] for r in results]
+    mean, ci95, iqm = _native.score(scores)
+    m, sem = _native.mean_sem([r["mean_return"] for r in results])
+    return {k: first[k] for k in keys} | {
+        "training_seeds": len(results),
+        "mean_return": m,
+        "sem_return": sem,
+        "normalized": mean,
+        "ci95": list(ci95),
+        "iqm": iqm,
+        "random_return": random,
+        "expert_return": expert_ret,
+        "statistics": STATISTICS,
     }

@@ -261,6 +261,8 @@ struct VecState {
     ended: bool,
     /// `reset` was called.
     started: bool,
+    /// A step failed part-way: the envs are out of lockstep until a reset.
+    broken: bool,
 }
 
 /// What a batch step hands back: imitator and expert observations, θ, rewards (all f64
@@ -314,6 +316,7 @@ fn reset_batch(state: &mut VecState, seed: u64) -> Result<Batch, String> {
     state.first_seed = seed;
     state.ended = false;
     state.started = true;
+    state.broken = false;
     let envs = state.envs.envs();
     Ok(Batch {
         first_seed: seed,
@@ -358,6 +361,7 @@ impl NativeVecEnv {
                 first_seed: 0,
                 ended: false,
                 started: false,
+                broken: false,
             })),
         })
     }
@@ -390,7 +394,7 @@ impl NativeVecEnv {
         let batch = py.detach(|| -> PyResult<Batch> {
             let mut guard = locked(&self.state);
             let state = guard.as_mut().ok_or_else(|| closed(self.kind))?;
-            if !state.started {
+            if !state.started || state.broken {
                 return Err(err(format!("{}: call reset before step", self.kind)));
             }
             if state.ended {
@@ -406,7 +410,7 @@ impl NativeVecEnv {
                 // Some envs stepped and one failed (a diverged simulation): the batch is no
                 // longer in lockstep, so only a reset goes on.
                 failed => {
-                    state.started = false;
+                    state.broken = true;
                     let why = failed.err().map_or_else(
                         || "the episodes ended at different steps".to_string(),
                         |e| e.to_string(),
@@ -607,18 +611,25 @@ fn protocol<'py>(
     Ok(d)
 }
 
-/// Mean, percentile-bootstrap 95% interval and interquartile mean of normalised scores
-/// (one training run: the bootstrap resamples its episodes), as a bench summary has them.
+/// Mean, percentile-bootstrap 95% interval and interquartile mean of normalised scores,
+/// `scores[seed][episode]`, as a bench summary has them (the bootstrap draws seeds, then
+/// each drawn seed's episodes; with one seed, its episodes).
 #[pyfunction]
-fn score(scores: Vec<f64>) -> PyResult<(f64, [f64; 2], f64)> {
-    if scores.is_empty() {
-        return Err(err("no scores: evaluate needs at least one episode"));
+fn score(scores: Vec<Vec<f64>>) -> PyResult<(f64, [f64; 2], f64)> {
+    if scores.is_empty() || scores.iter().any(Vec::is_empty) {
+        return Err(err("no scores: every training seed needs at least one episode"));
     }
-    if let Some(bad) = scores.iter().find(|s| !s.is_finite()) {
+    if let Some(bad) = scores.iter().flatten().find(|s| !s.is_finite()) {
         return Err(err(format!("scores hold {bad}: every episode needs a finite return")));
     }
-    let stats = score_stats(&[scores]);
+    let stats = score_stats(&scores);
     Ok((stats.mean, stats.ci95, stats.iqm))
+}
+
+/// Mean and standard error over training seeds, as a summary's `mean_return`, `sem_return`.
+#[pyfunction]
+fn mean_sem(values: Vec<f64>) -> (f64, f64) {
+    agents::acting::eval::mean_sem(&values)
 }
 
 #[pymodule]
@@ -632,5 +643,6 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(demonstrations, m)?)?;
     m.add_function(wrap_pyfunction!(protocol, m)?)?;
     m.add_function(wrap_pyfunction!(score, m)?)?;
+    m.add_function(wrap_pyfunction!(mean_sem, m)?)?;
     Ok(())
 }

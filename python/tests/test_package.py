@@ -195,6 +195,16 @@ def test_evaluate_resets_a_recurrent_policy_before_every_episode():
     assert policy.longest == result["horizon"]
     # Always pulling arm 0 is right in a fifth of the episodes: between random and expert.
     assert -0.2 < result["normalized"] < 0.5
+    # A table's row pools training seeds; one seed pooled is that seed's evaluation.
+    one = deconfound.pool_seeds([result])
+    assert (one["normalized"], one["ci95"], one["iqm"]) == (result["normalized"], result["ci95"], result["iqm"])
+    rng = np.random.default_rng(1)
+    other = deconfound.evaluate(lambda obs: int(rng.integers(5)), "bandit", "smoke")
+    both = deconfound.pool_seeds([result, other])
+    assert both["training_seeds"] == 2 and both["ci95"][0] <= both["normalized"] <= both["ci95"][1]
+    assert both["mean_return"] == (result["mean_return"] + other["mean_return"]) / 2
+    with pytest.raises(deconfound.Error, match="differ in preset"):
+        deconfound.pool_seeds([result, deconfound.evaluate(policy, "bandit", "cpu")])
 
 
 def test_demonstrations_are_the_learners_episodes_and_replay_in_the_env():
