@@ -190,22 +190,34 @@ class ConfoundedVectorEnv(VectorEnv):
         self.horizon = self.env_spec["horizon"]
         self._discrete = self.env_spec["action"] == "discrete"
         self._seeded = False
+        # Every env reports every key at every step: one read-only mask serves them all.
+        self._all = np.ones(self.num_envs, dtype=bool)
+        self._all.flags.writeable = False
+        self._episode_seeds = (None, None)
+
+    def _seeds_of(self, first_seed: int) -> np.ndarray:
+        """The batch's episode seeds (read-only, made once per batch of episodes)."""
+        if self._episode_seeds[0] != first_seed:
+            seeds = np.arange(self.num_envs, dtype=np.uint64) + np.uint64(first_seed)
+            seeds.flags.writeable = False
+            self._episode_seeds = (first_seed, seeds)
+        return self._episode_seeds[1]
 
     def _arrays(self, out):
         imitator, expert, theta, rewards, reset, ended, metrics, first_seed = out
-        n = self.num_envs
+        n, mask = self.num_envs, self._all
         obs = np.frombuffer(imitator, dtype="<f8").reshape(n, -1)
         info = {
             "theta": np.frombuffer(theta, dtype="<f8").reshape(n, -1),
-            "_theta": np.ones(n, dtype=bool),
+            "_theta": mask,
             "expert_observation": np.frombuffer(expert, dtype="<f8").reshape(n, -1),
-            "_expert_observation": np.ones(n, dtype=bool),
-            "episode_seed": np.arange(n, dtype=np.uint64) + np.uint64(first_seed),
-            "_episode_seed": np.ones(n, dtype=bool),
+            "_expert_observation": mask,
+            "episode_seed": self._seeds_of(first_seed),
+            "_episode_seed": mask,
         }
         if ended:
             info["metric"] = np.frombuffer(metrics, dtype="<f8")
-            info["_metric"] = np.ones(n, dtype=bool)
+            info["_metric"] = mask
         return obs, np.frombuffer(rewards, dtype="<f8"), reset, ended, info
 
     def reset(self, *, seed: int | list | None = None, options: dict | None = None):
