@@ -84,9 +84,9 @@ class ConfoundedEnv(gym.Env):
     seed from ``np_random`` (seeded by the last seeded reset), as Gymnasium's envs do, so
     that workers a vector env seeds ``s + i`` never share episodes; ``info["episode_seed"]``
     says which it took. Entries of an action outside the box are clipped into it, as on the
-    command line. Episodes end by truncation at the horizon;
-    these tasks never terminate. The last step's ``info["metric"]`` is the episode's task
-    metric (``env_spec["metric_name"]``).
+    command line. Episodes end by truncation at the horizon; these tasks never terminate.
+    The last step's ``info["metric"]`` is the episode's task metric
+    (``env_spec["metric_name"]``).
     """
 
     metadata = {"render_modes": []}
@@ -125,10 +125,7 @@ class ConfoundedEnv(gym.Env):
         super().reset(seed=seed)
         if options:
             raise _native.Error(f"{self.name}: reset takes no options, got {sorted(options)}")
-        if seed is not None:
-            self.episode_seed = _checks.integer("seed", seed, 0, _checks.SEED_MAX)
-        else:
-            self.episode_seed = int(self.np_random.integers(0, 2**63))
+        self.episode_seed = seed if seed is not None else int(self.np_random.integers(0, 2**63))
         imitator, expert, theta = self._env.reset(self.episode_seed)
         self._theta = theta
         self._t = 0
@@ -155,7 +152,8 @@ class ConfoundedEnv(gym.Env):
 class ConfoundedVectorEnv(VectorEnv):
     """``num_envs`` copies of one environment stepped together on the Rust side, on every
     core, with numpy arrays in and out. Autoreset is Gymnasium's next-step mode: the step
-    after the episodes end starts new ones (its actions are ignored, its rewards are 0).
+    after the episodes end starts new ones (its actions, which must still be well formed,
+    are not applied; its rewards are 0).
     ``reset(seed=s)`` starts episodes ``s, s + 1, …, s + num_envs − 1``; each autoreset and
     each reset without a seed takes the next ``num_envs`` seeds. All episodes of a batch
     share their horizon, so they end together. ``info`` holds θ and the expert
