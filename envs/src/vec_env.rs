@@ -13,7 +13,9 @@
 //! bench trains two cells at once, one per worker) the other core is busy with another
 //! cell, so stepping there stays with rayon, which leaves a busy core alone. A batch too
 //! cheap to be worth a hand-off (the bandit: 16 steps take about a microsecond) is
-//! stepped on the calling thread: a parallel step of it cost 17× the sequential one.
+//! stepped on the calling thread: a parallel step of it cost 17× the sequential one. The
+//! first step decides, not the first reset: resets cost a fraction of a step, and four
+//! halfcheetah envs, whose steps are worth splitting, reset in less than the threshold.
 
 use crate::{Action, Env, EnvError, EnvSpec, Observation, Step};
 use rayon::prelude::*;
@@ -27,7 +29,7 @@ pub struct VecEnv {
     /// Helper threads for steps called from outside rayon's pool (made at the first step
     /// that is worth splitting).
     helpers: Option<rayon::ThreadPool>,
-    /// Whether a batch is worth splitting, measured on the first batch.
+    /// Whether a batch is worth splitting, measured on the first step.
     split: Option<bool>,
 }
 
@@ -64,21 +66,29 @@ impl VecEnv {
     /// Resets environment i with `seeds[i]`.
     pub fn reset(&mut self, seeds: &[u64]) -> Result<Vec<Observation>, EnvError> {
         assert_eq!(seeds.len(), self.envs.len(), "one seed per environment");
-        self.each(seeds, |env, &seed| env.reset(seed)).into_iter().collect()
+        self.each(seeds, false, |env, &seed| env.reset(seed))
+            .into_iter()
+            .collect()
     }
 
     /// Steps environment i with `actions[i]`, all in parallel; each result is that env's own.
     pub fn step(&mut self, actions: &[Action<'_>]) -> Vec<Result<Step, EnvError>> {
         assert_eq!(actions.len(), self.envs.len(), "one action per environment");
-        self.each(actions, |env, &action| env.step(action))
+        self.each(actions, true, |env, &action| env.step(action))
     }
 
-    /// `f(env i, &inputs[i])` for every i, split across the cores as the module explains.
-    fn each<I: Sync, T: Send>(&mut self, inputs: &[I], f: impl Fn(&mut Box<dyn Env>, &I) -> T + Sync) -> Vec<T> {
+    /// `f(env i, &inputs[i])` for every i, split across the cores as the module explains;
+    /// a first call that `decides` is timed on this thread to choose for the rest.
+    fn each<I: Sync, T: Send>(
+        &mut self,
+        inputs: &[I],
+        decides: bool,
+        f: impl Fn(&mut Box<dyn Env>, &I) -> T + Sync,
+    ) -> Vec<T> {
         let threads = rayon::current_num_threads().min(self.envs.len());
         let split = match self.split {
             Some(split) => split,
-            None if threads <= 1 => false,
+            None if threads <= 1 || !decides => false,
             None => {
                 // Time one batch on this thread and decide for the rest.
                 let start = Instant::now();
