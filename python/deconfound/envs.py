@@ -68,6 +68,13 @@ def _arms(action: Any, shape: tuple, arms: int, name: str) -> np.ndarray:
     return a.astype("<i8")
 
 
+def _no_render(render_mode) -> None:
+    if render_mode is not None:
+        raise _native.Error(
+            f"render_mode {render_mode!r}: these environments do not render; record with `deconfound rollout --record`"
+        )
+
+
 def _options(horizon, indicator_noise, indicator) -> tuple:
     return (
         _checks.optional_integer("horizon", horizon, 1, 2**63 - 1),
@@ -100,8 +107,7 @@ class ConfoundedEnv(gym.Env):
         indicator: str | None = None,
         render_mode: str | None = None,
     ):
-        if render_mode is not None:
-            raise _native.Error(f"render_mode {render_mode!r}: these environments do not render; record with `deconfound rollout --record`")
+        _no_render(render_mode)
         self.name = env_name(env)
         self._env = _native.Env(self.name, *_options(horizon, indicator_noise, indicator))
         self.env_spec = self._env.spec()
@@ -173,8 +179,7 @@ class ConfoundedVectorEnv(VectorEnv):
         render_mode: str | None = None,
         max_episode_steps: int | None = None,
     ):
-        if render_mode is not None:
-            raise _native.Error(f"render_mode {render_mode!r}: these environments do not render")
+        _no_render(render_mode)
         if max_episode_steps is not None:
             raise _native.Error("max_episode_steps: these environments end at their horizon; pass horizon=")
         self.name = env_name(env)

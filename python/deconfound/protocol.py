@@ -154,12 +154,14 @@ def protocol(env: str, preset: str = "cpu", *, indicator_noise=None, indicator=N
 
 
 def _mean(values) -> float:
-    """The mean summed left to right, as the Rust side sums (Python's ``sum`` compensates
-    from 3.12 on, numpy's sums pairwise: either could differ in the last bits)."""
-    total = 0.0
-    for v in values:
-        total += v
-    return total / max(len(values), 1)
+    """The mean as the Rust side takes it (summed left to right: Python's ``sum``
+    compensates from 3.12 on and numpy's sums pairwise, either could differ in the last bits)."""
+    return _native.mean_sem(list(values))[0]
+
+
+def _normalized(returns, random: float, expert: float) -> list:
+    """Each return as a normalised score: 0 is the random policy, 1 the expert."""
+    return [(r - random) / (expert - random) for r in returns]
 
 
 def _sequential(policy, env: ConfoundedEnv, seeds, observation: str):
@@ -236,8 +238,7 @@ def evaluate(
         finally:
             single.close()
     random, expert_ret = proto["random_return"], proto["expert_return"]
-    scores = [(r - random) / (expert_ret - random) for r in returns]
-    mean, ci95, iqm = _native.score([scores])
+    mean, ci95, iqm = _native.score([_normalized(returns, random, expert_ret)])
     spec = proto["spec"]
     return {
         "env": name,
@@ -280,8 +281,7 @@ def pool_seeds(results: list) -> dict:
         if differ:
             raise _native.Error(f"pool_seeds: the results differ in {', '.join(differ)}; pool one evaluation only")
     random, expert_ret = first["random_return"], first["expert_return"]
-    scores = [[(x - random) / (expert_ret - random) for x in r["episode_returns"]] for r in results]
-    mean, ci95, iqm = _native.score(scores)
+    mean, ci95, iqm = _native.score([_normalized(r["episode_returns"], random, expert_ret) for r in results])
     m, sem = _native.mean_sem([r["mean_return"] for r in results])
     return {k: first[k] for k in keys} | {
         "training_seeds": len(results),

@@ -53,14 +53,10 @@ fn preset_of(name: &str) -> PyResult<Preset> {
     name.parse().map_err(err)
 }
 
-/// The options a user passes as keyword arguments, checked by building the env once (the
-/// env refuses what it cannot take, with the command line's message).
-fn options_of(
-    kind: EnvKind,
-    horizon: Option<usize>,
-    indicator_noise: Option<f64>,
-    indicator: Option<&str>,
-) -> PyResult<EnvOptions> {
+/// The options a user passes as keyword arguments. Each caller builds the env (or its
+/// spec) from them next, and the env refuses what it cannot take, with the command line's
+/// message.
+fn options_of(horizon: Option<usize>, indicator_noise: Option<f64>, indicator: Option<&str>) -> PyResult<EnvOptions> {
     let indicator = indicator.map(|s| s.parse::<AntIndicator>()).transpose().map_err(err)?;
     let options = EnvOptions {
         horizon,
@@ -68,7 +64,6 @@ fn options_of(
         indicator,
         ..Default::default()
     };
-    kind.make(&options).map_err(err)?;
     Ok(options)
 }
 
@@ -170,6 +165,31 @@ fn actions_of(space: &ActionSpace, env: &'static str, bytes: &[u8], n: usize) ->
     }
 }
 
+/// Encodes actions as [`actions_of`] decodes them: rows of floats, or arms as int64.
+fn actions_bytes<'a, 'py>(
+    py: Python<'py>,
+    actions: impl Iterator<Item = &'a OwnedAction>,
+    discrete: bool,
+) -> Bound<'py, PyByteArray> {
+    if discrete {
+        i64_bytes(
+            py,
+            actions.map(|a| match a {
+                OwnedAction::Discrete(i) => *i as i64,
+                OwnedAction::Continuous(_) => -1,
+            }),
+        )
+    } else {
+        f64_bytes(
+            py,
+            actions.flat_map(|a| match a {
+                OwnedAction::Continuous(v) => v.clone(),
+                OwnedAction::Discrete(i) => vec![*i as f64],
+            }),
+        )
+    }
+}
+
 /// One environment, stepped from Python.
 #[pyclass(module = "deconfound._native", name = "Env")]
 struct NativeEnv {
@@ -194,7 +214,7 @@ impl NativeEnv {
     #[pyo3(signature = (env, horizon=None, indicator_noise=None, indicator=None))]
     fn new(env: &str, horizon: Option<usize>, indicator_noise: Option<f64>, indicator: Option<&str>) -> PyResult<Self> {
         let kind = kind_of(env)?;
-        let options = options_of(kind, horizon, indicator_noise, indicator)?;
+        let options = options_of(horizon, indicator_noise, indicator)?;
         let built = kind.make(&options).map_err(err)?;
         Ok(NativeEnv {
             kind,
@@ -344,7 +364,7 @@ impl NativeVecEnv {
         if !(1..=MAX_NUM_ENVS).contains(&num_envs) {
             return Err(err(format!("num_envs {num_envs}: choose 1 to {MAX_NUM_ENVS}")));
         }
-        let options = options_of(kind, horizon, indicator_noise, indicator)?;
+        let options = options_of(horizon, indicator_noise, indicator)?;
         let built = (0..num_envs)
             .map(|_| kind.make(&options))
             .collect::<Result<Vec<_>, _>>()
@@ -481,22 +501,7 @@ impl NativeExpert {
             })
             .collect();
         let actions = self.policy.act(&rows, &mut locked(&self.rng)).map_err(err)?;
-        Ok(match self.kind {
-            EnvKind::Bandit => i64_bytes(
-                py,
-                actions.iter().map(|a| match a {
-                    OwnedAction::Discrete(i) => *i as i64,
-                    OwnedAction::Continuous(_) => -1,
-                }),
-            ),
-            _ => f64_bytes(
-                py,
-                actions.iter().flat_map(|a| match a {
-                    OwnedAction::Continuous(v) => v.clone(),
-                    OwnedAction::Discrete(i) => vec![*i as f64],
-                }),
-            ),
-        })
+        Ok(actions_bytes(py, actions.iter(), self.kind == EnvKind::Bandit))
     }
 }
 
@@ -521,7 +526,7 @@ fn demonstrations<'py>(
         }
         b.demos = n;
     }
-    let options = options_of(kind, None, indicator_noise, indicator)?;
+    let options = options_of(None, indicator_noise, indicator)?;
     let env_options = b.env_options(&options);
     let spec = kind.spec(&env_options).map_err(err)?;
     let per_episode = spec.horizon * (spec.imitator_obs_dim + spec.action_dim);
@@ -556,29 +561,11 @@ fn demonstrations<'py>(
         "theta",
         f64_bytes(py, demos.iter().flat_map(|e| e.latent.iter().copied())),
     )?;
-    let actions = demos.iter().flat_map(|e| e.actions.iter());
-    match spec.action_space {
-        ActionSpace::Box { .. } => d.set_item(
-            "actions",
-            f64_bytes(
-                py,
-                actions.flat_map(|a| match a {
-                    OwnedAction::Continuous(v) => v.clone(),
-                    OwnedAction::Discrete(i) => vec![*i as f64],
-                }),
-            ),
-        )?,
-        ActionSpace::Discrete { .. } => d.set_item(
-            "actions",
-            i64_bytes(
-                py,
-                actions.map(|a| match a {
-                    OwnedAction::Discrete(i) => *i as i64,
-                    OwnedAction::Continuous(_) => -1,
-                }),
-            ),
-        )?,
-    }
+    let discrete = matches!(spec.action_space, ActionSpace::Discrete { .. });
+    d.set_item(
+        "actions",
+        actions_bytes(py, demos.iter().flat_map(|e| e.actions.iter()), discrete),
+    )?;
     d.set_item("spec", spec_dict(py, kind, &env_options)?)?;
     Ok(d)
 }
@@ -596,7 +583,7 @@ fn protocol<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let kind = kind_of(env)?;
     let b = budget(kind, preset_of(preset)?);
-    let options = b.env_options(&options_of(kind, None, indicator_noise, indicator)?);
+    let options = b.env_options(&options_of(None, indicator_noise, indicator)?);
     let expert = experts::shipped_policy(kind).map_err(err)?;
     let refs: References = py
         .detach(|| references(kind, &options, b.eval_episodes, expert.as_ref()))

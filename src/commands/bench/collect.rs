@@ -11,7 +11,7 @@ use agents::algorithms::deconfounded::ProbeByStep;
 use agents::bandit::truth::best_arm_curves;
 use agents::orchestration::checkpoint::{save_json, write_atomic};
 use agents::orchestration::learners::{self, Algo, Budget};
-use agents::orchestration::protocol::references;
+use agents::orchestration::protocol::{references, References};
 use agents::orchestration::stats::{gap_stats, probability_of_improvement, score_stats, GapStats};
 use anyhow::bail;
 use clap::Args;
@@ -148,15 +148,8 @@ struct BeliefAblationCell {
 }
 
 /// The belief ablation of `algo`'s cells (the online or the offline deconfounded imitator).
-fn belief_ablation(
-    setup: &Setup,
-    algo: Algo,
-    cells_dir: &Path,
-    random: f64,
-    expert: f64,
-) -> anyhow::Result<BeliefAblation> {
+fn belief_ablation(setup: &Setup, algo: Algo, cells_dir: &Path, refs: &References) -> anyhow::Result<BeliefAblation> {
     let plan = setup.plan;
-    let normalize = |r: f64| (r - random) / (expert - random);
     let eval = eval_seeds(plan.budget.eval_episodes);
     let mut out = Vec::new();
     for seed in 0..plan.seeds {
@@ -170,8 +163,8 @@ fn belief_ablation(
         let check = d.belief_check(plan.kind, &plan.env(), &eval, &demos)?;
         out.push(BeliefAblationCell {
             seed,
-            normal: normalize(check.return_normal),
-            shuffled_belief: normalize(check.return_shuffled),
+            normal: refs.normalize(check.return_normal),
+            shuffled_belief: refs.normalize(check.return_shuffled),
             metric_normal: check.metric_normal,
             metric_shuffled: check.metric_shuffled,
             final_belief_probe_r2: check.final_belief_probe_r2,
@@ -209,7 +202,6 @@ fn summarise(setup: &Setup, cells: &[Cell], start: Instant) -> anyhow::Result<Su
     let plan = setup.plan;
     let (kind, b) = (plan.kind, &plan.budget);
     let refs = references(kind, &plan.env(), b.eval_episodes, setup.expert.as_ref())?;
-    let (random_return, expert_return, expert_metric) = (refs.random_return, refs.expert_return, refs.expert_metric);
     let truth = |a: Algo| -> anyhow::Result<(Vec<f64>, Vec<f64>)> {
         let trained = learners::train(kind, a, b, &plan.env_options, 0, setup.expert.as_ref(), &mut |_| {})?;
         let c = best_arm_curves(|n| trained.imitator.actor(n), b.eval_episodes as u64, EVAL_SEED_BASE)?;
@@ -220,13 +212,12 @@ fn summarise(setup: &Setup, cells: &[Cell], start: Instant) -> anyhow::Result<Su
     } else {
         None
     };
-    let normalize = |r: f64| (r - random_return) / (expert_return - random_return);
     // Per learner, the normalised score of every (seed, evaluation episode).
     let scores_of = |algo: Algo| -> Vec<Vec<f64>> {
         cells
             .iter()
             .filter(|c| c.algo == algo.name())
-            .map(|c| c.episode_returns.iter().map(|&r| normalize(r)).collect())
+            .map(|c| c.episode_returns.iter().map(|&r| refs.normalize(r)).collect())
             .collect()
     };
     let mut summary_algos = BTreeMap::new();
@@ -237,7 +228,7 @@ fn summarise(setup: &Setup, cells: &[Cell], start: Instant) -> anyhow::Result<Su
         let mut summary = AlgoSummary {
             mean_return,
             sem_return,
-            normalized: normalize(mean_return),
+            normalized: refs.normalize(mean_return),
             ci95: stats.ci95,
             iqm: stats.iqm,
             mean_metric: mine.iter().map(|c| c.metric).sum::<f64>() / mine.len().max(1) as f64,
@@ -285,9 +276,9 @@ fn summarise(setup: &Setup, cells: &[Cell], start: Instant) -> anyhow::Result<Su
         eval_episodes: b.eval_episodes,
         horizon: spec.horizon,
         metric_name: spec.metric_name.to_string(),
-        random_return,
-        expert_return,
-        expert_metric,
+        random_return: refs.random_return,
+        expert_return: refs.expert_return,
+        expert_metric: refs.expert_metric,
         budget: b.clone(),
         env_options: plan.env_options.clone(),
         algos: summary_algos,
@@ -319,7 +310,12 @@ pub fn write_outputs(setup: &Setup, out: &Path, mut cells: Vec<Cell>, start: Ins
         (Algo::DeconfoundedOffline, "belief_ablation-deconfounded-offline.json"),
     ] {
         if plan.kind.is_mujoco() && plan.algos.contains(&algo) {
-            let ablation = belief_ablation(setup, algo, &cells_dir, summary.random_return, summary.expert_return)?;
+            let refs = References {
+                random_return: summary.random_return,
+                expert_return: summary.expert_return,
+                expert_metric: summary.expert_metric,
+            };
+            let ablation = belief_ablation(setup, algo, &cells_dir, &refs)?;
             save_json(&out.join(file), &ablation)?;
         }
     }
