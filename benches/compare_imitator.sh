@@ -3,12 +3,13 @@
 # ROUNDS alternating rounds of `deconfound perf` (imitator only) and the PyTorch reference
 # (benches/recurrent_imitator_torch.py), then the median of the per-round ratios per preset.
 # Needs a release build and `pip install torch`; PyTorch is not a dependency of the project.
+# DECONFOUND_BIN=PATH times another build of the binary (an older commit's, to compare).
 #   benches/compare_imitator.sh [ROUNDS] [SECONDS]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 rounds=${1:-3}
 seconds=${2:-10}
-bin=./target/release/deconfound
+bin=${DECONFOUND_BIN:-./target/release/deconfound}
 [ -x "$bin" ] || { echo "error: build first: cargo build --release" >&2; exit 1; }
 python3 -c "import torch" 2>/dev/null || { echo "error: PyTorch is missing: pip install torch" >&2; exit 1; }
 out=$(mktemp -d)

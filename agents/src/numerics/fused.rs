@@ -9,6 +9,7 @@
 //! gradients are ever needed.
 
 use crate::numerics::fastmath::exp_nonpositive;
+use crate::numerics::simd::vectorized;
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 
 const EPS: f32 = 1e-5;
@@ -49,7 +50,7 @@ pub(crate) fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> Res
     }
 }
 
-#[inline]
+#[inline(always)]
 fn elu(x: f32) -> f32 {
     if x > 0.0 {
         x
@@ -60,7 +61,7 @@ fn elu(x: f32) -> f32 {
 
 /// Σ x with eight independent accumulators: strict f32 semantics forbid the compiler from
 /// reordering a single running sum, which would keep the loop scalar.
-#[inline]
+#[inline(always)]
 fn sum8(x: &[f32]) -> f32 {
     let mut acc = [0.0f32; 8];
     let chunks = x.chunks_exact(8);
@@ -74,7 +75,7 @@ fn sum8(x: &[f32]) -> f32 {
 }
 
 /// Normalises one row: fills `e` with ELU(z + b) and returns (mean, 1/σ).
-#[inline]
+#[inline(always)]
 fn row_stats(z: &[f32], bias: &[f32], e: &mut [f32], scratch: &mut [f32]) -> (f32, f32) {
     let h = z.len() as f32;
     for ((ei, zi), bi) in e.iter_mut().zip(z).zip(bias) {
@@ -119,23 +120,28 @@ impl CustomOp3 for EluLayerNorm {
             inv: Vec::with_capacity(rows),
         };
         let (mut e, mut scratch) = (vec![0.0f32; h], vec![0.0f32; h]);
-        for zr in z.chunks_exact(h) {
-            let (mean, inv) = row_stats(zr, bias, &mut e, &mut scratch);
-            saved.inv.push(inv);
-            // ELU'(x) = 1 for x > 0, eˣ = ELU(x) + 1 otherwise.
-            saved
-                .slope
-                .extend(e.iter().map(|&y| if y > 0.0 { 1.0 } else { y + 1.0 }));
-            let start = saved.n.len();
-            saved.n.extend(e.iter().map(|&y| (y - mean) * inv));
-            out.extend(
-                saved.n[start..]
-                    .iter()
-                    .zip(gamma)
-                    .zip(beta)
-                    .map(|((n, g), b)| n * g + b),
-            );
-        }
+        vectorized(
+            #[inline(always)]
+            || {
+                for zr in z.chunks_exact(h) {
+                    let (mean, inv) = row_stats(zr, bias, &mut e, &mut scratch);
+                    saved.inv.push(inv);
+                    // ELU'(x) = 1 for x > 0, eˣ = ELU(x) + 1 otherwise.
+                    saved
+                        .slope
+                        .extend(e.iter().map(|&y| if y > 0.0 { 1.0 } else { y + 1.0 }));
+                    let start = saved.n.len();
+                    saved.n.extend(e.iter().map(|&y| (y - mean) * inv));
+                    out.extend(
+                        saved.n[start..]
+                            .iter()
+                            .zip(gamma)
+                            .zip(beta)
+                            .map(|((n, g), b)| n * g + b),
+                    );
+                }
+            },
+        );
         *self.saved.lock().unwrap_or_else(|p| p.into_inner()) = saved;
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
@@ -167,30 +173,37 @@ impl CustomOp3 for EluLayerNorm {
         read_f32(affine, |av| {
             read_f32(grad, |gv| {
                 let gamma = &av[..h];
-                for (r, &inv) in inv_all.iter().enumerate() {
-                    let span = r * h..(r + 1) * h;
-                    let (gr, nr, sr) = (&gv[span.clone()], &n_all[span.clone()], &slope_all[span]);
-                    for ((((dn, dnn), g), n), gm) in dn.iter_mut().zip(dnn.iter_mut()).zip(gr).zip(nr).zip(gamma) {
-                        *dn = g * gm;
-                        *dnn = *dn * n;
-                    }
-                    for (((dga, dbe), g), n) in dgamma.iter_mut().zip(dbeta.iter_mut()).zip(gr).zip(nr) {
-                        *dga += g * n;
-                        *dbe += g;
-                    }
-                    let mean_dn = sum8(&dn) / h as f32;
-                    let mean_dn_n = sum8(&dnn) / h as f32;
-                    let start = dz.len();
-                    dz.extend(
-                        dn.iter()
-                            .zip(nr)
-                            .zip(sr)
-                            .map(|((dn, n), sl)| inv * (dn - mean_dn - n * mean_dn_n) * sl),
-                    );
-                    for (db, d) in dbias.iter_mut().zip(&dz[start..]) {
-                        *db += *d;
-                    }
-                }
+                vectorized(
+                    #[inline(always)]
+                    || {
+                        for (r, &inv) in inv_all.iter().enumerate() {
+                            let span = r * h..(r + 1) * h;
+                            let (gr, nr, sr) = (&gv[span.clone()], &n_all[span.clone()], &slope_all[span]);
+                            for ((((dn, dnn), g), n), gm) in
+                                dn.iter_mut().zip(dnn.iter_mut()).zip(gr).zip(nr).zip(gamma)
+                            {
+                                *dn = g * gm;
+                                *dnn = *dn * n;
+                            }
+                            for (((dga, dbe), g), n) in dgamma.iter_mut().zip(dbeta.iter_mut()).zip(gr).zip(nr) {
+                                *dga += g * n;
+                                *dbe += g;
+                            }
+                            let mean_dn = sum8(&dn) / h as f32;
+                            let mean_dn_n = sum8(&dnn) / h as f32;
+                            let start = dz.len();
+                            dz.extend(
+                                dn.iter()
+                                    .zip(nr)
+                                    .zip(sr)
+                                    .map(|((dn, n), sl)| inv * (dn - mean_dn - n * mean_dn_n) * sl),
+                            );
+                            for (db, d) in dbias.iter_mut().zip(&dz[start..]) {
+                                *db += *d;
+                            }
+                        }
+                    },
+                );
                 Ok(())
             })
         })?;
@@ -224,11 +237,16 @@ impl CustomOp2 for AddBias {
             return Err(candle_core::Error::Msg("add-bias: shape mismatch".into()));
         }
         let mut out = z.to_vec();
-        for row in out.chunks_exact_mut(k) {
-            for (o, b) in row.iter_mut().zip(bias) {
-                *o += b;
-            }
-        }
+        vectorized(
+            #[inline(always)]
+            || {
+                for row in out.chunks_exact_mut(k) {
+                    for (o, b) in row.iter_mut().zip(bias) {
+                        *o += b;
+                    }
+                }
+            },
+        );
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
 
@@ -242,11 +260,16 @@ impl CustomOp2 for AddBias {
         let k = bias.elem_count();
         let g = grad.flatten_all()?.to_vec1::<f32>()?;
         let mut db = vec![0.0f32; k];
-        for row in g.chunks_exact(k) {
-            for (d, x) in db.iter_mut().zip(row) {
-                *d += x;
-            }
-        }
+        vectorized(
+            #[inline(always)]
+            || {
+                for row in g.chunks_exact(k) {
+                    for (d, x) in db.iter_mut().zip(row) {
+                        *d += x;
+                    }
+                }
+            },
+        );
         Ok((
             Some(grad.clone()),
             Some(Tensor::from_vec(db, bias.shape(), bias.device())?),

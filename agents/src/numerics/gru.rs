@@ -12,6 +12,7 @@
 use crate::numerics::fastmath::{sigmoid, tanh};
 use crate::numerics::fused::{contiguous_f32, read_f32};
 use crate::numerics::nn::Params;
+use crate::numerics::simd::vectorized;
 use crate::Result;
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 use rand::Rng;
@@ -22,6 +23,7 @@ use std::sync::Mutex;
 /// the activations r, z, n and the hidden candidate gate h_n (each `[B, H]`) into `keep`
 /// for the backward pass. Each pass is a plain loop over one row, which the compiler
 /// vectorises.
+#[inline(always)]
 fn step_rows(x: &[f32], g: &[f32], h: &mut [f32], hidden: usize, keep: [&mut [f32]; 4]) {
     let [kr, kz, kn, khn] = keep;
     let h3 = 3 * hidden;
@@ -53,6 +55,7 @@ fn step_rows(x: &[f32], g: &[f32], h: &mut [f32], hidden: usize, keep: [&mut [f3
 /// Backward of one step for upstream gradients `d` (`[B, H]`, replaced by the direct part
 /// of the gradient into h_{t−1}, z ⊙ d): writes the pre-activation gradients of the input
 /// gates (`dx`) and of the hidden gates (`dg`), both `[B, 3H]`.
+#[inline(always)]
 fn step_rows_backward(acts: [&[f32]; 4], h_prev: &[f32], d: &mut [f32], dx: &mut [f32], dg: &mut [f32], hidden: usize) {
     let [r, z, n, hn] = acts;
     let h3 = 3 * hidden;
@@ -114,7 +117,10 @@ impl CustomOp3 for GruCell {
         let mut out = h.to_vec();
         let mut acts = vec![0.0f32; 4 * h.len()];
         let [r, z, n, hn] = quarters(&mut acts);
-        step_rows(xg, hg, &mut out, hidden, [r, z, n, hn]);
+        vectorized(
+            #[inline(always)]
+            || step_rows(xg, hg, &mut out, hidden, [r, z, n, hn]),
+        );
         Ok((CpuStorage::F32(out), l3.shape().clone()))
     }
 
@@ -134,13 +140,19 @@ impl CustomOp3 for GruCell {
         );
         let mut acts = vec![0.0f32; 4 * hv.len()];
         let mut scratch = hv.clone();
-        step_rows(&xv, &gv, &mut scratch, hidden, quarters(&mut acts));
+        vectorized(
+            #[inline(always)]
+            || step_rows(&xv, &gv, &mut scratch, hidden, quarters(&mut acts)),
+        );
         let mut d = grad.flatten_all()?.to_vec1::<f32>()?;
         let mut dx = vec![0.0f32; xv.len()];
         let mut dg = vec![0.0f32; xv.len()];
         let q = hv.len();
         let parts = [&acts[..q], &acts[q..2 * q], &acts[2 * q..3 * q], &acts[3 * q..]];
-        step_rows_backward(parts, &hv, &mut d, &mut dx, &mut dg, hidden);
+        vectorized(
+            #[inline(always)]
+            || step_rows_backward(parts, &hv, &mut d, &mut dx, &mut dg, hidden),
+        );
         let dev = h.device();
         Ok((
             Some(Tensor::from_vec(dx, xg.shape(), dev)?),
@@ -256,7 +268,10 @@ impl CustomOp3 for GruSequence {
                 &mut n_all[span.clone()],
                 &mut hn_all[span],
             ];
-            step_rows(&x, &hg, &mut h, hidden, keep);
+            vectorized(
+                #[inline(always)]
+                || step_rows(&x, &hg, &mut h, hidden, keep),
+            );
             scatter_step(&h, t, t_len, hidden, &mut out);
         }
         *self.activations.lock().unwrap_or_else(|p| p.into_inner()) = acts;
@@ -303,13 +318,18 @@ impl CustomOp3 for GruSequence {
                     *d += y;
                 }
                 let at = |k: usize| &acts[k * all + span.start..k * all + span.end];
-                step_rows_backward(
-                    [at(0), at(1), at(2), at(3)],
-                    &h_prev[span.clone()],
-                    &mut dh,
-                    &mut dx_t,
-                    &mut dg[t * step3..(t + 1) * step3],
-                    hidden,
+                vectorized(
+                    #[inline(always)]
+                    || {
+                        step_rows_backward(
+                            [at(0), at(1), at(2), at(3)],
+                            &h_prev[span.clone()],
+                            &mut dh,
+                            &mut dx_t,
+                            &mut dg[t * step3..(t + 1) * step3],
+                            hidden,
+                        )
+                    },
                 );
                 scatter_step(&dx_t, t, t_len, g3, &mut dx);
                 // Through W_hh into h_{t−1}.
@@ -322,20 +342,26 @@ impl CustomOp3 for GruSequence {
             }
             Ok(())
         })?;
-        let dg_t = Tensor::from_slice(&dg, (t_len * batch, g3), &dev)?;
-        let dw = dg_t
-            .t()?
-            .matmul(&Tensor::from_slice(&h_prev, (t_len * batch, hidden), &dev)?)?;
         // The biases' gradients are column sums (candle's strided reduction is slow here).
         let mut db = vec![0.0f32; 2 * g3];
         let (db_ih, db_hh) = db.split_at_mut(g3);
-        for (sum, rows) in [(db_ih, &dx), (db_hh, &dg)] {
-            for row in rows.chunks_exact(g3) {
-                for (s, r) in sum.iter_mut().zip(row) {
-                    *s += r;
+        vectorized(
+            #[inline(always)]
+            || {
+                for (sum, rows) in [(db_ih, &dx), (db_hh, &dg)] {
+                    for row in rows.chunks_exact(g3) {
+                        for (s, r) in sum.iter_mut().zip(row) {
+                            *s += r;
+                        }
+                    }
                 }
-            }
-        }
+            },
+        );
+        // dg and h_prev move into the weight gradient's product: at paper sizes each is
+        // tens of megabytes, and a copy lands on freshly mapped pages the kernel must clear.
+        let dw = Tensor::from_vec(dg, (t_len * batch, g3), &dev)?
+            .t()?
+            .matmul(&Tensor::from_vec(h_prev, (t_len * batch, hidden), &dev)?)?;
         Ok((
             Some(Tensor::from_vec(dx, xw.shape(), &dev)?),
             Some(dw),

@@ -1,4 +1,5 @@
-//! Small-network numerics: layers, fused kernels, the GRU, AdamW, normalisers, the probe.
+//! Small-network numerics: layers, fused kernels, the GRU, AdamW, normalisers, the probe, and
+//! the run-time choice of vector instructions for their loops.
 
 pub mod fastmath;
 pub mod fused;
@@ -7,3 +8,4 @@ pub mod nn;
 pub mod normalizer;
 pub mod optim;
 pub mod probe;
+pub mod simd;

@@ -93,12 +93,17 @@ impl AdamW {
             let var = &self.vars[i].1;
             let mut theta = var.flatten_all()?.to_vec1::<f32>()?;
             let (m, v) = (&mut self.m[i], &mut self.v[i]);
-            for j in 0..theta.len() {
-                let gj = g[j] * scale;
-                m[j] = b1 * m[j] + (1.0 - b1) * gj;
-                v[j] = b2 * v[j] + (1.0 - b2) * gj * gj;
-                theta[j] = theta[j] * decay - step_size * m[j] / (v[j].sqrt() / bias2_sqrt + eps);
-            }
+            crate::numerics::simd::vectorized(
+                #[inline(always)]
+                || {
+                    for j in 0..theta.len() {
+                        let gj = g[j] * scale;
+                        m[j] = b1 * m[j] + (1.0 - b1) * gj;
+                        v[j] = b2 * v[j] + (1.0 - b2) * gj * gj;
+                        theta[j] = theta[j] * decay - step_size * m[j] / (v[j].sqrt() / bias2_sqrt + eps);
+                    }
+                },
+            );
             var.set(&Tensor::from_vec(theta, var.shape(), &Device::Cpu)?)?;
         }
         Ok(norm)
