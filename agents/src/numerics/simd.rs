@@ -18,3 +18,37 @@
 pub fn vectorized<R>(f: impl FnOnce() -> R) -> R {
     pulp::Arch::new().dispatch(f)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::vectorized;
+    use crate::numerics::fastmath::{exp_nonpositive, sigmoid, tanh};
+
+    /// The kinds of arithmetic the fused loops do: the polynomial exponentials, divisions,
+    /// square roots, selects and running sums.
+    #[inline(always)]
+    fn kernel(x: &[f32]) -> (Vec<f32>, f32) {
+        let y: Vec<f32> = x
+            .iter()
+            .map(|&v| {
+                let e = if v > 0.0 { v } else { exp_nonpositive(v) - 1.0 };
+                sigmoid(v) * tanh(0.5 * v) + e / (1.0 + v * v).sqrt()
+            })
+            .collect();
+        let total = y.iter().sum::<f32>();
+        (y, total)
+    }
+
+    #[test]
+    fn the_vector_unit_gives_the_baselines_bits() {
+        let x: Vec<f32> = (0..4099).map(|i| (i as f32 * 0.377).sin() * 30.0).collect();
+        let (plain, plain_total) = kernel(&x);
+        let (wide, wide_total) = vectorized(
+            #[inline(always)]
+            || kernel(&x),
+        );
+        let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&plain), bits(&wide));
+        assert_eq!(plain_total.to_bits(), wide_total.to_bits());
+    }
+}
