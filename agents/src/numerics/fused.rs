@@ -51,7 +51,7 @@ pub(crate) fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> Res
 }
 
 #[inline(always)]
-fn elu(x: f32) -> f32 {
+pub(crate) fn elu(x: f32) -> f32 {
     if x > 0.0 {
         x
     } else {

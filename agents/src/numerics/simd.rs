@@ -22,7 +22,8 @@ pub fn vectorized<R>(f: impl FnOnce() -> R) -> R {
 #[cfg(test)]
 mod tests {
     use super::vectorized;
-    use crate::numerics::fastmath::{exp_nonpositive, sigmoid, tanh};
+    use crate::numerics::fastmath::{sigmoid, tanh};
+    use crate::numerics::fused::elu;
 
     /// The kinds of arithmetic the fused loops do: the polynomial exponentials, divisions,
     /// square roots, selects and running sums.
@@ -30,10 +31,7 @@ mod tests {
     fn kernel(x: &[f32]) -> (Vec<f32>, f32) {
         let y: Vec<f32> = x
             .iter()
-            .map(|&v| {
-                let e = if v > 0.0 { v } else { exp_nonpositive(v) - 1.0 };
-                sigmoid(v) * tanh(0.5 * v) + e / (1.0 + v * v).sqrt()
-            })
+            .map(|&v| sigmoid(v) * tanh(0.5 * v) + elu(v) / (1.0 + v * v).sqrt())
             .collect();
         let total = y.iter().sum::<f32>();
         (y, total)
