@@ -4,10 +4,10 @@
 //! with x_* = W_i x + b_i (computed for the whole sequence in one matmul) and
 //! h_* = W_h h + b_h. Built from candle primitives a step is about fifteen small ops, and
 //! backpropagation through time pays for every slice of the sequence with a zero-padded
-//! gradient of the whole sequence. Fused, the forward pass is one small matmul per step
-//! and one pass over the gates, which keeps the gate activations; the backward pass is one
-//! small matmul per step (into h_{t−1}) and one large one for W_hh's gradient, with nothing
-//! recomputed.
+//! gradient of the whole sequence. Fused, the forward pass is the input projection, one
+//! small matmul per step and one pass over the gates, which keeps the gate activations;
+//! the backward pass is one small matmul per step (into h_{t−1}) and the large ones for
+//! the weights' and the input's gradients, with nothing recomputed.
 
 use crate::numerics::fastmath::{sigmoid, tanh};
 use crate::numerics::fused::{contiguous_f32, read_f32};
@@ -170,13 +170,18 @@ pub fn gru_cell(xg: &Tensor, hg: &Tensor, h: &Tensor) -> Result<Tensor> {
         .apply_op3(&hg.contiguous()?, &h.contiguous()?, GruCell)?)
 }
 
-/// The whole recurrence as one op: inputs are the input gates without their bias,
-/// `W_ih x` `[B·T, 3H]` (batch-major rows: episode b's step t is row b·T + t), `W_hh`
-/// `[3H, H]` and both biases `[b_ih; b_hh]` `[6H]`; the output is every state `[B·T, H]`
-/// from the zero state, in the same rows. Rows in and out, so the layers around it need
-/// neither transposes nor reshapes (each reshape is a node whose gradient candle zeroes
-/// and adds); the forward pass keeps r, z, n and h_n of every step (time-major) for the
-/// backward pass.
+/// The whole recurrence as one op: inputs are the inputs x `[B·T, I]` (batch-major rows:
+/// episode b's step t is row b·T + t), the weights side by side `[W_ih | W_hh]`
+/// `[3H, I + H]` and both biases `[b_ih; b_hh]` `[6H]`; the output is every state
+/// `[B·T, H]` from the zero state, in the same rows. Rows in and out, so the layers around
+/// it need neither transposes nor reshapes (each reshape is a node whose gradient candle
+/// zeroes and adds); the forward pass keeps r, z, n and h_n of every step (time-major) for
+/// the backward pass.
+///
+/// The input projection x·W_ihᵀ is computed inside: as a node of its own, its gradient
+/// `[B·T, 3H]` (96 MB at paper sizes) was zeroed and added to by candle's gradient store,
+/// on freshly mapped pages, at every step. The op calls candle's matmul on the layouts
+/// candle's own backward pass would, so every value is the two-node form's.
 struct GruSequence {
     batch: usize,
     t_len: usize,
@@ -226,27 +231,86 @@ impl CustomOp3 for GruSequence {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let (xw, w, biases) = (
+        let (x, w, biases) = (
             contiguous_f32(s1, l1, self.name())?,
             contiguous_f32(s2, l2, self.name())?,
             contiguous_f32(s3, l3, self.name())?,
         );
         let (batch, t_len) = (self.batch, self.t_len);
-        let g3 = match l1.dims() {
-            [rows, g] if *rows == batch * t_len => *g,
-            _ => return Err(candle_core::Error::Msg("gru-sequence: gates must be [B·T, 3H]".into())),
-        };
-        let hidden = g3 / 3;
-        if l2.dims() != [g3, hidden] || biases.len() != 2 * g3 {
+        let (g3, inputs, hidden) = self.shapes(l1.dims(), l2.dims())?;
+        if biases.len() != 2 * g3 {
             return Err(candle_core::Error::Msg(
-                "gru-sequence: weight shapes do not match".into(),
+                "gru-sequence: bias shape does not match".into(),
             ));
         }
         let (b_ih, b_hh) = biases.split_at(g3);
+        let dev = candle_core::Device::Cpu;
+        let (w_ih, w_hh) = split_columns(w, inputs, inputs + hidden);
+        let xw = Tensor::from_slice(x, (batch * t_len, inputs), &dev)?
+            .matmul(&Tensor::from_vec(w_ih, (g3, inputs), &dev)?.t()?)?;
         // W_hhᵀ once, as a [H, 3H] tensor for the per-step matmuls.
-        let w_t = Tensor::from_slice(w, (g3, hidden), &candle_core::Device::Cpu)?
-            .t()?
-            .contiguous()?;
+        let w_t = Tensor::from_vec(w_hh, (g3, hidden), &dev)?.t()?.contiguous()?;
+        read_f32(&xw, |xw| self.recur(xw, b_ih, b_hh, &w_t, hidden))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _biases: &Tensor,
+        hs: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (g3, inputs, _) = self.shapes(x.dims(), w.dims())?;
+        let (dxw, dw_hh, db) = self.recur_backward(w.narrow(1, inputs, g3 / 3)?, hs, grad)?;
+        // What candle's backward pass of `x.matmul(&w_ih.t())` computes from this
+        // gradient: `grad.matmul(&rhs.t())` with rhs = W_ihᵀ (a product with W_ih itself),
+        // and `lhs.t().matmul(&grad)`, transposed back by the transpose node.
+        let w_ih = w.narrow(1, 0, inputs)?.contiguous()?;
+        let dx = dxw.matmul(&w_ih)?;
+        let dw_ih = x.t()?.matmul(&dxw)?.t()?;
+        Ok((Some(dx), Some(Tensor::cat(&[&dw_ih, &dw_hh], 1)?), Some(db)))
+    }
+}
+
+/// Splits each row of `[W_ih | W_hh]` (rows `inputs + H` long) into its two matrices.
+fn split_columns(w: &[f32], inputs: usize, width: usize) -> (Vec<f32>, Vec<f32>) {
+    let rows = w.len() / width;
+    let (mut w_ih, mut w_hh) = (
+        Vec::with_capacity(rows * inputs),
+        Vec::with_capacity(w.len() - rows * inputs),
+    );
+    for row in w.chunks_exact(width) {
+        let (a, b) = row.split_at(inputs);
+        w_ih.extend_from_slice(a);
+        w_hh.extend_from_slice(b);
+    }
+    (w_ih, w_hh)
+}
+
+impl GruSequence {
+    /// (3H, I, H) from the inputs' and the weights' dimensions.
+    fn shapes(&self, x: &[usize], w: &[usize]) -> candle_core::Result<(usize, usize, usize)> {
+        match (x, w) {
+            ([rows, i], [g3, width]) if *rows == self.batch * self.t_len && g3 % 3 == 0 && *width == i + g3 / 3 => {
+                Ok((*g3, *i, g3 / 3))
+            }
+            _ => Err(candle_core::Error::Msg(
+                "gru-sequence: inputs must be [B·T, I] and weights [3H, I + H]".into(),
+            )),
+        }
+    }
+
+    /// The recurrence from the input gates `xw` (`[B·T, 3H]`, without their bias).
+    fn recur(
+        &self,
+        xw: &[f32],
+        b_ih: &[f32],
+        b_hh: &[f32],
+        w_t: &Tensor,
+        hidden: usize,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (batch, t_len, g3) = (self.batch, self.t_len, 3 * hidden);
         let step = batch * hidden;
         let mut out = vec![0.0f32; t_len * step];
         let mut acts = vec![0.0f32; 4 * t_len * step];
@@ -254,7 +318,7 @@ impl CustomOp3 for GruSequence {
         let mut h = vec![0.0f32; step];
         let mut x = vec![0.0f32; batch * g3];
         for t in 0..t_len {
-            let mut hg = matmul(&h, batch, hidden, &w_t)?;
+            let mut hg = matmul(&h, batch, hidden, w_t)?;
             for row in hg.chunks_exact_mut(g3) {
                 for (g, b) in row.iter_mut().zip(b_hh) {
                     *g += b;
@@ -278,18 +342,17 @@ impl CustomOp3 for GruSequence {
         Ok((CpuStorage::F32(out), Shape::from((batch * t_len, hidden))))
     }
 
-    fn bwd(
+    /// Backpropagation through time from the states' gradient `grad`: the gradients of
+    /// the input gates `[B·T, 3H]`, of `w_hh` and of both biases.
+    fn recur_backward(
         &self,
-        xw: &Tensor,
-        w: &Tensor,
-        _biases: &Tensor,
+        w_hh: Tensor,
         hs: &Tensor,
         grad: &Tensor,
-    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+    ) -> candle_core::Result<(Tensor, Tensor, Tensor)> {
         let (batch, t_len) = (self.batch, self.t_len);
-        let g3 = xw.dim(1)?;
-        let hidden = g3 / 3;
-        let dev = xw.device().clone();
+        let (g3, hidden) = (w_hh.dim(0)?, w_hh.dim(1)?);
+        let dev = w_hh.device().clone();
         let acts = self.activations.lock().unwrap_or_else(|p| p.into_inner());
         let (step, step3) = (batch * hidden, batch * g3);
         let all = t_len * step;
@@ -304,7 +367,7 @@ impl CustomOp3 for GruSequence {
             }
             Ok(())
         })?;
-        let w_c = w.contiguous()?;
+        let w_c = w_hh.contiguous()?;
         let mut dx = vec![0.0f32; t_len * step3];
         let mut dx_t = vec![0.0f32; step3];
         let mut dg = vec![0.0f32; t_len * step3];
@@ -363,9 +426,9 @@ impl CustomOp3 for GruSequence {
             .t()?
             .matmul(&Tensor::from_vec(h_prev, (t_len * batch, hidden), &dev)?)?;
         Ok((
-            Some(Tensor::from_vec(dx, xw.shape(), &dev)?),
-            Some(dw),
-            Some(Tensor::from_vec(db, 2 * g3, &dev)?),
+            Tensor::from_vec(dx, (t_len * batch, g3), &dev)?,
+            dw,
+            Tensor::from_vec(db, 2 * g3, &dev)?,
         ))
     }
 }
@@ -419,14 +482,14 @@ impl Gru {
     /// [`Gru::forward`] on `batch` sequences of `t_len` steps given as rows `[B·T, inputs]`
     /// (episode b's step t in row b·T + t); returns the states in the same rows `[B·T, H]`.
     pub fn forward_rows(&self, x: &Tensor, batch: usize, t_len: usize) -> Result<Tensor> {
-        let xw = x.matmul(&self.w_ih.t()?)?;
+        let weights = Tensor::cat(&[&self.w_ih, &self.w_hh], 1)?;
         let biases = Tensor::cat(&[&self.b_ih, &self.b_hh], 0)?;
         let op = GruSequence {
             batch,
             t_len,
             activations: Mutex::default(),
         };
-        Ok(xw.apply_op3(&self.w_hh.contiguous()?, &biases, op)?)
+        Ok(x.contiguous()?.apply_op3(&weights, &biases, op)?)
     }
 }
 
