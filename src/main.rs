@@ -4,6 +4,7 @@
 mod commands;
 
 use clap::Parser;
+use std::io::Write;
 use std::process::ExitCode;
 
 /// Training allocates and frees buffers of megabytes at every gradient step; glibc's
@@ -13,10 +14,27 @@ use std::process::ExitCode;
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> ExitCode {
-    // A panic is a bug: report it in one line instead of a trace.
+    // A panic is a bug: report it in one line instead of a trace. The exception is
+    // `println!` losing its standard output, which the standard library reports as a
+    // panic: a reader that stopped reading (`| head`) wanted no more, and a full disk is
+    // the user's to hear of. Writing to stderr here may fail too; a second panic inside
+    // the hook would abort the process.
     std::panic::set_hook(Box::new(|info| {
-        let text = info.to_string().replace('\n', " ");
-        eprintln!("error: internal error ({text}); please report it");
+        let payload = info.payload();
+        let message = payload
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| payload.downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        let line = match message.strip_prefix("failed printing to stdout: ") {
+            Some(cause) if cause.starts_with("Broken pipe") => return,
+            Some(cause) => format!("error: cannot write to standard output: {cause}; free space or redirect it"),
+            None => format!(
+                "error: internal error ({}); please report it",
+                info.to_string().replace('\n', " ")
+            ),
+        };
+        let _ = writeln!(std::io::stderr(), "{line}");
     }));
     let cli = match commands::Cli::try_parse() {
         Ok(cli) => cli,
@@ -25,7 +43,7 @@ fn main() -> ExitCode {
     match commands::run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {}", commands::one_line(&format!("{e:#}")));
+            let _ = writeln!(std::io::stderr(), "error: {}", commands::one_line(&format!("{e:#}")));
             ExitCode::FAILURE
         }
     }

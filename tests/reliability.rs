@@ -206,6 +206,15 @@ fn nan_weights_and_impossible_normalisers_are_named_at_load() {
     std::fs::write(&json_path, meta.to_string()).unwrap();
     let e = one_line_error(&rollout);
     assert!(e.contains("imitator.json") && e.contains("variance"), "{e}");
+    meta.as_object_mut().unwrap().remove("obs_norm");
+    std::fs::write(&json_path, meta.to_string()).unwrap();
+    let e = one_line_error(&rollout);
+    assert!(e.contains("imitator.json") && e.contains("obs_norm"), "{e}");
+    std::fs::write(&json_path, &original).unwrap();
+    // Weights without their metadata: a run that did not finish.
+    std::fs::remove_file(&json_path).unwrap();
+    let e = one_line_error(&rollout);
+    assert!(e.contains("without imitator.json") && e.contains("--overwrite"), "{e}");
     std::fs::write(&json_path, &original).unwrap();
     poison_first_weight(&imitator.join("imitator.safetensors"));
     let e = one_line_error(&rollout);
@@ -649,6 +658,18 @@ fn a_users_files_under_an_output_folder_survive_every_command() {
         "{e}"
     );
     assert_eq!(std::fs::read(other.join("eval.json")).unwrap(), b"mine");
+    let weights_only = dir.join("weights-only");
+    std::fs::create_dir_all(&weights_only).unwrap();
+    std::fs::write(weights_only.join("imitator.safetensors"), b"mine").unwrap();
+    let e = String::from_utf8_lossy(&train(&weights_only, &[]).stderr).to_string();
+    assert!(
+        e.contains("already holds imitator.safetensors") && e.contains("--overwrite"),
+        "{e}"
+    );
+    assert_eq!(
+        std::fs::read(weights_only.join("imitator.safetensors")).unwrap(),
+        b"mine"
+    );
     // A bench into a folder that is not a bench's but holds a bench's outputs is refused.
     std::fs::write(other.join("summary.md"), b"mine").unwrap();
     let e = one_line_error(&smoke_bench(other.to_str().unwrap(), &["--seeds", "1"]));
@@ -1136,4 +1157,35 @@ fn huge_files_that_are_no_weights_or_recording_are_refused_before_they_are_read(
     refused_quickly(&["review", recording.to_str().unwrap()], "not a rerun recording");
     refused_quickly(&["review", dir.join("absent.rrd").to_str().unwrap()], "No such file");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn output_that_cannot_be_written_is_one_line_and_a_closed_pipe_is_quiet() {
+    let run = |stdout: std::process::Stdio| {
+        Command::new(env!("CARGO_BIN_EXE_deconfound"))
+            .args(["rollout", "--env", "bandit", "--episodes", "3000"])
+            .stdout(stdout)
+            .stderr(std::process::Stdio::piped())
+            .output()
+            .unwrap()
+    };
+    let full = run(std::fs::File::create("/dev/full").unwrap().into());
+    let err = String::from_utf8_lossy(&full.stderr).to_string();
+    assert!(!full.status.success());
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(
+        err.contains("cannot write to standard output") && !err.contains("panicked"),
+        "{err}"
+    );
+    // A reader that stops at once (`| head -c 1`): no message at all.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_deconfound"))
+        .args(["rollout", "--env", "bandit", "--episodes", "3000"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(!err.contains("panicked") && !err.contains("internal error"), "{err}");
 }

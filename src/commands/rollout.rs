@@ -183,6 +183,11 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
     let imitator_dir = Path::new(&args.policy);
     let imitator = if imitator_dir.join("imitator.json").exists() {
         Some(agents::orchestration::learners::load(imitator_dir, Some(args.env))?)
+    } else if imitator_dir.join("imitator.safetensors").exists() {
+        anyhow::bail!(
+            "{} holds imitator.safetensors without imitator.json: a run still training, or one that was killed or could not finish; train it again with --overwrite",
+            imitator_dir.display()
+        );
     } else {
         None
     };

@@ -63,9 +63,9 @@ struct TrainOut {
     commit: &'static str,
 }
 
-/// What `train` writes into its folder (and replaces only with `--overwrite`); weights
-/// without `imitator.json` are a killed run's, which a new run replaces.
-const OUTPUTS: [&str; 3] = ["imitator.json", "curve.csv", "eval.json"];
+/// What `train` writes into its folder, and replaces only with `--overwrite` (weights
+/// alone too: a killed run's, or someone's file).
+const OUTPUTS: [&str; 4] = ["imitator.json", "curve.csv", "eval.json", "imitator.safetensors"];
 
 pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let algo = Algo::parse_for(&args.algo, args.env).map_err(anyhow::Error::msg)?;

@@ -735,13 +735,18 @@ pub fn save(dir: &Path, imitator: &Imitator, meta: &ImitatorMeta) -> Result<()> 
             ))
         })?;
     }
-    save_tensors(&dir.join("imitator.safetensors"), &tensors)?;
+    let weights = dir.join("imitator.safetensors");
+    save_tensors(&weights, &tensors)?;
     let meta = ImitatorMeta {
         format: FORMAT,
         obs_norm: imitator.normalizer().cloned(),
         ..meta.clone()
     };
-    save_json(&dir.join("imitator.json"), &meta)
+    // Weights without their metadata are half a checkpoint (and beside an older
+    // imitator.json, another run's): they go if the metadata cannot be written.
+    save_json(&dir.join("imitator.json"), &meta).inspect_err(|_| {
+        let _ = std::fs::remove_file(&weights);
+    })
 }
 
 /// Loads a checkpoint written by [`save`], checking it against `kind` when given.
@@ -788,6 +793,11 @@ pub fn load(dir: &Path, kind: Option<EnvKind>) -> Result<(Imitator, ImitatorMeta
     if !vars.is_empty() {
         let weights = dir.join("imitator.safetensors");
         restore_vars(&weights, &vars, &load_tensors(&weights)?)?;
+    }
+    if meta.obs_norm.is_none() && imitator.normalizer().is_some() {
+        return Err(bad(
+            "observation normaliser (`obs_norm`) is missing; the file is damaged: train the imitator again".into(),
+        ));
     }
     if let Some(norm) = &meta.obs_norm {
         let expected = imitator.normalizer().map(|n| n.dim());

@@ -179,6 +179,7 @@ impl Budget {
             0,
             spec.horizon,
         );
+        c.count("deconfounded_offline.refit_steps", offline.refit_steps, 0, MAX_STEPS);
         if let Err(e) = offline.check() {
             c.fail("deconfounded_offline.pieces.decoder", offline.pieces.decoder, &e);
         }
@@ -335,6 +336,11 @@ mod tests {
                 "`deconfounded.latent`",
             ),
             (&["demos"][..], json!(1_000_000_000_000u64), "`demos`"),
+            (
+                &["deconfounded_offline", "refit_steps"][..],
+                json!(1_000_000_000u64),
+                "`deconfounded_offline.refit_steps`",
+            ),
             (&["deconfounded", "replay_episodes"][..], json!(99_000), "need"),
             (
                 &["deconfounded", "decoder_hidden"][..],
