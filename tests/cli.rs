@@ -366,6 +366,8 @@ fn a_smoke_sweep_benches_each_strength_and_summarises_them() {
     assert!(e.contains("bandit"), "{e}");
     let e = one_line_error(&["sweep", "--env", "ant-goal", "--values", "1,1", "--out", out]);
     assert!(e.contains("twice"), "{e}");
+    let e = one_line_error(&["sweep", "--env", "ant-goal", "--values=-0,0", "--out", out]);
+    assert!(e.contains("names 0 twice"), "{e}");
     let e = one_line_error(&["sweep", "--env", "halfcheetah-speed", "--values", "0,1.5", "--out", out]);
     assert!(e.contains("1.5"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);

@@ -1189,3 +1189,33 @@ fn output_that_cannot_be_written_is_one_line_and_a_closed_pipe_is_quiet() {
     let err = String::from_utf8_lossy(&out.stderr).to_string();
     assert!(!err.contains("panicked") && !err.contains("internal error"), "{err}");
 }
+
+#[test]
+fn a_train_refused_for_its_options_or_its_expert_creates_no_folder() {
+    let dir = temp("refused-train");
+    let out = dir.join("out");
+    for (extra, says) in [
+        (
+            &["--env", "ant-goal", "--algo", "exact-belief", "--indicator", "polar"][..],
+            "cartesian",
+        ),
+        (
+            &[
+                "--env",
+                "halfcheetah-speed",
+                "--algo",
+                "naive-bc",
+                "--expert",
+                "/nonexistent/expert",
+            ][..],
+            "no expert here",
+        ),
+    ] {
+        let mut args = vec!["train", "--preset", "smoke", "--out", out.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        let e = one_line_error(&args);
+        assert!(e.contains(says), "{e}");
+        assert!(!out.exists(), "{extra:?}: the refused run created {}", out.display());
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -78,6 +78,9 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let b = args.learner.budget(args.env, args.preset, &env_options)?;
     // The environment the imitator trains and is evaluated in: the options with the budget's horizon.
     let env = b.env_options(&env_options);
+    // Refused before the folder is taken, so that a refused run creates nothing.
+    algo.check_options(args.env, &env_options)?;
+    let expert = expert_for(args.env, args.learner.expert.as_deref())?;
     let _lock = take_output_folder(&out)?;
     if !args.overwrite {
         super::support::refuse_to_replace(
@@ -86,7 +89,6 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             "pass --overwrite to replace them, or choose another --out",
         )?;
     }
-    let expert = expert_for(args.env, args.learner.expert.as_deref())?;
     eprintln!(
         "training {algo} on {} ({} preset, seed {}) ...",
         args.env, args.preset, args.seed

@@ -85,8 +85,15 @@ impl Algo {
     /// Whether `self` runs on `kind` with these options (`exact-belief` has no posterior for
     /// ant-goal's polar indicator).
     pub fn runs_with(self, kind: EnvKind, options: &EnvOptions) -> bool {
-        self.applies_to(kind)
-            && (self != Algo::ExactBelief || crate::algorithms::exact_belief::Posterior::for_env(kind, options).is_ok())
+        self.applies_to(kind) && self.check_options(kind, options).is_ok()
+    }
+
+    /// Why `self` cannot run on `kind` with these options, if it cannot.
+    pub fn check_options(self, kind: EnvKind, options: &EnvOptions) -> Result<()> {
+        if self == Algo::ExactBelief {
+            crate::algorithms::exact_belief::Posterior::for_env(kind, options)?;
+        }
+        Ok(())
     }
 
     /// The learners that run on `kind`, in table order.

@@ -24,6 +24,9 @@ pub const MAX_ENVS: usize = 4096;
 pub const MAX_EPISODE_BYTES: f64 = 12.0 * (1u64 << 30) as f64;
 /// Parameters of one network.
 pub const MAX_PARAMETERS: f64 = 1e8;
+/// The most one gradient step of a recurrent net may keep, by [`recurrent_floats_per_row`]'s
+/// estimate (the `paper` budgets need about 1.2 GiB).
+pub const MAX_STEP_BYTES: f64 = 16.0 * (1u64 << 30) as f64;
 
 /// `T` from JSON `text`, refusing keys that `T` does not have (a typo'd key would otherwise
 /// be ignored and its default used): the first unknown key is named with its path.
@@ -101,6 +104,15 @@ fn mlp_parameters(input: usize, widths: &[usize], output: usize) -> f64 {
 fn recurrent_parameters(input: usize, c: &crate::acting::recurrent::RecurrentConfig, output: usize) -> f64 {
     let (e, g) = (c.embed as f64, c.gru as f64);
     (input as f64 + 1.0) * e + 3.0 * (e + g + 2.0) * g + mlp_parameters(c.gru, &c.head, output)
+}
+
+/// The floats a recurrent net keeps per row (one step of one episode) of a batch through a
+/// gradient step, generously: each layer's outputs with what its fused op saves, the GRU's
+/// input gates, activations and states, and the backward pass's gradients with candle's
+/// zeroed copies of them.
+fn recurrent_floats_per_row(c: &crate::acting::recurrent::RecurrentConfig) -> f64 {
+    let head: usize = c.head.iter().sum();
+    3.0 * (4 * c.embed + 9 * c.gru + 4 * head) as f64
 }
 
 /// The deconfounded imitators' shared pieces and schedule, under `name`.
@@ -256,6 +268,45 @@ impl Budget {
                 ));
             }
         }
+        // One gradient step over a batch of whole episodes, through a recurrent net.
+        let (horizon, offline) = (spec.horizon as f64, &self.deconfounded_offline.pieces);
+        let steps = [
+            (
+                "bc.batch_episodes",
+                self.bc.batch_episodes as f64 * horizon,
+                &self.policy,
+            ),
+            (
+                "dagger.fit.batch_episodes",
+                self.dagger.fit.batch_episodes as f64 * horizon,
+                &self.policy,
+            ),
+            (
+                "gail.ppo.minibatch_size",
+                (self.gail.ppo.minibatch_size as f64).max(horizon),
+                &self.policy,
+            ),
+            (
+                "deconfounded.batch_episodes",
+                d.batch_episodes as f64 * horizon,
+                &d.encoder,
+            ),
+            (
+                "deconfounded_offline.pieces.batch_episodes",
+                offline.batch_episodes as f64 * horizon,
+                &offline.encoder,
+            ),
+        ];
+        for (name, rows, net) in steps {
+            let bytes = 4.0 * rows * recurrent_floats_per_row(net);
+            if bytes > MAX_STEP_BYTES {
+                return Err(format!(
+                    "`{name}` makes a gradient step over {rows:.0} steps of a recurrent net, which needs about {:.1} GiB; at most {:.0} GiB (a smaller batch, or narrower layers)",
+                    bytes / (1u64 << 30) as f64,
+                    MAX_STEP_BYTES / (1u64 << 30) as f64
+                ));
+            }
+        }
         // Every step of an episode held in memory: both observations, the action, a reward.
         let episode_bytes = spec.horizon as f64 * (spec.expert_obs_dim + obs + act + 2) as f64 * 8.0;
         let held = self.demos as f64
@@ -336,6 +387,7 @@ mod tests {
                 "`deconfounded.latent`",
             ),
             (&["demos"][..], json!(1_000_000_000_000u64), "`demos`"),
+            (&["bc", "batch_episodes"][..], json!(100_000), "GiB"),
             (
                 &["deconfounded_offline", "refit_steps"][..],
                 json!(1_000_000_000u64),

@@ -163,6 +163,10 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
     if let Some(v) = values.iter().find(|v| v.to_string().len() > 24) {
         bail!("--values {v:?} is written with too many digits for a folder name; round it");
     }
+    // −0 is the strength 0 (and would name a second folder for it, `indicator-noise--0`).
+    for v in values.iter_mut().filter(|v| **v == 0.0) {
+        *v = 0.0;
+    }
     values.sort_by(f64::total_cmp);
     if let Some(w) = values.windows(2).find(|w| w[0] == w[1]) {
         bail!("--values names {} twice; name each strength once", w[0]);
