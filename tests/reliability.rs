@@ -489,6 +489,38 @@ fn outputs_never_replace_devices_links_or_folders() {
     assert!(std::fs::metadata("/dev/null").unwrap().file_type().is_char_device());
     assert_eq!(std::fs::read(dir.join("target.rrd")).unwrap(), b"kept");
     assert!(dir.join("a-folder.rrd").is_dir());
+    // train, with --overwrite, refuses an output name held by a folder before it trains.
+    let out = dir.join("train");
+    std::fs::create_dir_all(out.join("eval.json")).unwrap();
+    let start = std::time::Instant::now();
+    let e = one_line_error(&[
+        "train",
+        "--env",
+        "halfcheetah-speed",
+        "--algo",
+        "naive-bc",
+        "--preset",
+        "smoke",
+        "--overwrite",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(e.contains("eval.json") && e.contains("not a regular file"), "{e}");
+    assert!(!out.join("imitator.safetensors").exists(), "it trained first");
+    assert!(start.elapsed() < std::time::Duration::from_secs(10));
+    // An expert whose expert.json is a folder is called that, not "no expert here".
+    let expert = dir.join("expert");
+    std::fs::create_dir_all(expert.join("expert.json")).unwrap();
+    let e = one_line_error(&[
+        "rollout",
+        "--env",
+        "halfcheetah-speed",
+        "--episodes",
+        "1",
+        "--policy",
+        expert.to_str().unwrap(),
+    ]);
+    assert!(e.contains("not a regular file") && !e.contains("no expert here"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

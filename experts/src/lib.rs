@@ -129,7 +129,8 @@ impl Expert {
     /// to `kind` and fit its observation and action sizes.
     pub fn load(dir: &Path, kind: EnvKind) -> Result<Expert> {
         let json = dir.join("expert.json");
-        if !json.is_file() {
+        // Anything there that is not a file (a folder, a pipe) is named as such by `load_json`.
+        if !json.exists() {
             return Err(AgentError::Checkpoint {
                 path: json.display().to_string(),
                 detail: format!("no expert here; train one with `deconfound expert train --env {kind}`"),

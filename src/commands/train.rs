@@ -89,6 +89,11 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             "pass --overwrite to replace them, or choose another --out",
         )?;
     }
+    // Refused now, not after training: an output name that a folder, a link or a device
+    // holds, which no write ever replaces.
+    for name in OUTPUTS {
+        agents::orchestration::checkpoint::check_replaceable(&out.join(name))?;
+    }
     eprintln!(
         "training {algo} on {} ({} preset, seed {}) ...",
         args.env, args.preset, args.seed
