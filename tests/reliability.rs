@@ -1251,3 +1251,23 @@ fn a_train_refused_for_its_options_or_its_expert_creates_no_folder() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn collect_refusing_a_users_recording_writes_nothing() {
+    let dir = temp("collect-refuses");
+    let out = dir.to_str().unwrap();
+    succeeds(&smoke_bench(out, &["--seeds", "1", "--algos", "naive-bc"]));
+    std::fs::write(dir.join("recording.rrd"), b"mine").unwrap();
+    std::fs::remove_file(dir.join("summary.json")).unwrap();
+    let e = one_line_error(&["collect", "--out", out]);
+    assert!(
+        e.contains("recording.rrd") && e.contains("not a rerun recording"),
+        "{e}"
+    );
+    assert!(
+        !dir.join("summary.json").exists(),
+        "the refused collect wrote the summary"
+    );
+    assert_eq!(std::fs::read(dir.join("recording.rrd")).unwrap(), b"mine");
+    let _ = std::fs::remove_dir_all(&dir);
+}
