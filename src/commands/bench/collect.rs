@@ -300,16 +300,10 @@ pub fn write_outputs(setup: &Setup, out: &Path, mut cells: Vec<Cell>, start: Ins
     let plan = setup.plan;
     // Every output's name is checked before the first is written, so that a refusal (a
     // user's file named recording.rrd, a folder named summary.json) writes nothing.
-    recording::check_target(&out.join("recording.rrd"))?;
-    for name in [
-        "summary.json",
-        "summary.md",
-        "curves.png",
-        "belief_ablation.json",
-        "belief_ablation-deconfounded-offline.json",
-    ] {
+    for name in super::plan::SUMMARY_FILES {
         agents::orchestration::checkpoint::check_replaceable(&out.join(name))?;
     }
+    recording::check_target(&out.join("recording.rrd"))?;
     let cells_dir = out.join("cells");
     cells.sort_by_key(|c| c.seed);
     let cells: Vec<Cell> = cells

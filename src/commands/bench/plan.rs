@@ -14,18 +14,18 @@ use std::path::{Path, PathBuf};
 
 const PLAN_FILE: &str = "plan.json";
 
-/// What a bench writes into its folder beside `plan.json`.
-const OUTPUTS: [&str; 9] = [
+/// The files `collect` writes into a bench's folder.
+pub const SUMMARY_FILES: [&str; 6] = [
     "summary.json",
     "summary.md",
     "curves.png",
     "recording.rrd",
     "belief_ablation.json",
     "belief_ablation-deconfounded-offline.json",
-    "cells",
-    "curves",
-    "slurm",
 ];
+
+/// The folders a bench writes into its own beside `plan.json` and [`SUMMARY_FILES`].
+const OUTPUT_FOLDERS: [&str; 3] = ["cells", "curves", "slurm"];
 
 /// The most training seeds of one learner in a bench (`--seeds`, `plan.json`).
 pub const MAX_SEEDS: u64 = 1000;
@@ -362,9 +362,10 @@ impl Plan {
                 )
             });
         }
+        let outputs: Vec<&str> = SUMMARY_FILES.iter().chain(&OUTPUT_FOLDERS).copied().collect();
         super::super::support::refuse_to_replace(
             out,
-            &OUTPUTS,
+            &outputs,
             "it is not a bench's folder (it has no plan.json), and a bench would replace them; choose another --out",
         )
     }
