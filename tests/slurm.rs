@@ -312,6 +312,27 @@ fn cell_and_collect_refuse_bad_input_in_one_line() {
         "{printed}"
     );
     assert!(!dir.join("plan.json").exists(), "a dry run writes nothing");
+    // An squeue that fails: the submission is refused before the folder is made.
+    let bin = std::env::temp_dir().join(format!("deconfound-slurm-fake-{}", std::process::id()));
+    std::fs::create_dir_all(&bin).unwrap();
+    let fake = bin.join("squeue");
+    std::fs::write(
+        &fake,
+        "#!/bin/sh\necho 'slurm_load_jobs error: Unable to contact slurm controller' >&2\nexit 1\n",
+    )
+    .unwrap();
+    std::fs::set_permissions(&fake, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    let path = format!("{}:{}", bin.display(), std::env::var("PATH").unwrap_or_default());
+    let refused = std::process::Command::new(env!("CARGO_BIN_EXE_deconfound"))
+        .args(&args[..args.len() - 1])
+        .env("PATH", path)
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && e.trim_end().lines().count() == 1, "{e}");
+    assert!(e.contains("squeue failed") && e.contains("Unable to contact"), "{e}");
+    assert!(!dir.exists(), "a refused submission leaves no folder behind");
+    let _ = std::fs::remove_dir_all(&bin);
     let e = one_line_error(&["bench", "--env", "bandit", "--partition", "gpu"]);
     assert!(e.contains("--launcher slurm"), "{e}");
     let e = one_line_error(&[

@@ -253,14 +253,6 @@ struct Submitted {
 /// Writes `plan` into `out` with the two scripts and submits them (or prints them with
 /// `--dry-run`, writing nothing).
 pub fn launch(plan: &Plan, out: &Path, args: &SlurmArgs, json: bool) -> anyhow::Result<()> {
-    // The real path (through any link): the scripts, the task logs and the check for jobs
-    // in flight all name the folder one way.
-    if !args.dry_run {
-        std::fs::create_dir_all(out).with_context(|| format!("cannot create the output folder {}", out.display()))?;
-    }
-    let out = std::fs::canonicalize(out)
-        .or_else(|_| std::path::absolute(out))
-        .with_context(|| format!("--out {}", out.display()))?;
     let binary = match &args.binary {
         Some(path) => std::path::absolute(path).with_context(|| format!("--binary {}", path.display()))?,
         None => std::env::current_exe().context("cannot find this binary's path; give it with --binary")?,
@@ -272,13 +264,26 @@ pub fn launch(plan: &Plan, out: &Path, args: &SlurmArgs, json: bool) -> anyhow::
     // What every task would fail on is said once, now.
     expert_for(plan.kind, plan.expert.as_deref())?;
     super::super::plot::ensure_font()?;
+    // The real path (through any link): the scripts, the task logs and the check for jobs
+    // in flight all name the folder one way.
+    let real_out = |out: &Path| {
+        std::fs::canonicalize(out)
+            .or_else(|_| std::path::absolute(out))
+            .with_context(|| format!("--out {}", out.display()))
+    };
+    if !args.dry_run {
+        // Asked before the folder is created, so that a submission refused here (squeue
+        // missing or failing, jobs in flight) leaves nothing behind.
+        refuse_if_in_flight(&real_out(out)?)?;
+        std::fs::create_dir_all(out).with_context(|| format!("cannot create the output folder {}", out.display()))?;
+    }
+    let out = real_out(out)?;
     let cells_dir = out.join("cells");
     let ids = plan.cells();
     Plan::check_folder(&out)?;
     let _lock = if args.dry_run {
         None
     } else {
-        refuse_if_in_flight(&out)?;
         Some(take_bench_folder(&out)?)
     };
     plan.check_nothing_left_out(&cells_dir)?;
