@@ -59,34 +59,128 @@ pub(crate) fn elu(x: f32) -> f32 {
     }
 }
 
-/// Σ x with eight independent accumulators: strict f32 semantics forbid the compiler from
-/// reordering a single running sum, which would keep the loop scalar.
+/// Rows normalised together. One 64-wide row's statistics are two chains of dependent
+/// additions (eight vector adds, then eight scalar ones) and a division, a square root and
+/// another division; a row at a time, the loop waited on each chain. Interleaving eight
+/// rows' chains keeps the vector unit busy; each row is still summed in its own order.
+const ROWS: usize = 8;
+
+/// Σ of each of the `R` rows (width `h`) of `x`, with eight independent accumulators per
+/// row: strict f32 semantics forbid the compiler from reordering a single running sum,
+/// which would keep the loop scalar. The rows' chains interleave; each row's sum is the
+/// same whatever `R` is.
 #[inline(always)]
-fn sum8(x: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 8];
-    let chunks = x.chunks_exact(8);
-    let rest: f32 = chunks.remainder().iter().sum();
-    for c in chunks {
-        for k in 0..8 {
-            acc[k] += c[k];
+fn sum8_rows<const R: usize>(x: &[f32], h: usize) -> [f32; R] {
+    let full = h - h % 8;
+    let mut acc = [[0.0f32; 8]; R];
+    for c in (0..full).step_by(8) {
+        for (r, a) in acc.iter_mut().enumerate() {
+            let v = &x[r * h + c..r * h + c + 8];
+            for k in 0..8 {
+                a[k] += v[k];
+            }
         }
     }
-    acc.iter().sum::<f32>() + rest
+    let mut sums = [0.0f32; R];
+    for (r, (sum, a)) in sums.iter_mut().zip(&acc).enumerate() {
+        let rest: f32 = x[r * h + full..(r + 1) * h].iter().sum();
+        *sum = a.iter().sum::<f32>() + rest;
+    }
+    sums
 }
 
-/// Normalises one row: fills `e` with ELU(z + b) and returns (mean, 1/σ).
+/// Normalises `R` rows of `z`: fills `e` (`R` rows) with ELU(z + b) and returns each row's
+/// (mean, 1/σ).
 #[inline(always)]
-fn row_stats(z: &[f32], bias: &[f32], e: &mut [f32], scratch: &mut [f32]) -> (f32, f32) {
-    let h = z.len() as f32;
-    for ((ei, zi), bi) in e.iter_mut().zip(z).zip(bias) {
-        *ei = elu(zi + bi);
+fn rows_stats<const R: usize>(z: &[f32], bias: &[f32], e: &mut [f32], scratch: &mut [f32]) -> ([f32; R], [f32; R]) {
+    let h = bias.len();
+    let hf = h as f32;
+    for (er, zr) in e.chunks_exact_mut(h).zip(z.chunks_exact(h)) {
+        for ((ei, zi), bi) in er.iter_mut().zip(zr).zip(bias) {
+            *ei = elu(zi + bi);
+        }
     }
-    let mean = sum8(e) / h;
-    for (s, x) in scratch.iter_mut().zip(e.iter()) {
-        *s = (x - mean) * (x - mean);
+    let mut mean = sum8_rows::<R>(e, h);
+    for m in &mut mean {
+        *m /= hf;
     }
-    let var = sum8(scratch) / h;
-    (mean, 1.0 / (var + EPS).sqrt())
+    for ((sr, er), m) in scratch.chunks_exact_mut(h).zip(e.chunks_exact(h)).zip(mean) {
+        for (s, x) in sr.iter_mut().zip(er) {
+            *s = (x - m) * (x - m);
+        }
+    }
+    let mut inv = sum8_rows::<R>(scratch, h);
+    for v in &mut inv {
+        *v = 1.0 / (*v / hf + EPS).sqrt();
+    }
+    (mean, inv)
+}
+
+impl Saved {
+    /// Keeps one row's slopes, normalised values and 1/σ, and appends its output.
+    #[inline(always)]
+    fn push_row(&mut self, e: &[f32], mean: f32, inv: f32, gamma: &[f32], beta: &[f32], out: &mut Vec<f32>) {
+        self.inv.push(inv);
+        // ELU'(x) = 1 for x > 0, eˣ = ELU(x) + 1 otherwise.
+        self.slope
+            .extend(e.iter().map(|&y| if y > 0.0 { 1.0 } else { y + 1.0 }));
+        let start = self.n.len();
+        self.n.extend(e.iter().map(|&y| (y - mean) * inv));
+        out.extend(self.n[start..].iter().zip(gamma).zip(beta).map(|((n, g), b)| n * g + b));
+    }
+}
+
+/// The backward pass over `R` rows: `g`, `n`, `slope` hold the rows' gradients, normalised
+/// values and ELU slopes, `inv` their 1/σ; `dn` and `dnn` are scratch of `R` rows. Each sum
+/// runs over the rows in order, as one row at a time would. The sums are passed as
+/// arguments, not in a struct, so that the compiler knows they do not alias.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn rows_backward<const R: usize>(
+    g: &[f32],
+    n: &[f32],
+    slope: &[f32],
+    inv: &[f32],
+    gamma: &[f32],
+    dn: &mut [f32],
+    dnn: &mut [f32],
+    (dz, dbias, dgamma, dbeta): (&mut Vec<f32>, &mut [f32], &mut [f32], &mut [f32]),
+) {
+    let h = gamma.len();
+    let hf = h as f32;
+    for (((dnr, dnnr), gr), nr) in dn
+        .chunks_exact_mut(h)
+        .zip(dnn.chunks_exact_mut(h))
+        .zip(g.chunks_exact(h))
+        .zip(n.chunks_exact(h))
+    {
+        for ((((dn, dnn), g), n), gm) in dnr.iter_mut().zip(dnnr.iter_mut()).zip(gr).zip(nr).zip(gamma) {
+            *dn = g * gm;
+            *dnn = *dn * n;
+        }
+        for (((dga, dbe), g), n) in dgamma.iter_mut().zip(dbeta.iter_mut()).zip(gr).zip(nr) {
+            *dga += g * n;
+            *dbe += g;
+        }
+    }
+    let (sum_dn, sum_dn_n) = (sum8_rows::<R>(dn, h), sum8_rows::<R>(dnn, h));
+    // dz is computed in place of dn and then copied: an `extend` from an iterator here was
+    // compiled out of line, for the baseline instruction set.
+    for (r, ((dnr, nr), sr)) in dn
+        .chunks_exact_mut(h)
+        .zip(n.chunks_exact(h))
+        .zip(slope.chunks_exact(h))
+        .enumerate()
+    {
+        let (mean_dn, mean_dn_n) = (sum_dn[r] / hf, sum_dn_n[r] / hf);
+        for ((d, n), sl) in dnr.iter_mut().zip(nr).zip(sr) {
+            *d = inv[r] * (*d - mean_dn - n * mean_dn_n) * sl;
+        }
+        dz.extend_from_slice(dnr);
+        for (db, d) in dbias.iter_mut().zip(dnr.iter()) {
+            *db += *d;
+        }
+    }
 }
 
 impl CustomOp3 for EluLayerNorm {
@@ -119,26 +213,21 @@ impl CustomOp3 for EluLayerNorm {
             slope: Vec::with_capacity(z.len()),
             inv: Vec::with_capacity(rows),
         };
-        let (mut e, mut scratch) = (vec![0.0f32; h], vec![0.0f32; h]);
+        let (mut e, mut scratch) = (vec![0.0f32; ROWS * h], vec![0.0f32; ROWS * h]);
         vectorized(
             #[inline(always)]
             || {
-                for zr in z.chunks_exact(h) {
-                    let (mean, inv) = row_stats(zr, bias, &mut e, &mut scratch);
-                    saved.inv.push(inv);
-                    // ELU'(x) = 1 for x > 0, eˣ = ELU(x) + 1 otherwise.
-                    saved
-                        .slope
-                        .extend(e.iter().map(|&y| if y > 0.0 { 1.0 } else { y + 1.0 }));
-                    let start = saved.n.len();
-                    saved.n.extend(e.iter().map(|&y| (y - mean) * inv));
-                    out.extend(
-                        saved.n[start..]
-                            .iter()
-                            .zip(gamma)
-                            .zip(beta)
-                            .map(|((n, g), b)| n * g + b),
-                    );
+                let mut blocks = z.chunks_exact(ROWS * h);
+                for zb in &mut blocks {
+                    let (mean, inv) = rows_stats::<ROWS>(zb, bias, &mut e, &mut scratch);
+                    for (r, er) in e.chunks_exact(h).enumerate() {
+                        saved.push_row(er, mean[r], inv[r], gamma, beta, &mut out);
+                    }
+                }
+                for zr in blocks.remainder().chunks_exact(h) {
+                    let (er, sr) = (&mut e[..h], &mut scratch[..h]);
+                    let ([mean], [inv]) = rows_stats::<1>(zr, bias, er, sr);
+                    saved.push_row(er, mean, inv, gamma, beta, &mut out);
                 }
             },
         );
@@ -168,39 +257,39 @@ impl CustomOp3 for EluLayerNorm {
         let mut dbias = vec![0.0f32; h];
         let mut daffine = vec![0.0f32; 2 * h];
         let (dgamma, dbeta) = daffine.split_at_mut(h);
-        let mut dn = vec![0.0f32; h];
-        let mut dnn = vec![0.0f32; h];
+        let (mut dn, mut dnn) = (vec![0.0f32; ROWS * h], vec![0.0f32; ROWS * h]);
         read_f32(affine, |av| {
             read_f32(grad, |gv| {
                 let gamma = &av[..h];
                 vectorized(
                     #[inline(always)]
                     || {
-                        for (r, &inv) in inv_all.iter().enumerate() {
-                            let span = r * h..(r + 1) * h;
-                            let (gr, nr, sr) = (&gv[span.clone()], &n_all[span.clone()], &slope_all[span]);
-                            for ((((dn, dnn), g), n), gm) in
-                                dn.iter_mut().zip(dnn.iter_mut()).zip(gr).zip(nr).zip(gamma)
-                            {
-                                *dn = g * gm;
-                                *dnn = *dn * n;
-                            }
-                            for (((dga, dbe), g), n) in dgamma.iter_mut().zip(dbeta.iter_mut()).zip(gr).zip(nr) {
-                                *dga += g * n;
-                                *dbe += g;
-                            }
-                            let mean_dn = sum8(&dn) / h as f32;
-                            let mean_dn_n = sum8(&dnn) / h as f32;
-                            let start = dz.len();
-                            dz.extend(
-                                dn.iter()
-                                    .zip(nr)
-                                    .zip(sr)
-                                    .map(|((dn, n), sl)| inv * (dn - mean_dn - n * mean_dn_n) * sl),
+                        let full = rows - rows % ROWS;
+                        for r in (0..full).step_by(ROWS) {
+                            let span = r * h..(r + ROWS) * h;
+                            rows_backward::<ROWS>(
+                                &gv[span.clone()],
+                                &n_all[span.clone()],
+                                &slope_all[span],
+                                &inv_all[r..r + ROWS],
+                                gamma,
+                                &mut dn,
+                                &mut dnn,
+                                (&mut dz, &mut dbias, dgamma, dbeta),
                             );
-                            for (db, d) in dbias.iter_mut().zip(&dz[start..]) {
-                                *db += *d;
-                            }
+                        }
+                        for r in full..rows {
+                            let span = r * h..(r + 1) * h;
+                            rows_backward::<1>(
+                                &gv[span.clone()],
+                                &n_all[span.clone()],
+                                &slope_all[span],
+                                &inv_all[r..r + 1],
+                                gamma,
+                                &mut dn[..h],
+                                &mut dnn[..h],
+                                (&mut dz, &mut dbias, dgamma, dbeta),
+                            );
                         }
                     },
                 );
@@ -586,6 +675,75 @@ mod tests {
         let var = c.sqr()?.mean_keepdim(D::Minus1)?;
         let n = c.broadcast_div(&(var + EPS as f64)?.sqrt()?)?;
         n.broadcast_mul(&affine.get(0)?)?.broadcast_add(&affine.get(1)?)
+    }
+
+    /// The op's values and gradients on the `rows` rows of `z` that start at row `first`
+    /// of the test's input, as bits.
+    fn elu_layer_norm_bits(z: &[f32], first: usize, rows: usize, h: usize) -> Result<Vec<Vec<u32>>> {
+        let dev = Device::Cpu;
+        let z = Var::from_tensor(&Tensor::from_slice(z, (rows, h), &dev)?)?;
+        let bias = Var::from_tensor(&Tensor::from_vec(
+            (0..h).map(|i| 0.25 - 0.02 * i as f32).collect(),
+            h,
+            &dev,
+        )?)?;
+        let affine = Var::from_tensor(&Tensor::from_vec(
+            (0..2 * h).map(|i| 1.0 - 0.01 * i as f32).collect(),
+            (2, h),
+            &dev,
+        )?)?;
+        let y = elu_layer_norm(&z, &bias, &affine)?;
+        let weights = Tensor::from_vec(
+            (first * h..(first + rows) * h)
+                .map(|i| (i as f32 * 0.7).cos())
+                .collect(),
+            (rows, h),
+            &dev,
+        )?;
+        let grads = (&y * &weights)?.sum_all()?.backward()?;
+        let bits = |t: &Tensor| -> Result<Vec<u32>> {
+            Ok(t.flatten_all()?.to_vec1::<f32>()?.iter().map(|v| v.to_bits()).collect())
+        };
+        let mut out = vec![bits(&y)?];
+        for v in [&z, &bias, &affine] {
+            out.push(bits(grads.get(v).expect("a gradient"))?);
+        }
+        Ok(out)
+    }
+
+    #[test]
+    fn rows_taken_eight_at_a_time_give_the_bits_of_one_at_a_time() -> Result<()> {
+        // 19 rows: two blocks of eight and three rows alone; 37 columns: a partial chunk.
+        for h in [37, 64] {
+            let rows = 19;
+            let z: Vec<f32> = (0..rows * h).map(|i| (i as f32 * 0.377).sin() * 3.0).collect();
+            let together = elu_layer_norm_bits(&z, 0, rows, h)?;
+            let alone: Vec<Vec<Vec<u32>>> = z
+                .chunks_exact(h)
+                .enumerate()
+                .map(|(r, row)| elu_layer_norm_bits(row, r, 1, h))
+                .collect::<Result<_>>()?;
+            let (y, dz): (Vec<u32>, Vec<u32>) = (
+                alone.iter().flat_map(|a| a[0].clone()).collect(),
+                alone.iter().flat_map(|a| a[1].clone()).collect(),
+            );
+            assert_eq!(together[0], y, "values, h = {h}");
+            assert_eq!(together[1], dz, "dz, h = {h}");
+            // The parameters' gradients sum over rows: compare with the rows summed in order.
+            let mut sums = vec![0.0f32; 3 * h];
+            for a in &alone {
+                for (s, b) in sums.iter_mut().zip(a[2].iter().chain(&a[3])) {
+                    *s += f32::from_bits(*b);
+                }
+            }
+            let sums: Vec<u32> = sums.iter().map(|v| v.to_bits()).collect();
+            assert_eq!(
+                [&together[2][..], &together[3][..]].concat(),
+                sums,
+                "dbias, daffine, h = {h}"
+            );
+        }
+        Ok(())
     }
 
     #[test]
