@@ -161,6 +161,11 @@ fn train_keeps_an_existing_imitator_unless_told_to_replace_it() {
 
 /// Overwrites the first value of the first tensor of a safetensors file with a NaN.
 fn poison_first_weight(path: &Path) {
+    set_first_weight(path, f32::NAN);
+}
+
+/// Overwrites the first value of the first tensor of a safetensors file.
+fn set_first_weight(path: &Path, value: f32) {
     let mut bytes = std::fs::read(path).unwrap();
     let header = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
     let meta: Value = serde_json::from_slice(&bytes[8..8 + header]).unwrap();
@@ -171,7 +176,7 @@ fn poison_first_weight(path: &Path) {
         .find(|(k, v)| *k != "__metadata__" && v["dtype"] == "F32")
         .unwrap();
     let offset = 8 + header + first["data_offsets"][0].as_u64().unwrap() as usize;
-    bytes[offset..offset + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+    bytes[offset..offset + 4].copy_from_slice(&value.to_le_bytes());
     std::fs::write(path, bytes).unwrap();
 }
 
@@ -216,7 +221,17 @@ fn nan_weights_and_impossible_normalisers_are_named_at_load() {
     let e = one_line_error(&rollout);
     assert!(e.contains("without imitator.json") && e.contains("--overwrite"), "{e}");
     std::fs::write(&json_path, &original).unwrap();
-    poison_first_weight(&imitator.join("imitator.safetensors"));
+    // Weights that load but are not the ones written with this record.
+    let weights = imitator.join("imitator.safetensors");
+    let written = std::fs::read(&weights).unwrap();
+    set_first_weight(&weights, 0.123);
+    let e = one_line_error(&rollout);
+    assert!(
+        e.contains("imitator.safetensors is not the file written") && e.contains("SHA-256"),
+        "{e}"
+    );
+    std::fs::write(&weights, &written).unwrap();
+    poison_first_weight(&weights);
     let e = one_line_error(&rollout);
     assert!(e.contains("imitator.safetensors") && e.contains("NaN"), "{e}");
 

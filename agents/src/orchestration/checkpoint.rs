@@ -133,6 +133,15 @@ fn check_weights_file(path: &Path) -> Result<()> {
     Ok(())
 }
 
+/// The SHA-256 of a file, in hex (as `sha256sum` prints it).
+pub fn sha256_hex(path: &Path) -> Result<String> {
+    use sha2::Digest;
+    let mut file = fs::File::open(path).map_err(|e| err(path, format!("cannot read: {e}")))?;
+    let mut hasher = sha2::Sha256::new();
+    std::io::copy(&mut file, &mut hasher).map_err(|e| err(path, format!("cannot read: {e}")))?;
+    Ok(hasher.finalize().iter().map(|b| format!("{b:02x}")).collect())
+}
+
 pub fn load_tensors(path: &Path) -> Result<HashMap<String, Tensor>> {
     match fs::metadata(path) {
         Err(_) => return Err(err(path, "no such file")),

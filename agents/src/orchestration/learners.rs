@@ -14,7 +14,7 @@ use crate::algorithms::naive_bc::{self, BcConfig};
 use crate::algorithms::oracle_bc::{self, OracleActor, OracleBc};
 use crate::bandit::truth::{Evidence, ExactActor};
 use crate::numerics::normalizer::RunningNorm;
-use crate::orchestration::checkpoint::{load_json, load_tensors, restore_vars, save_json, save_tensors};
+use crate::orchestration::checkpoint::{load_json, load_tensors, restore_vars, save_json, save_tensors, sha256_hex};
 use crate::orchestration::curve::{chunked, CurvePoint, LOSS_CURVE_POINTS};
 use crate::orchestration::presets::Preset;
 use crate::seeds::imitation as streams;
@@ -686,6 +686,10 @@ pub struct ImitatorMeta {
     #[serde(default)]
     pub env_options: EnvOptions,
     pub obs_norm: Option<RunningNorm>,
+    /// The SHA-256 of `imitator.safetensors` as written beside this record, so that weights
+    /// damaged or copied from another run are refused (absent in older checkpoints).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights_sha256: Option<String>,
 }
 
 impl ImitatorMeta {
@@ -713,6 +717,7 @@ impl ImitatorMeta {
             budget: budget.clone(),
             env_options: env_options.clone(),
             obs_norm: None,
+            weights_sha256: None,
         })
     }
 
@@ -744,16 +749,18 @@ pub fn save(dir: &Path, imitator: &Imitator, meta: &ImitatorMeta) -> Result<()> 
     }
     let weights = dir.join("imitator.safetensors");
     save_tensors(&weights, &tensors)?;
+    // Weights without their metadata are half a checkpoint (and beside an older
+    // imitator.json, another run's): they go if the metadata cannot be written.
+    let half_written = |_: &AgentError| {
+        let _ = std::fs::remove_file(&weights);
+    };
     let meta = ImitatorMeta {
         format: FORMAT,
         obs_norm: imitator.normalizer().cloned(),
+        weights_sha256: Some(sha256_hex(&weights).inspect_err(half_written)?),
         ..meta.clone()
     };
-    // Weights without their metadata are half a checkpoint (and beside an older
-    // imitator.json, another run's): they go if the metadata cannot be written.
-    save_json(&dir.join("imitator.json"), &meta).inspect_err(|_| {
-        let _ = std::fs::remove_file(&weights);
-    })
+    save_json(&dir.join("imitator.json"), &meta).inspect_err(half_written)
 }
 
 /// Loads a checkpoint written by [`save`], checking it against `kind` when given.
@@ -800,6 +807,15 @@ pub fn load(dir: &Path, kind: Option<EnvKind>) -> Result<(Imitator, ImitatorMeta
     if !vars.is_empty() {
         let weights = dir.join("imitator.safetensors");
         restore_vars(&weights, &vars, &load_tensors(&weights)?)?;
+        // After the values' own checks, which name what is wrong more closely (a NaN).
+        if let Some(recorded) = &meta.weights_sha256 {
+            let actual = sha256_hex(&weights)?;
+            if actual != *recorded {
+                return Err(bad(format!(
+                    "imitator.safetensors is not the file written with this record (SHA-256 {actual}, recorded {recorded}): damaged, or copied from another run; train the imitator again"
+                )));
+            }
+        }
     }
     if meta.obs_norm.is_none() && imitator.normalizer().is_some() {
         return Err(bad(
