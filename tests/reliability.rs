@@ -100,13 +100,20 @@ fn a_bench_never_shrinks_or_mixes_a_results_folder() {
     std::fs::write(&cell, original.replace("\"env\": \"bandit\"", "\"env\": \"ant-goal\"")).unwrap();
     let e = one_line_error(&args);
     assert!(e.contains("naive-bc-seed1.json") && e.contains("env ant-goal"), "{e}");
-    // A cell whose checkpoint is another seed's.
+    // A cell whose checkpoint's record is another seed's: it does not fit the weights.
     std::fs::write(&cell, &original).unwrap();
-    std::fs::copy(
-        dir.join("cells/naive-bc-seed0/imitator.json"),
-        dir.join("cells/naive-bc-seed1/imitator.json"),
-    )
-    .unwrap();
+    let copy = |name: &str| {
+        std::fs::copy(
+            dir.join("cells/naive-bc-seed0").join(name),
+            dir.join("cells/naive-bc-seed1").join(name),
+        )
+        .unwrap()
+    };
+    copy("imitator.json");
+    let e = one_line_error(&args);
+    assert!(e.contains("naive-bc-seed1.json") && e.contains("SHA-256"), "{e}");
+    // A cell whose whole checkpoint is another seed's.
+    copy("imitator.safetensors");
     let e = one_line_error(&args);
     assert!(e.contains("naive-bc-seed1.json") && e.contains("disagree"), "{e}");
     // A cell trained with another expert.
@@ -215,6 +222,17 @@ fn nan_weights_and_impossible_normalisers_are_named_at_load() {
     std::fs::write(&json_path, meta.to_string()).unwrap();
     let e = one_line_error(&rollout);
     assert!(e.contains("imitator.json") && e.contains("obs_norm"), "{e}");
+    // A key this version does not know, at the top or inside the budget.
+    let mut typo: Value = serde_json::from_str(&original).unwrap();
+    typo["sede"] = 3.into();
+    std::fs::write(&json_path, typo.to_string()).unwrap();
+    let e = one_line_error(&rollout);
+    assert!(e.contains("imitator.json") && e.contains("unknown key `sede`"), "{e}");
+    let mut typo: Value = serde_json::from_str(&original).unwrap();
+    typo["budget"]["demoss"] = 3.into();
+    std::fs::write(&json_path, typo.to_string()).unwrap();
+    let e = one_line_error(&rollout);
+    assert!(e.contains("unknown key `budget.demoss`"), "{e}");
     std::fs::write(&json_path, &original).unwrap();
     // Weights without their metadata: a run that did not finish.
     std::fs::remove_file(&json_path).unwrap();

@@ -14,7 +14,9 @@ use crate::algorithms::naive_bc::{self, BcConfig};
 use crate::algorithms::oracle_bc::{self, OracleActor, OracleBc};
 use crate::bandit::truth::{Evidence, ExactActor};
 use crate::numerics::normalizer::RunningNorm;
-use crate::orchestration::checkpoint::{load_json, load_tensors, restore_vars, save_json, save_tensors, sha256_hex};
+use crate::orchestration::checkpoint::{
+    load_tensors, read_json_text, restore_vars, save_json, save_tensors, sha256_hex,
+};
 use crate::orchestration::curve::{chunked, CurvePoint, LOSS_CURVE_POINTS};
 use crate::orchestration::presets::Preset;
 use crate::seeds::imitation as streams;
@@ -779,7 +781,10 @@ pub fn load(dir: &Path, kind: Option<EnvKind>) -> Result<(Imitator, ImitatorMeta
         Ok(m) if !m.is_file() => return Err(bad("is not a regular file (a folder, a device or a pipe)".into())),
         Ok(_) => {}
     }
-    let meta: ImitatorMeta = load_json(&json)?;
+    // Strict: a key this version does not know (a typo in an edited file) is named, not
+    // ignored.
+    let meta: ImitatorMeta = crate::orchestration::validate::from_json_strict(&read_json_text(&json)?)
+        .map_err(|e| bad(format!("corrupt or incompatible metadata: {e}")))?;
     if meta.format != FORMAT {
         return Err(bad(format!(
             "checkpoint format {} is not the supported {FORMAT}; retrain it with this version",
@@ -833,4 +838,34 @@ pub fn load(dir: &Path, kind: Option<EnvKind>) -> Result<(Imitator, ImitatorMeta
         imitator.set_normalizer(norm);
     }
     Ok((imitator, meta))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ImitatorMeta;
+
+    /// Every checkpoint the repository ships parses under the strict reading `load` uses.
+    #[test]
+    fn every_committed_imitator_json_has_only_known_keys() {
+        fn walk(dir: &std::path::Path, found: &mut Vec<std::path::PathBuf>) {
+            for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+                let path = entry.path();
+                if path.is_dir() {
+                    walk(&path, found);
+                } else if path.file_name().is_some_and(|n| n == "imitator.json") {
+                    found.push(path);
+                }
+            }
+        }
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let mut found = Vec::new();
+        walk(&root.join("results"), &mut found);
+        assert!(found.len() > 100, "the committed cells: {}", found.len());
+        for path in found {
+            let text = std::fs::read_to_string(&path).unwrap();
+            if let Err(e) = crate::orchestration::validate::from_json_strict::<ImitatorMeta>(&text) {
+                panic!("{}: {e}", path.display());
+            }
+        }
+    }
 }
