@@ -280,6 +280,48 @@ fn nan_weights_and_impossible_normalisers_are_named_at_load() {
     poison_first_weight(&expert.join("expert.safetensors"));
     let e = one_line_error(&eval);
     assert!(e.contains("expert.safetensors") && e.contains("NaN"), "{e}");
+    let mut typo: Value = serde_json::from_str(&original).unwrap();
+    typo["config"]["lrr"] = 0.1.into();
+    std::fs::write(expert.join("expert.json"), typo.to_string()).unwrap();
+    let e = one_line_error(&eval);
+    assert!(
+        e.contains("expert.json") && e.contains("unknown key `config.lrr`"),
+        "{e}"
+    );
+
+    // An expert trained now records its weights' SHA-256, and weights that differ are refused.
+    let trained = dir.join("trained");
+    succeeds(&[
+        "expert",
+        "train",
+        "--env",
+        "halfcheetah-speed",
+        "--steps",
+        "640",
+        "--horizon",
+        "20",
+        "--eval-episodes",
+        "1",
+        "--out",
+        trained.to_str().unwrap(),
+    ]);
+    let eval = [
+        "expert",
+        "eval",
+        "--env",
+        "halfcheetah-speed",
+        "--episodes",
+        "1",
+        "--dir",
+        trained.to_str().unwrap(),
+    ];
+    succeeds(&eval);
+    set_first_weight(&trained.join("expert.safetensors"), 0.123);
+    let e = one_line_error(&eval);
+    assert!(
+        e.contains("expert.safetensors is not the file written") && e.contains("SHA-256"),
+        "{e}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -6,7 +6,9 @@
 use agents::acting::eval::{eval_seeds, mean_sem, run_lockstep};
 use agents::algorithms::ppo::{GaussianActorCritic, IterationStats, PpoConfig, PpoTrainer};
 use agents::numerics::normalizer::RunningNorm;
-use agents::orchestration::checkpoint::{load_json, load_tensors, restore_vars, save_json, save_tensors};
+use agents::orchestration::checkpoint::{
+    load_tensors, read_json_text, restore_vars, save_json, save_tensors, sha256_hex,
+};
 use agents::orchestration::curve::write_csv;
 use agents::{AgentError, Result};
 use candle_core::{DType, Device, Tensor};
@@ -116,6 +118,10 @@ pub struct ExpertMeta {
     /// first; empty for a run trained in one go.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub extended_from: Vec<u64>,
+    /// The SHA-256 of `expert.safetensors` as written beside this record, so that weights
+    /// damaged or copied from another expert are refused (absent in older experts).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights_sha256: Option<String>,
 }
 
 /// A trained expert: acts deterministically (the Gaussian's mean) on expert observations.
@@ -129,16 +135,36 @@ impl Expert {
     /// to `kind` and fit its observation and action sizes.
     pub fn load(dir: &Path, kind: EnvKind) -> Result<Expert> {
         let json = dir.join("expert.json");
-        // Anything there that is not a file (a folder, a pipe) is named as such by `load_json`.
+        // Anything there that is not a file (a folder, a pipe) is named as such by `read_json_text`.
         if !json.exists() {
             return Err(AgentError::Checkpoint {
                 path: json.display().to_string(),
                 detail: format!("no expert here; train one with `deconfound expert train --env {kind}`"),
             });
         }
-        let meta: ExpertMeta = load_json(&json)?;
+        // Strict: a key this version does not know (a typo in an edited file) is named.
+        let meta: ExpertMeta =
+            agents::orchestration::validate::from_json_strict(&read_json_text(&json)?).map_err(|e| {
+                AgentError::Checkpoint {
+                    path: json.display().to_string(),
+                    detail: format!("corrupt or incompatible metadata: {e}"),
+                }
+            })?;
         let weights = dir.join("expert.safetensors");
-        Expert::from_parts(meta, &json, &weights, &load_tensors(&weights)?, kind)
+        let expert = Expert::from_parts(meta, &json, &weights, &load_tensors(&weights)?, kind)?;
+        // After the values' own checks, which name what is wrong more closely (a NaN).
+        if let Some(recorded) = &expert.meta.weights_sha256 {
+            let actual = sha256_hex(&weights)?;
+            if actual != *recorded {
+                return Err(AgentError::Checkpoint {
+                    path: json.display().to_string(),
+                    detail: format!(
+                        "expert.safetensors is not the file written with this record (SHA-256 {actual}, recorded {recorded}): damaged, or copied from another expert; train the expert again"
+                    ),
+                });
+            }
+        }
+        Ok(expert)
     }
 
     /// An expert from its metadata and weights (`json` and `weights` name where they came
@@ -187,10 +213,11 @@ impl Expert {
         let (json, bytes) =
             embedded(kind).ok_or_else(|| AgentError::Config(format!("{kind} has no trained expert")))?;
         let json_path = origin.join("expert.json");
-        let meta: ExpertMeta = serde_json::from_str(json).map_err(|e| AgentError::Checkpoint {
-            path: json_path.display().to_string(),
-            detail: format!("corrupt metadata: {e}"),
-        })?;
+        let meta: ExpertMeta =
+            agents::orchestration::validate::from_json_strict(json).map_err(|e| AgentError::Checkpoint {
+                path: json_path.display().to_string(),
+                detail: format!("corrupt metadata: {e}"),
+            })?;
         let weights = origin.join("expert.safetensors");
         let tensors =
             candle_core::safetensors::load_buffer(bytes, &Device::Cpu).map_err(|e| AgentError::Checkpoint {
@@ -419,6 +446,7 @@ pub fn train(
         obs_norm: model_norm,
         eval: None,
         extended_from,
+        weights_sha256: None,
     };
     let weights: HashMap<String, Tensor> = trainer
         .model
@@ -427,7 +455,9 @@ pub fn train(
         .into_iter()
         .map(|(k, v)| (k, v.as_tensor().clone()))
         .collect();
-    save_tensors(&opts.out.join("expert.safetensors"), &weights)?;
+    let weights_path = opts.out.join("expert.safetensors");
+    save_tensors(&weights_path, &weights)?;
+    meta.weights_sha256 = Some(sha256_hex(&weights_path)?);
     save_json(&opts.out.join("expert.json"), &meta)?;
     if opts.eval_episodes > 0 {
         let expert = Expert::load(&opts.out, kind)?;
