@@ -166,6 +166,18 @@ fn train_keeps_an_existing_imitator_unless_told_to_replace_it() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// An expert trained in a second or two: two iterations of 16 envs × 20 steps.
+const TINY_EXPERT: [&str; 8] = [
+    "expert",
+    "train",
+    "--env",
+    "halfcheetah-speed",
+    "--steps",
+    "640",
+    "--horizon",
+    "20",
+];
+
 /// Overwrites the first value of the first tensor of a safetensors file with a NaN.
 fn poison_first_weight(path: &Path) {
     set_first_weight(path, f32::NAN);
@@ -291,20 +303,13 @@ fn nan_weights_and_impossible_normalisers_are_named_at_load() {
 
     // An expert trained now records its weights' SHA-256, and weights that differ are refused.
     let trained = dir.join("trained");
-    succeeds(&[
-        "expert",
-        "train",
-        "--env",
-        "halfcheetah-speed",
-        "--steps",
-        "640",
-        "--horizon",
-        "20",
-        "--eval-episodes",
-        "1",
-        "--out",
-        trained.to_str().unwrap(),
-    ]);
+    succeeds(
+        &[
+            &TINY_EXPERT[..],
+            &["--eval-episodes", "1", "--out", trained.to_str().unwrap()],
+        ]
+        .concat(),
+    );
     let eval = [
         "expert",
         "eval",
@@ -651,18 +656,7 @@ fn the_shipped_experts_travel_with_the_binary_and_training_never_touches_them() 
     // Training without --out goes to runs/experts/<env> under the working folder.
     let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("experts/halfcheetah-speed/expert.safetensors");
     let before = std::fs::read(&shipped).unwrap();
-    let train = run(&[
-        "expert",
-        "train",
-        "--env",
-        "halfcheetah-speed",
-        "--steps",
-        "640",
-        "--horizon",
-        "20",
-        "--max-iterations",
-        "1",
-    ]);
+    let train = run(&[&TINY_EXPERT[..], &["--max-iterations", "1"]].concat());
     assert!(String::from_utf8_lossy(&train.stderr).contains("stopped after 1 iterations"));
     assert!(dir
         .join("runs/experts/halfcheetah-speed/checkpoint.safetensors")

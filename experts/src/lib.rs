@@ -7,7 +7,7 @@ use agents::acting::eval::{eval_seeds, mean_sem, run_lockstep};
 use agents::algorithms::ppo::{GaussianActorCritic, IterationStats, PpoConfig, PpoTrainer};
 use agents::numerics::normalizer::RunningNorm;
 use agents::orchestration::checkpoint::{
-    load_tensors, read_json_text, restore_vars, save_json, save_tensors, sha256_hex,
+    check_recorded_sha256, load_json_strict, load_tensors, restore_vars, save_json, save_tensors, sha256_hex,
 };
 use agents::orchestration::curve::write_csv;
 use agents::{AgentError, Result};
@@ -135,35 +135,18 @@ impl Expert {
     /// to `kind` and fit its observation and action sizes.
     pub fn load(dir: &Path, kind: EnvKind) -> Result<Expert> {
         let json = dir.join("expert.json");
-        // Anything there that is not a file (a folder, a pipe) is named as such by `read_json_text`.
+        // Anything there that is not a file (a folder, a pipe) is named as such by `load_json_strict`.
         if !json.exists() {
             return Err(AgentError::Checkpoint {
                 path: json.display().to_string(),
                 detail: format!("no expert here; train one with `deconfound expert train --env {kind}`"),
             });
         }
-        // Strict: a key this version does not know (a typo in an edited file) is named.
-        let meta: ExpertMeta =
-            agents::orchestration::validate::from_json_strict(&read_json_text(&json)?).map_err(|e| {
-                AgentError::Checkpoint {
-                    path: json.display().to_string(),
-                    detail: format!("corrupt or incompatible metadata: {e}"),
-                }
-            })?;
+        let meta: ExpertMeta = load_json_strict(&json)?;
         let weights = dir.join("expert.safetensors");
         let expert = Expert::from_parts(meta, &json, &weights, &load_tensors(&weights)?, kind)?;
         // After the values' own checks, which name what is wrong more closely (a NaN).
-        if let Some(recorded) = &expert.meta.weights_sha256 {
-            let actual = sha256_hex(&weights)?;
-            if actual != *recorded {
-                return Err(AgentError::Checkpoint {
-                    path: json.display().to_string(),
-                    detail: format!(
-                        "expert.safetensors is not the file written with this record (SHA-256 {actual}, recorded {recorded}): damaged, or copied from another expert; train the expert again"
-                    ),
-                });
-            }
-        }
+        check_recorded_sha256(&weights, expert.meta.weights_sha256.as_deref(), &json, "expert")?;
         Ok(expert)
     }
 

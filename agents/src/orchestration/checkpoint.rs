@@ -92,6 +92,14 @@ pub fn load_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
     serde_json::from_str(&text).map_err(|e| err(path, format!("corrupt or incompatible metadata: {e}")))
 }
 
+/// [`load_json`] refusing keys that `T` does not have: a typo in an edited checkpoint
+/// record is named, not ignored.
+pub fn load_json_strict<T: DeserializeOwned>(path: &Path) -> Result<T> {
+    let text = read_json_text(path)?;
+    crate::orchestration::validate::from_json_strict(&text)
+        .map_err(|e| err(path, format!("corrupt or incompatible metadata: {e}")))
+}
+
 pub fn save_tensors(path: &Path, tensors: &HashMap<String, Tensor>) -> Result<()> {
     write_via(path, None, |tmp| candle_core::safetensors::save(tensors, tmp))
 }
@@ -140,6 +148,24 @@ pub fn sha256_hex(path: &Path) -> Result<String> {
     let mut hasher = sha2::Sha256::new();
     std::io::copy(&mut file, &mut hasher).map_err(|e| err(path, format!("cannot read: {e}")))?;
     Ok(hasher.finalize().iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// Refuses `weights` unless its SHA-256 is the one its record `json` holds (`recorded`;
+/// `None` for a record written before the field existed, which is not checked). `what`
+/// names the kind of run to train again.
+pub fn check_recorded_sha256(weights: &Path, recorded: Option<&str>, json: &Path, what: &str) -> Result<()> {
+    let Some(recorded) = recorded else {
+        return Ok(());
+    };
+    let actual = sha256_hex(weights)?;
+    if actual != recorded {
+        let name = weights.file_name().unwrap_or_default().to_string_lossy();
+        return Err(err(
+            json,
+            format!("{name} is not the file written with this record (SHA-256 {actual}, recorded {recorded}): damaged, or copied from another run; train the {what} again"),
+        ));
+    }
+    Ok(())
 }
 
 pub fn load_tensors(path: &Path) -> Result<HashMap<String, Tensor>> {

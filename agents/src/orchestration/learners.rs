@@ -15,7 +15,7 @@ use crate::algorithms::oracle_bc::{self, OracleActor, OracleBc};
 use crate::bandit::truth::{Evidence, ExactActor};
 use crate::numerics::normalizer::RunningNorm;
 use crate::orchestration::checkpoint::{
-    load_tensors, read_json_text, restore_vars, save_json, save_tensors, sha256_hex,
+    check_recorded_sha256, load_json_strict, load_tensors, restore_vars, save_json, save_tensors, sha256_hex,
 };
 use crate::orchestration::curve::{chunked, CurvePoint, LOSS_CURVE_POINTS};
 use crate::orchestration::presets::Preset;
@@ -781,10 +781,7 @@ pub fn load(dir: &Path, kind: Option<EnvKind>) -> Result<(Imitator, ImitatorMeta
         Ok(m) if !m.is_file() => return Err(bad("is not a regular file (a folder, a device or a pipe)".into())),
         Ok(_) => {}
     }
-    // Strict: a key this version does not know (a typo in an edited file) is named, not
-    // ignored.
-    let meta: ImitatorMeta = crate::orchestration::validate::from_json_strict(&read_json_text(&json)?)
-        .map_err(|e| bad(format!("corrupt or incompatible metadata: {e}")))?;
+    let meta: ImitatorMeta = load_json_strict(&json)?;
     if meta.format != FORMAT {
         return Err(bad(format!(
             "checkpoint format {} is not the supported {FORMAT}; retrain it with this version",
@@ -813,14 +810,7 @@ pub fn load(dir: &Path, kind: Option<EnvKind>) -> Result<(Imitator, ImitatorMeta
         let weights = dir.join("imitator.safetensors");
         restore_vars(&weights, &vars, &load_tensors(&weights)?)?;
         // After the values' own checks, which name what is wrong more closely (a NaN).
-        if let Some(recorded) = &meta.weights_sha256 {
-            let actual = sha256_hex(&weights)?;
-            if actual != *recorded {
-                return Err(bad(format!(
-                    "imitator.safetensors is not the file written with this record (SHA-256 {actual}, recorded {recorded}): damaged, or copied from another run; train the imitator again"
-                )));
-            }
-        }
+        check_recorded_sha256(&weights, meta.weights_sha256.as_deref(), &json, "imitator")?;
     }
     if meta.obs_norm.is_none() && imitator.normalizer().is_some() {
         return Err(bad(
