@@ -19,6 +19,7 @@ use crate::numerics::optim::{AdamW, AdamWConfig};
 use crate::orchestration::curve::CurvePoint;
 use crate::seeds;
 use crate::{AgentError, Result};
+use candle_core::backprop::GradStore;
 use candle_core::{Device, Tensor, Var};
 use envs::{Action, EnvKind, EnvOptions, EnvSpec, Observation, VecEnv};
 use rand::seq::SliceRandom;
@@ -452,6 +453,36 @@ pub trait ActorCritic: Sync {
     fn log_prob_and_entropy(&self, batch: &Self::Batch) -> Result<(Tensor, Tensor)>;
     /// Value estimates `[n]`.
     fn values(&self, batch: &Self::Batch) -> Result<Tensor>;
+
+    /// The policy loss `loss(log-probabilities, entropy)` on `batch`, its gradients in the
+    /// policy's parameters, and the log-probabilities and entropy it was built from.
+    fn policy_gradients(
+        &self,
+        batch: &Self::Batch,
+        loss: impl FnOnce(&Tensor, &Tensor) -> Result<Tensor>,
+    ) -> Result<Differentiated> {
+        let (log_probs, entropy) = self.log_prob_and_entropy(batch)?;
+        let grads = loss(&log_probs, &entropy)?.backward()?;
+        Ok(Differentiated {
+            grads,
+            log_probs,
+            entropy,
+        })
+    }
+
+    /// The gradients of the value loss `loss(values)` on `batch` in the value function's
+    /// parameters.
+    fn value_gradients(&self, batch: &Self::Batch, loss: impl FnOnce(&Tensor) -> Result<Tensor>) -> Result<GradStore> {
+        Ok(loss(&self.values(batch)?)?.backward()?)
+    }
+}
+
+/// A policy loss's gradients and what it was built from (see
+/// [`ActorCritic::policy_gradients`]).
+pub struct Differentiated {
+    pub grads: GradStore,
+    pub log_probs: Tensor,
+    pub entropy: Tensor,
 }
 
 impl ActorCritic for GaussianActorCritic {
@@ -463,6 +494,47 @@ impl ActorCritic for GaussianActorCritic {
     }
     fn values(&self, (obs, _): &Self::Batch) -> Result<Tensor> {
         Ok(self.critic.forward(obs)?.squeeze(1)?)
+    }
+
+    /// The MLP's part of the graph is differentiated by hand ([`Mlp::backward_taped`]): the
+    /// same gradients, bit for bit, as candle's `backward` through
+    /// [`Self::log_prob_and_entropy`], without its gradient store's bookkeeping (the update
+    /// took 0.30 of halfcheetah-speed's PPO loop instead of 0.38). Only the head runs on
+    /// candle's autograd, from the action means as a leaf.
+    fn policy_gradients(
+        &self,
+        (obs, actions): &Self::Batch,
+        loss: impl FnOnce(&Tensor, &Tensor) -> Result<Tensor>,
+    ) -> Result<Differentiated> {
+        let (mean, tape) = self.actor.forward_taped(obs)?;
+        let mean = Var::from_tensor(&mean)?;
+        let log_probs = self.head.gaussian_log_prob(mean.as_tensor(), actions)?;
+        let entropy = self.head.entropy(mean.as_tensor())?;
+        let mut grads = loss(&log_probs, &entropy)?.backward()?;
+        let d_mean = grads
+            .remove(mean.as_tensor())
+            .ok_or_else(|| AgentError::Config("the policy loss does not depend on the actions' means".into()))?;
+        self.actor.backward_taped(tape, &d_mean, &mut grads)?;
+        Ok(Differentiated {
+            grads,
+            log_probs,
+            entropy,
+        })
+    }
+
+    fn value_gradients(
+        &self,
+        (obs, _): &Self::Batch,
+        loss: impl FnOnce(&Tensor) -> Result<Tensor>,
+    ) -> Result<GradStore> {
+        let (values, tape) = self.critic.forward_taped(obs)?;
+        let values = Var::from_tensor(&values)?;
+        let mut grads = loss(&values.as_tensor().squeeze(1)?)?.backward()?;
+        let d_values = grads
+            .remove(values.as_tensor())
+            .ok_or_else(|| AgentError::Config("the value loss does not depend on the values".into()))?;
+        self.critic.backward_taped(tape, &d_values, &mut grads)?;
+        Ok(grads)
     }
 }
 
@@ -559,19 +631,24 @@ pub fn update<M: ActorCritic>(
             let (actor_opt, critic_opt) = (&mut opts.actor, &mut opts.critic);
             let (policy, value) = rayon::join(
                 || -> Result<(f64, f64, Vec<f32>, Vec<f32>)> {
-                    let (logp, entropy) = model.log_prob_and_entropy(&batch.inputs)?;
-                    let policy_loss = crate::numerics::fused::clipped_surrogate(
-                        &logp,
-                        &batch.old_logp,
-                        &batch.advantages,
-                        config.clip,
-                    )?;
-                    let loss = if config.ent_coef == 0.0 {
-                        policy_loss.clone()
-                    } else {
-                        (&policy_loss - (&entropy * config.ent_coef)?)?
-                    };
-                    actor_opt.step(&loss.backward()?, Some(config.max_grad_norm))?;
+                    let mut policy_loss = None;
+                    let d = model.policy_gradients(&batch.inputs, |logp, entropy| {
+                        let surrogate = crate::numerics::fused::clipped_surrogate(
+                            logp,
+                            &batch.old_logp,
+                            &batch.advantages,
+                            config.clip,
+                        )?;
+                        policy_loss = Some(surrogate.clone());
+                        Ok(if config.ent_coef == 0.0 {
+                            surrogate
+                        } else {
+                            (&surrogate - (entropy * config.ent_coef)?)?
+                        })
+                    })?;
+                    let (logp, entropy) = (&d.log_probs, &d.entropy);
+                    let policy_loss = policy_loss.ok_or_else(|| AgentError::Config("no policy loss".into()))?;
+                    actor_opt.step(&d.grads, Some(config.max_grad_norm))?;
                     let log_ratio: Vec<f32> = logp
                         .to_vec1::<f32>()?
                         .iter()
@@ -586,12 +663,19 @@ pub fn update<M: ActorCritic>(
                     ))
                 },
                 || -> Result<f64> {
-                    let value = model.values(&batch.inputs)?;
-                    let n = value.elem_count().max(1) as f64;
-                    let value_loss =
-                        (crate::numerics::fused::weighted_squared_error(&value, &batch.returns, &value.ones_like()?)?
-                            * (0.5 / n))?;
-                    critic_opt.step(&(&value_loss * config.vf_coef)?.backward()?, Some(config.max_grad_norm))?;
+                    let mut value_loss = None;
+                    let grads = model.value_gradients(&batch.inputs, |value| {
+                        let n = value.elem_count().max(1) as f64;
+                        let loss = (crate::numerics::fused::weighted_squared_error(
+                            value,
+                            &batch.returns,
+                            &value.ones_like()?,
+                        )? * (0.5 / n))?;
+                        value_loss = Some(loss.clone());
+                        Ok((&loss * config.vf_coef)?)
+                    })?;
+                    critic_opt.step(&grads, Some(config.max_grad_norm))?;
+                    let value_loss = value_loss.ok_or_else(|| AgentError::Config("no value loss".into()))?;
                     Ok(f64::from(value_loss.to_scalar::<f32>()?))
                 },
             );
@@ -659,6 +743,64 @@ pub fn gae(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every parameter's gradient as bits, `-0.0` read as `0.0` (candle's gradient store
+    /// adds each gradient to zeros, which turns a negative zero positive; Adam's step is
+    /// the same for either).
+    fn gradient_bits(model: &GaussianActorCritic, grads: &GradStore) -> Vec<(String, Vec<u32>)> {
+        model
+            .params
+            .vars()
+            .into_iter()
+            .filter_map(|(name, var)| {
+                let g = grads.get(var.as_tensor())?.flatten_all().ok()?.to_vec1::<f32>().ok()?;
+                Some((name, g.iter().map(|x| (x + 0.0).to_bits()).collect()))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn hand_differentiated_mlps_give_candles_gradients_bit_for_bit() {
+        let (obs_dim, act_dim, rows) = (7, 3, 37);
+        let model = GaussianActorCritic::new(obs_dim, act_dim, &[16, 12], -0.5, 3).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut draw = |n: usize| -> Vec<f32> { (0..n).map(|_| StandardNormal.sample(&mut rng)).collect() };
+        let dev = Device::Cpu;
+        let obs = Tensor::from_vec(draw(rows * obs_dim), (rows, obs_dim), &dev).unwrap();
+        let actions = Tensor::from_vec(draw(rows * act_dim), (rows, act_dim), &dev).unwrap();
+        let old_logp = Tensor::from_vec(draw(rows), rows, &dev).unwrap();
+        let adv = Tensor::from_vec(draw(rows), rows, &dev).unwrap();
+        let returns = Tensor::from_vec(draw(rows), rows, &dev).unwrap();
+        let batch = (obs, actions);
+        let surrogate = |logp: &Tensor, entropy: &Tensor| -> Result<Tensor> {
+            let s = crate::numerics::fused::clipped_surrogate(logp, &old_logp, &adv, 0.2)?;
+            Ok((&s - (entropy * 0.01)?)?)
+        };
+
+        let (logp, entropy) = model.log_prob_and_entropy(&batch).unwrap();
+        let by_candle = surrogate(&logp, &entropy).unwrap().backward().unwrap();
+        let by_hand = model.policy_gradients(&batch, surrogate).unwrap();
+        let expected = gradient_bits(&model, &by_candle);
+        assert_eq!(
+            expected.len(),
+            9,
+            "every actor parameter and the log-std have gradients"
+        );
+        assert_eq!(gradient_bits(&model, &by_hand.grads), expected);
+        assert_eq!(
+            by_hand.log_probs.to_vec1::<f32>().unwrap(),
+            logp.to_vec1::<f32>().unwrap()
+        );
+
+        let value_loss = |v: &Tensor| -> Result<Tensor> {
+            Ok(crate::numerics::fused::weighted_squared_error(v, &returns, &v.ones_like()?)?.affine(0.25, 0.0)?)
+        };
+        let by_candle = value_loss(&model.values(&batch).unwrap()).unwrap().backward().unwrap();
+        let by_hand = model.value_gradients(&batch, value_loss).unwrap();
+        let expected = gradient_bits(&model, &by_candle);
+        assert_eq!(expected.len(), 8, "every critic parameter has a gradient");
+        assert_eq!(gradient_bits(&model, &by_hand), expected);
+    }
 
     #[test]
     fn gae_matches_a_hand_computed_two_step_case() {

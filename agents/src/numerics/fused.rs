@@ -24,7 +24,7 @@ pub struct EluLayerNorm {
 /// What the forward pass of [`EluLayerNorm`] keeps: n and the slopes (rows × h each), 1/σ
 /// (rows).
 #[derive(Default)]
-struct Saved {
+pub(crate) struct Saved {
     n: Vec<f32>,
     slope: Vec<f32>,
     inv: Vec<f32>,
@@ -183,6 +183,99 @@ fn rows_backward<const R: usize>(
     }
 }
 
+/// The forward pass of [`elu_layer_norm`] on rows of width `bias.len()`: the output, and
+/// what the backward pass needs.
+pub(crate) fn elu_layer_norm_forward(z: &[f32], bias: &[f32], affine: &[f32]) -> Result<(Vec<f32>, Saved)> {
+    let h = bias.len();
+    if h == 0 || affine.len() != 2 * h || !z.len().is_multiple_of(h) {
+        return Err(candle_core::Error::Msg("elu-layer-norm: shape mismatch".into()));
+    }
+    let (gamma, beta) = affine.split_at(h);
+    let rows = z.len() / h;
+    // Filled by `extend`, never zeroed first: every value is written once.
+    let mut out = Vec::with_capacity(z.len());
+    let mut saved = Saved {
+        n: Vec::with_capacity(z.len()),
+        slope: Vec::with_capacity(z.len()),
+        inv: Vec::with_capacity(rows),
+    };
+    let (mut e, mut scratch) = (vec![0.0f32; ROWS * h], vec![0.0f32; ROWS * h]);
+    vectorized(
+        #[inline(always)]
+        || {
+            let mut blocks = z.chunks_exact(ROWS * h);
+            for zb in &mut blocks {
+                let (mean, inv) = rows_stats::<ROWS>(zb, bias, &mut e, &mut scratch);
+                for (r, er) in e.chunks_exact(h).enumerate() {
+                    saved.push_row(er, mean[r], inv[r], gamma, beta, &mut out);
+                }
+            }
+            for zr in blocks.remainder().chunks_exact(h) {
+                let (er, sr) = (&mut e[..h], &mut scratch[..h]);
+                let ([mean], [inv]) = rows_stats::<1>(zr, bias, er, sr);
+                saved.push_row(er, mean, inv, gamma, beta, &mut out);
+            }
+        },
+    );
+    Ok((out, saved))
+}
+
+/// The backward pass of [`elu_layer_norm`] from what its forward pass `saved`: the
+/// gradients of z, the bias and `[γ; β]` from the output's gradient `grad`.
+pub(crate) fn elu_layer_norm_backward(
+    saved: &Saved,
+    grad: &[f32],
+    gamma: &[f32],
+) -> Result<(Vec<f32>, Vec<f32>, Vec<f32>)> {
+    let h = gamma.len();
+    let len = grad.len();
+    let rows = saved.inv.len();
+    if h == 0 || saved.n.len() != len || rows * h != len {
+        return Err(candle_core::Error::Msg(
+            "elu-layer-norm: backward before forward".into(),
+        ));
+    }
+    let (n_all, slope_all, inv_all) = (&saved.n, &saved.slope, &saved.inv);
+    let mut dz = Vec::with_capacity(len);
+    let mut dbias = vec![0.0f32; h];
+    let mut daffine = vec![0.0f32; 2 * h];
+    let (dgamma, dbeta) = daffine.split_at_mut(h);
+    let (mut dn, mut dnn) = (vec![0.0f32; ROWS * h], vec![0.0f32; ROWS * h]);
+    vectorized(
+        #[inline(always)]
+        || {
+            let full = rows - rows % ROWS;
+            for r in (0..full).step_by(ROWS) {
+                let span = r * h..(r + ROWS) * h;
+                rows_backward::<ROWS>(
+                    &grad[span.clone()],
+                    &n_all[span.clone()],
+                    &slope_all[span],
+                    &inv_all[r..r + ROWS],
+                    gamma,
+                    &mut dn,
+                    &mut dnn,
+                    (&mut dz, &mut dbias, dgamma, dbeta),
+                );
+            }
+            for r in full..rows {
+                let span = r * h..(r + 1) * h;
+                rows_backward::<1>(
+                    &grad[span.clone()],
+                    &n_all[span.clone()],
+                    &slope_all[span],
+                    &inv_all[r..r + 1],
+                    gamma,
+                    &mut dn[..h],
+                    &mut dnn[..h],
+                    (&mut dz, &mut dbias, dgamma, dbeta),
+                );
+            }
+        },
+    );
+    Ok((dz, dbias, daffine))
+}
+
 impl CustomOp3 for EluLayerNorm {
     fn name(&self) -> &'static str {
         "elu-layer-norm"
@@ -200,37 +293,10 @@ impl CustomOp3 for EluLayerNorm {
         let z = contiguous_f32(s1, l1, self.name())?;
         let bias = contiguous_f32(s2, l2, self.name())?;
         let affine = contiguous_f32(s3, l3, self.name())?;
-        let h = bias.len();
-        if affine.len() != 2 * h || z.len() % h != 0 || l1.dims().last() != Some(&h) {
+        if l1.dims().last() != Some(&bias.len()) {
             return Err(candle_core::Error::Msg("elu-layer-norm: shape mismatch".into()));
         }
-        let (gamma, beta) = affine.split_at(h);
-        let rows = z.len() / h;
-        // Filled by `extend`, never zeroed first: every value is written once.
-        let mut out = Vec::with_capacity(z.len());
-        let mut saved = Saved {
-            n: Vec::with_capacity(z.len()),
-            slope: Vec::with_capacity(z.len()),
-            inv: Vec::with_capacity(rows),
-        };
-        let (mut e, mut scratch) = (vec![0.0f32; ROWS * h], vec![0.0f32; ROWS * h]);
-        vectorized(
-            #[inline(always)]
-            || {
-                let mut blocks = z.chunks_exact(ROWS * h);
-                for zb in &mut blocks {
-                    let (mean, inv) = rows_stats::<ROWS>(zb, bias, &mut e, &mut scratch);
-                    for (r, er) in e.chunks_exact(h).enumerate() {
-                        saved.push_row(er, mean[r], inv[r], gamma, beta, &mut out);
-                    }
-                }
-                for zr in blocks.remainder().chunks_exact(h) {
-                    let (er, sr) = (&mut e[..h], &mut scratch[..h]);
-                    let ([mean], [inv]) = rows_stats::<1>(zr, bias, er, sr);
-                    saved.push_row(er, mean, inv, gamma, beta, &mut out);
-                }
-            },
-        );
+        let (out, saved) = elu_layer_norm_forward(z, bias, affine)?;
         *self.saved.lock().unwrap_or_else(|p| p.into_inner()) = saved;
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
@@ -243,58 +309,13 @@ impl CustomOp3 for EluLayerNorm {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let h = bias.elem_count();
-        let len = z.elem_count();
-        let rows = len / h;
         let saved = self.saved.lock().unwrap_or_else(|p| p.into_inner());
-        if saved.n.len() != len || saved.inv.len() != rows {
-            return Err(candle_core::Error::Msg(
-                "elu-layer-norm: backward before forward".into(),
-            ));
-        }
-        let (n_all, slope_all, inv_all) = (&saved.n, &saved.slope, &saved.inv);
-        let mut dz = Vec::with_capacity(len);
-        let mut dbias = vec![0.0f32; h];
-        let mut daffine = vec![0.0f32; 2 * h];
-        let (dgamma, dbeta) = daffine.split_at_mut(h);
-        let (mut dn, mut dnn) = (vec![0.0f32; ROWS * h], vec![0.0f32; ROWS * h]);
-        read_f32(affine, |av| {
-            read_f32(grad, |gv| {
-                let gamma = &av[..h];
-                vectorized(
-                    #[inline(always)]
-                    || {
-                        let full = rows - rows % ROWS;
-                        for r in (0..full).step_by(ROWS) {
-                            let span = r * h..(r + ROWS) * h;
-                            rows_backward::<ROWS>(
-                                &gv[span.clone()],
-                                &n_all[span.clone()],
-                                &slope_all[span],
-                                &inv_all[r..r + ROWS],
-                                gamma,
-                                &mut dn,
-                                &mut dnn,
-                                (&mut dz, &mut dbias, dgamma, dbeta),
-                            );
-                        }
-                        for r in full..rows {
-                            let span = r * h..(r + 1) * h;
-                            rows_backward::<1>(
-                                &gv[span.clone()],
-                                &n_all[span.clone()],
-                                &slope_all[span],
-                                &inv_all[r..r + 1],
-                                gamma,
-                                &mut dn[..h],
-                                &mut dnn[..h],
-                                (&mut dz, &mut dbias, dgamma, dbeta),
-                            );
-                        }
-                    },
-                );
-                Ok(())
-            })
+        let h = bias.elem_count();
+        let (dz, dbias, daffine) = read_f32(affine, |av| {
+            let gamma = av
+                .get(..h)
+                .ok_or_else(|| candle_core::Error::Msg("elu-layer-norm: shape mismatch".into()))?;
+            read_f32(grad, |gv| elu_layer_norm_backward(&saved, gv, gamma))
         })?;
         let dev = z.device();
         Ok((
@@ -346,24 +367,32 @@ impl CustomOp2 for AddBias {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let k = bias.elem_count();
-        let g = grad.flatten_all()?.to_vec1::<f32>()?;
-        let mut db = vec![0.0f32; k];
-        vectorized(
-            #[inline(always)]
-            || {
-                for row in g.chunks_exact(k) {
-                    for (d, x) in db.iter_mut().zip(row) {
-                        *d += x;
-                    }
-                }
-            },
-        );
+        let db = read_f32(grad, |g| Ok(column_sums(g, bias.elem_count())))?;
         Ok((
             Some(grad.clone()),
             Some(Tensor::from_vec(db, bias.shape(), bias.device())?),
         ))
     }
+}
+
+/// The sums of the columns of a row-major matrix `k` wide, the rows added in order (the
+/// gradient of a bias added to every row).
+pub(crate) fn column_sums(g: &[f32], k: usize) -> Vec<f32> {
+    let mut sums = vec![0.0f32; k];
+    if k == 0 {
+        return sums;
+    }
+    vectorized(
+        #[inline(always)]
+        || {
+            for row in g.chunks_exact(k) {
+                for (d, x) in sums.iter_mut().zip(row) {
+                    *d += x;
+                }
+            }
+        },
+    );
+    sums
 }
 
 /// `z + bias` over the last dimension (a bias row broadcast over `z`'s rows).

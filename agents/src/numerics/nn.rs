@@ -1,8 +1,11 @@
 //! Network building blocks. MLP hidden layers are Linear → ELU → LayerNorm (docs/design.md §4),
 //! the part after the matmul fused into one op ([`crate::numerics::fused`]).
 
-use crate::numerics::fused::{add_bias, elu_layer_norm};
+use crate::numerics::fused::{
+    add_bias, column_sums, elu_layer_norm, elu_layer_norm_backward, elu_layer_norm_forward, read_f32, Saved,
+};
 use crate::Result;
+use candle_core::backprop::GradStore;
 use candle_core::{Device, Tensor, Var};
 use candle_nn::VarMap;
 use rand::{Rng, SeedableRng};
@@ -148,6 +151,80 @@ impl Mlp {
             None => Ok(h),
         }
     }
+}
+
+/// What [`Mlp::forward_taped`] keeps for [`Mlp::backward_taped`]: each hidden layer's input
+/// and its ELU+LayerNorm's saved values, and the output layer's input.
+pub struct MlpTape {
+    hidden: Vec<(Tensor, Saved)>,
+    last: Tensor,
+}
+
+impl Mlp {
+    /// The forward pass of [`Mlp::forward`], with the same values bit for bit, but outside
+    /// candle's autograd: nothing is recorded on the weights, and what the backward pass
+    /// needs is kept in the tape.
+    pub fn forward_taped(&self, x: &Tensor) -> Result<(Tensor, MlpTape)> {
+        let mut h = x.contiguous()?;
+        let mut hidden = Vec::with_capacity(self.hidden.len());
+        for (lin, affine) in &self.hidden {
+            let z = h.matmul(&lin.weight.detach().t()?)?;
+            let (out, saved) = read_f32(&z, |z| {
+                read_f32(&lin.bias, |b| read_f32(affine, |a| elu_layer_norm_forward(z, b, a)))
+            })?;
+            let next = Tensor::from_vec(out, z.shape(), z.device())?;
+            hidden.push((h, saved));
+            h = next;
+        }
+        let out = match &self.out {
+            Some(out) => add_bias(&h.matmul(&out.weight.detach().t()?)?, &out.bias.detach())?,
+            None => h.clone(),
+        };
+        Ok((out, MlpTape { hidden, last: h }))
+    }
+
+    /// The gradients of every weight, bias and LayerNorm affine of the MLP from the
+    /// gradient `d_out` of the output of [`Mlp::forward_taped`], stored in `grads` under the
+    /// parameters' tensors. They are the values candle's `backward` gives through
+    /// [`Mlp::forward`], computed by the same products on the same layouts, but without its
+    /// gradient store's zero-filled sums and without the input's gradient, which nothing
+    /// uses.
+    pub fn backward_taped(&self, tape: MlpTape, d_out: &Tensor, grads: &mut GradStore) -> Result<()> {
+        let mut d = d_out.contiguous()?;
+        if let Some(out) = &self.out {
+            let k = out.bias.elem_count();
+            let db = read_f32(&d, |g| Ok(column_sums(g, k)))?;
+            grads.insert(&out.bias, Tensor::from_vec(db, out.bias.shape(), d.device())?);
+            grads.insert(&out.weight, weight_gradient(&tape.last, &d)?);
+            if !self.hidden.is_empty() {
+                d = d.matmul(&out.weight.detach())?;
+            }
+        }
+        for (i, ((lin, affine), (input, saved))) in self.hidden.iter().zip(tape.hidden).enumerate().rev() {
+            let h = lin.bias.elem_count();
+            let (dz, dbias, daffine) = read_f32(affine, |a| {
+                let gamma = a
+                    .get(..h)
+                    .ok_or_else(|| candle_core::Error::Msg("elu-layer-norm: shape mismatch".into()))?;
+                read_f32(&d, |g| elu_layer_norm_backward(&saved, g, gamma))
+            })?;
+            let dev = d.device().clone();
+            let dz = Tensor::from_vec(dz, (input.dim(0)?, h), &dev)?;
+            grads.insert(&lin.bias, Tensor::from_vec(dbias, lin.bias.shape(), &dev)?);
+            grads.insert(affine, Tensor::from_vec(daffine, affine.shape(), &dev)?);
+            grads.insert(&lin.weight, weight_gradient(&input, &dz)?);
+            if i > 0 {
+                d = dz.matmul(&lin.weight.detach())?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The gradient of `W` in `x Wᵀ` from the output's gradient `d`: `(xᵀ d)ᵀ`, the product
+/// candle's matmul backward takes, on the same strided `xᵀ`.
+fn weight_gradient(x: &Tensor, d: &Tensor) -> Result<Tensor> {
+    Ok(x.t()?.matmul(d)?.t()?.contiguous()?)
 }
 
 /// A `[rows, cols]` f32 tensor from row-major data.
