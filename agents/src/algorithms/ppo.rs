@@ -133,7 +133,7 @@ impl GaussianActorCritic {
 
     /// Action means for a batch of raw observations.
     pub fn mean_actions(&self, rows: &[&[f64]]) -> Result<Vec<Vec<f32>>> {
-        Ok(self.actor.forward(&self.obs_tensor(rows)?)?.to_vec2::<f32>()?)
+        Ok(self.actor.infer(&self.obs_tensor(rows)?)?.to_vec2::<f32>()?)
     }
 }
 
@@ -328,8 +328,8 @@ impl PpoTrainer {
             self.model.obs_norm.update(&rows);
             let row_refs: Vec<&[f64]> = rows.iter().map(|r| r.as_slice()).collect();
             let x = self.model.obs_tensor(&row_refs)?;
-            let mean = self.model.actor.forward(&x)?.flatten_all()?.to_vec1::<f32>()?;
-            let value = self.model.critic.forward(&x)?.flatten_all()?.to_vec1::<f32>()?;
+            let mean = self.model.actor.infer(&x)?.flatten_all()?.to_vec1::<f32>()?;
+            let value = self.model.critic.infer(&x)?.flatten_all()?.to_vec1::<f32>()?;
             obs.extend(x.flatten_all()?.to_vec1::<f32>()?);
             for i in 0..n {
                 let mut quad = 0.0f32;
@@ -372,7 +372,7 @@ impl PpoTrainer {
         let last_values = self
             .model
             .critic
-            .forward(&self.model.obs_tensor(&rows)?)?
+            .infer(&self.model.obs_tensor(&rows)?)?
             .flatten_all()?
             .to_vec1::<f32>()?;
         stats.inference_s += t0.elapsed().as_secs_f64();

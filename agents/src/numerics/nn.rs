@@ -183,6 +183,12 @@ impl Mlp {
         Ok((out, MlpTape { hidden, last: h }))
     }
 
+    /// The forward pass outside candle's autograd, for acting: [`Mlp::forward`]'s values,
+    /// with nothing recorded for a backward pass.
+    pub fn infer(&self, x: &Tensor) -> Result<Tensor> {
+        Ok(self.forward_taped(x)?.0)
+    }
+
     /// The gradients of every weight, bias and LayerNorm affine of the MLP from the
     /// gradient `d_out` of the output of [`Mlp::forward_taped`], stored in `grads` under the
     /// parameters' tensors. They are the values candle's `backward` gives through
