@@ -221,16 +221,20 @@ pub(crate) fn elu_layer_norm_forward(z: &[f32], bias: &[f32], affine: &[f32]) ->
 }
 
 /// The backward pass of [`elu_layer_norm`] from what its forward pass `saved`: the
-/// gradients of z, the bias and `[γ; β]` from the output's gradient `grad`.
+/// gradients of z, the bias and `affine = [γ; β]` from the output's gradient `grad`.
 pub(crate) fn elu_layer_norm_backward(
     saved: &Saved,
     grad: &[f32],
-    gamma: &[f32],
+    affine: &[f32],
 ) -> Result<(Vec<f32>, Vec<f32>, Vec<f32>)> {
-    let h = gamma.len();
+    let h = affine.len() / 2;
+    if h == 0 || affine.len() != 2 * h {
+        return Err(candle_core::Error::Msg("elu-layer-norm: shape mismatch".into()));
+    }
+    let gamma = &affine[..h];
     let len = grad.len();
     let rows = saved.inv.len();
-    if h == 0 || saved.n.len() != len || rows * h != len {
+    if saved.n.len() != len || rows * h != len {
         return Err(candle_core::Error::Msg(
             "elu-layer-norm: backward before forward".into(),
         ));
@@ -310,12 +314,8 @@ impl CustomOp3 for EluLayerNorm {
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let saved = self.saved.lock().unwrap_or_else(|p| p.into_inner());
-        let h = bias.elem_count();
         let (dz, dbias, daffine) = read_f32(affine, |av| {
-            let gamma = av
-                .get(..h)
-                .ok_or_else(|| candle_core::Error::Msg("elu-layer-norm: shape mismatch".into()))?;
-            read_f32(grad, |gv| elu_layer_norm_backward(&saved, gv, gamma))
+            read_f32(grad, |gv| elu_layer_norm_backward(&saved, gv, av))
         })?;
         let dev = z.device();
         Ok((

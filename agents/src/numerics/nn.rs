@@ -207,15 +207,9 @@ impl Mlp {
             }
         }
         for (i, ((lin, affine), (input, saved))) in self.hidden.iter().zip(tape.hidden).enumerate().rev() {
-            let h = lin.bias.elem_count();
-            let (dz, dbias, daffine) = read_f32(affine, |a| {
-                let gamma = a
-                    .get(..h)
-                    .ok_or_else(|| candle_core::Error::Msg("elu-layer-norm: shape mismatch".into()))?;
-                read_f32(&d, |g| elu_layer_norm_backward(&saved, g, gamma))
-            })?;
+            let (dz, dbias, daffine) = read_f32(affine, |a| read_f32(&d, |g| elu_layer_norm_backward(&saved, g, a)))?;
             let dev = d.device().clone();
-            let dz = Tensor::from_vec(dz, (input.dim(0)?, h), &dev)?;
+            let dz = Tensor::from_vec(dz, (input.dim(0)?, lin.bias.elem_count()), &dev)?;
             grads.insert(&lin.bias, Tensor::from_vec(dbias, lin.bias.shape(), &dev)?);
             grads.insert(affine, Tensor::from_vec(daffine, affine.shape(), &dev)?);
             grads.insert(&lin.weight, weight_gradient(&input, &dz)?);
