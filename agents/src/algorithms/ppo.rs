@@ -399,12 +399,7 @@ impl PpoTrainer {
     fn update(&mut self, r: &Rollout, rng: &mut ChaCha8Rng, stats: &mut IterationStats) -> Result<()> {
         let b = r.logp.len();
         let (obs_dim, act_dim) = (self.model.obs_dim, self.model.act_dim);
-        let dev = Device::Cpu;
-        let obs = Tensor::from_slice(&r.obs, (b, obs_dim), &dev)?;
-        let actions = Tensor::from_slice(&r.actions, (b, act_dim), &dev)?;
-        let old_logp = Tensor::from_slice(&r.logp, b, &dev)?;
-        let adv = Tensor::from_vec(normalized_advantages(&r.advantages), b, &dev)?;
-        let returns = Tensor::from_slice(&r.returns, b, &dev)?;
+        let adv = normalized_advantages(&r.advantages);
         let config = self.config.clone();
         update(
             &self.model,
@@ -413,12 +408,17 @@ impl PpoTrainer {
             b,
             config.minibatch_size,
             |chunk| {
-                let idx = Tensor::from_slice(chunk, chunk.len(), &dev)?;
+                // A plain copy of the rows: candle's index_select costs more, on one core
+                // while the other waits.
+                let n = chunk.len();
                 Ok(Minibatch {
-                    inputs: (obs.index_select(&idx, 0)?, actions.index_select(&idx, 0)?),
-                    old_logp: old_logp.index_select(&idx, 0)?,
-                    advantages: adv.index_select(&idx, 0)?,
-                    returns: returns.index_select(&idx, 0)?,
+                    inputs: (
+                        matrix(gather_rows(&r.obs, obs_dim, chunk), n, obs_dim)?,
+                        matrix(gather_rows(&r.actions, act_dim, chunk), n, act_dim)?,
+                    ),
+                    old_logp: Tensor::from_vec(gather_rows(&r.logp, 1, chunk), n, &Device::Cpu)?,
+                    advantages: Tensor::from_vec(gather_rows(&adv, 1, chunk), n, &Device::Cpu)?,
+                    returns: Tensor::from_vec(gather_rows(&r.returns, 1, chunk), n, &Device::Cpu)?,
                 })
             },
             rng,
@@ -506,15 +506,15 @@ impl ActorCritic for GaussianActorCritic {
         (obs, actions): &Self::Batch,
         loss: impl FnOnce(&Tensor, &Tensor) -> Result<Tensor>,
     ) -> Result<Differentiated> {
-        let (mean, tape) = self.actor.forward_taped(obs)?;
-        let mean = Var::from_tensor(&mean)?;
-        let log_probs = self.head.gaussian_log_prob(mean.as_tensor(), actions)?;
-        let entropy = self.head.entropy(mean.as_tensor())?;
-        let mut grads = loss(&log_probs, &entropy)?.backward()?;
-        let d_mean = grads
-            .remove(mean.as_tensor())
-            .ok_or_else(|| AgentError::Config("the policy loss does not depend on the actions' means".into()))?;
-        self.actor.backward_taped(tape, &d_mean, &mut grads)?;
+        let mut taken = None;
+        let (_, grads) = self.actor.differentiate(obs, |mean| {
+            let log_probs = self.head.gaussian_log_prob(mean, actions)?;
+            let entropy = self.head.entropy(mean)?;
+            let l = loss(&log_probs, &entropy)?;
+            taken = Some((log_probs, entropy));
+            Ok(l)
+        })?;
+        let (log_probs, entropy) = taken.ok_or_else(|| AgentError::Config("no policy loss".into()))?;
         Ok(Differentiated {
             grads,
             log_probs,
@@ -527,14 +527,7 @@ impl ActorCritic for GaussianActorCritic {
         (obs, _): &Self::Batch,
         loss: impl FnOnce(&Tensor) -> Result<Tensor>,
     ) -> Result<GradStore> {
-        let (values, tape) = self.critic.forward_taped(obs)?;
-        let values = Var::from_tensor(&values)?;
-        let mut grads = loss(&values.as_tensor().squeeze(1)?)?.backward()?;
-        let d_values = grads
-            .remove(values.as_tensor())
-            .ok_or_else(|| AgentError::Config("the value loss does not depend on the values".into()))?;
-        self.critic.backward_taped(tape, &d_values, &mut grads)?;
-        Ok(grads)
+        Ok(self.critic.differentiate(obs, |values| loss(&values.squeeze(1)?))?.1)
     }
 }
 
@@ -589,6 +582,16 @@ pub fn scale_reward(norm: &mut RunningNorm, discounted: &mut f64, gamma: f64, re
     *discounted = *discounted * gamma + reward;
     norm.update(&[vec![*discounted]]);
     reward / (norm.var[0] + 1e-8).sqrt()
+}
+
+/// Rows `idx` of row-major `data` whose rows are `width` long, concatenated.
+fn gather_rows(data: &[f32], width: usize, idx: &[u32]) -> Vec<f32> {
+    let mut out = Vec::with_capacity(idx.len() * width);
+    for &i in idx {
+        let start = i as usize * width;
+        out.extend_from_slice(&data[start..start + width]);
+    }
+    out
 }
 
 /// Advantages scaled to zero mean and unit variance over the whole rollout.
@@ -743,22 +746,11 @@ pub fn gae(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_util::gradient_bits;
 
     /// Every parameter's gradient as bits, `-0.0` read as `0.0` (candle's gradient store
     /// adds each gradient to zeros, which turns a negative zero positive; Adam's step is
     /// the same for either).
-    fn gradient_bits(model: &GaussianActorCritic, grads: &GradStore) -> Vec<(String, Vec<u32>)> {
-        model
-            .params
-            .vars()
-            .into_iter()
-            .filter_map(|(name, var)| {
-                let g = grads.get(var.as_tensor())?.flatten_all().ok()?.to_vec1::<f32>().ok()?;
-                Some((name, g.iter().map(|x| (x + 0.0).to_bits()).collect()))
-            })
-            .collect()
-    }
-
     #[test]
     fn hand_differentiated_mlps_give_candles_gradients_bit_for_bit() {
         let (obs_dim, act_dim, rows) = (7, 3, 37);
@@ -780,13 +772,13 @@ mod tests {
         let (logp, entropy) = model.log_prob_and_entropy(&batch).unwrap();
         let by_candle = surrogate(&logp, &entropy).unwrap().backward().unwrap();
         let by_hand = model.policy_gradients(&batch, surrogate).unwrap();
-        let expected = gradient_bits(&model, &by_candle);
+        let expected = gradient_bits(&model.params, &by_candle);
         assert_eq!(
             expected.len(),
             9,
             "every actor parameter and the log-std have gradients"
         );
-        assert_eq!(gradient_bits(&model, &by_hand.grads), expected);
+        assert_eq!(gradient_bits(&model.params, &by_hand.grads), expected);
         assert_eq!(
             by_hand.log_probs.to_vec1::<f32>().unwrap(),
             logp.to_vec1::<f32>().unwrap()
@@ -797,9 +789,9 @@ mod tests {
         };
         let by_candle = value_loss(&model.values(&batch).unwrap()).unwrap().backward().unwrap();
         let by_hand = model.value_gradients(&batch, value_loss).unwrap();
-        let expected = gradient_bits(&model, &by_candle);
+        let expected = gradient_bits(&model.params, &by_candle);
         assert_eq!(expected.len(), 8, "every critic parameter has a gradient");
-        assert_eq!(gradient_bits(&model, &by_hand), expected);
+        assert_eq!(gradient_bits(&model.params, &by_hand), expected);
     }
 
     #[test]

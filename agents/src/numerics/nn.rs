@@ -221,6 +221,29 @@ impl Mlp {
     }
 }
 
+impl Mlp {
+    /// `loss` of the MLP's output on `x`, and its gradients in the MLP's parameters and in
+    /// whatever else `loss` reads (an action head's log-std): the values candle's
+    /// `backward` gives through [`Mlp::forward`], bit for bit, with the MLP's part
+    /// differentiated by [`Mlp::backward_taped`] and only the loss on candle's autograd,
+    /// from the output as a leaf.
+    pub fn differentiate(
+        &self,
+        x: &Tensor,
+        loss: impl FnOnce(&Tensor) -> Result<Tensor>,
+    ) -> Result<(Tensor, GradStore)> {
+        let (out, tape) = self.forward_taped(x)?;
+        let out = Var::from_tensor(&out)?;
+        let loss = loss(out.as_tensor())?;
+        let mut grads = loss.backward()?;
+        let d_out = grads
+            .remove(out.as_tensor())
+            .ok_or_else(|| crate::AgentError::Config("the loss does not depend on the network's output".into()))?;
+        self.backward_taped(tape, &d_out, &mut grads)?;
+        Ok((loss, grads))
+    }
+}
+
 /// The gradient of `W` in `x Wᵀ` from the output's gradient `d`: `(xᵀ d)ᵀ`, the product
 /// candle's matmul backward takes, on the same strided `xᵀ`.
 fn weight_gradient(x: &Tensor, d: &Tensor) -> Result<Tensor> {
