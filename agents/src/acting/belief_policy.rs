@@ -4,7 +4,7 @@
 //! belief they read.
 
 use crate::acting::head::{ActionHead, PolicyHead, INITIAL_LOG_STD};
-use crate::numerics::nn::{Mlp, Params};
+use crate::numerics::nn::{matrix, Mlp, Params};
 use crate::numerics::optim::AdamW;
 use crate::Result;
 use candle_core::{Device, Tensor};
@@ -75,12 +75,58 @@ impl BeliefPolicy {
         for _ in 0..steps {
             let idx = sample(rng, demos.len(), batch.min(demos.len()));
             let x: Vec<f32> = idx.iter().flat_map(|i| rows[i].iter().copied()).collect();
-            let out = self.forward(x)?;
+            let n = x.len() / self.width;
+            let x = matrix(x, n, self.width)?;
             let actions: Vec<&OwnedAction> = idx.iter().flat_map(|i| demos[i].actions.iter()).collect();
-            let nll = self.head.log_prob(&out, &actions)?.mean_all()?.neg()?;
-            opt.step(&nll.backward()?, Some(1.0))?;
+            let (nll, grads) = self
+                .mlp
+                .differentiate(&x, |out| Ok(self.head.log_prob(out, &actions)?.mean_all()?.neg()?))?;
+            opt.step(&grads, Some(1.0))?;
             nll_sum += f64::from(nll.to_scalar::<f32>()?);
         }
         Ok(nll_sum)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::test_util::gradient_bits;
+    use rand::{Rng, SeedableRng};
+
+    /// The cloning loss's gradients, taken by hand through the MLP, are candle's bit for
+    /// bit, for both heads (the log-std's included).
+    #[test]
+    fn hand_differentiated_cloning_gives_candles_gradients_bit_for_bit() {
+        for head in [ActionHead::Gaussian(3), ActionHead::Categorical(4)] {
+            let policy = BeliefPolicy::new(5, 2, &[16, 8], head, 3).unwrap();
+            let mut rng = ChaCha8Rng::seed_from_u64(1);
+            let rows = 29;
+            let x: Vec<f32> = (0..rows * policy.width())
+                .map(|_| rng.random_range(-2.0..2.0))
+                .collect();
+            let actions: Vec<OwnedAction> = (0..rows)
+                .map(|_| match head {
+                    ActionHead::Gaussian(d) => {
+                        OwnedAction::Continuous((0..d).map(|_| rng.random_range(-1.0..1.0)).collect())
+                    }
+                    ActionHead::Categorical(n) => OwnedAction::Discrete(rng.random_range(0..n)),
+                })
+                .collect();
+            let actions: Vec<&OwnedAction> = actions.iter().collect();
+            let nll = |out: &Tensor| -> Result<Tensor> { Ok(policy.head.log_prob(out, &actions)?.mean_all()?.neg()?) };
+            let x = matrix(x, rows, policy.width()).unwrap();
+            let by_candle = nll(&policy.forward_tensor(&x).unwrap()).unwrap().backward().unwrap();
+            let (loss, by_hand) = policy.mlp.differentiate(&x, nll).unwrap();
+            let expected = gradient_bits(&policy.params, &by_candle);
+            let learned_std = usize::from(matches!(head, ActionHead::Gaussian(_)));
+            assert_eq!(
+                expected.len(),
+                8 + learned_std,
+                "{head:?}: every parameter has a gradient"
+            );
+            assert_eq!(gradient_bits(&policy.params, &by_hand), expected, "{head:?}");
+            assert!(loss.to_scalar::<f32>().unwrap().is_finite());
+        }
     }
 }

@@ -10,6 +10,7 @@ use crate::numerics::optim::{AdamW, AdamWConfig};
 use crate::orchestration::curve::{Chunks, CurvePoint, LOSS_CURVE_POINTS};
 use crate::orchestration::presets::Preset;
 use crate::{AgentError, Result};
+use candle_core::backprop::GradStore;
 use candle_core::Tensor;
 use envs::EnvKind;
 use rand::seq::index::sample;
@@ -75,7 +76,7 @@ pub fn train(
         &mut rng,
         |idx| {
             let picked: Vec<&Episode> = idx.iter().map(|&i| &demos[i]).collect();
-            policy.bc_loss(&picked)
+            with_gradients(policy.bc_loss(&picked)?)
         },
         on_point,
     )
@@ -92,7 +93,7 @@ pub fn fit_with_curve<F>(
     on_point: &mut dyn FnMut(&CurvePoint),
 ) -> Result<Vec<f64>>
 where
-    F: FnMut(&[usize]) -> Result<Tensor>,
+    F: FnMut(&[usize]) -> Result<(Tensor, GradStore)>,
 {
     let mut chunks = Chunks::new(config.grad_steps, LOSS_CURVE_POINTS, "loss");
     let mut on_loss = |loss: f64| {
@@ -115,10 +116,16 @@ pub fn adamw(params: &Params, config: &BcConfig) -> AdamW {
     )
 }
 
+/// A loss and its gradients by candle's `backward`.
+pub fn with_gradients(loss: Tensor) -> Result<(Tensor, GradStore)> {
+    let grads = loss.backward()?;
+    Ok((loss, grads))
+}
+
 /// The supervised loop shared by the cloning learners: `config.grad_steps` steps, each on
 /// `batch_episodes` of the `n` items drawn without replacement; `loss` builds a batch's
-/// loss from the drawn indices; `on_loss` sees each step's loss. Returns the loss of every
-/// step.
+/// loss and its gradients from the drawn indices; `on_loss` sees each step's loss. Returns
+/// the loss of every step.
 pub fn fit<F>(
     opt: &mut AdamW,
     config: &BcConfig,
@@ -128,14 +135,14 @@ pub fn fit<F>(
     on_loss: &mut dyn FnMut(f64),
 ) -> Result<Vec<f64>>
 where
-    F: FnMut(&[usize]) -> Result<Tensor>,
+    F: FnMut(&[usize]) -> Result<(Tensor, GradStore)>,
 {
     let batch = config.batch_episodes.min(n);
     let mut losses = Vec::with_capacity(config.grad_steps);
     for _ in 0..config.grad_steps {
         let idx = sample(rng, n, batch).into_vec();
-        let l = loss(&idx)?;
-        opt.step(&l.backward()?, Some(config.max_grad_norm))?;
+        let (l, grads) = loss(&idx)?;
+        opt.step(&grads, Some(config.max_grad_norm))?;
         let l = f64::from(l.to_scalar::<f32>()?);
         on_loss(l);
         losses.push(l);

@@ -5,7 +5,7 @@
 use crate::acting::episode::Episode;
 use crate::acting::head::{ActionHead, PolicyHead, INITIAL_LOG_STD};
 use crate::algorithms::naive_bc::{adamw, fit_with_curve, BcConfig};
-use crate::numerics::nn::{Mlp, Params};
+use crate::numerics::nn::{matrix, Mlp, Params};
 use crate::numerics::normalizer::RunningNorm;
 use crate::orchestration::curve::CurvePoint;
 use crate::orchestration::presets::Preset;
@@ -51,9 +51,9 @@ impl OracleBc {
         })
     }
 
-    fn rows(&self, steps: &[(&[f64], &[f64])]) -> Result<Tensor> {
-        let width = self.obs_dim + self.latent_dim;
-        let mut data = Vec::with_capacity(steps.len() * width);
+    /// The network's input rows, normalised observation ⊕ θ, one per step, concatenated.
+    fn row_data(&self, steps: &[(&[f64], &[f64])]) -> Result<Vec<f32>> {
+        let mut data = Vec::with_capacity(steps.len() * self.width());
         for (obs, latent) in steps {
             if obs.len() != self.obs_dim || latent.len() != self.latent_dim {
                 return Err(AgentError::Config("oracle BC input has the wrong size".into()));
@@ -61,7 +61,19 @@ impl OracleBc {
             let row: Vec<f64> = obs.iter().chain(latent.iter()).copied().collect();
             self.norm.normalize_into(&row, &mut data);
         }
-        Ok(Tensor::from_vec(data, (steps.len(), width), &Device::Cpu)?)
+        Ok(data)
+    }
+
+    fn rows(&self, steps: &[(&[f64], &[f64])]) -> Result<Tensor> {
+        Ok(Tensor::from_vec(
+            self.row_data(steps)?,
+            (steps.len(), self.width()),
+            &Device::Cpu,
+        )?)
+    }
+
+    fn width(&self) -> usize {
+        self.obs_dim + self.latent_dim
     }
 
     /// Fits the normaliser of observation ⊕ θ to the demonstrations, then freezes it:
@@ -94,20 +106,26 @@ impl OracleBc {
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut opt = adamw(&self.params, config);
+        // The normaliser is frozen: every demonstration's rows are built once.
+        let rows = demos
+            .iter()
+            .map(|e| {
+                let steps: Vec<(&[f64], &[f64])> = e.obs.iter().map(|o| (o.as_slice(), e.latent.as_slice())).collect();
+                self.row_data(&steps)
+            })
+            .collect::<Result<Vec<_>>>()?;
         fit_with_curve(
             &mut opt,
             config,
             demos.len(),
             &mut rng,
             |idx| {
-                let picked: Vec<&Episode> = idx.iter().map(|&i| &demos[i]).collect();
-                let steps: Vec<(&[f64], &[f64])> = picked
-                    .iter()
-                    .flat_map(|e| e.obs.iter().map(move |o| (o.as_slice(), e.latent.as_slice())))
-                    .collect();
-                let actions: Vec<&OwnedAction> = picked.iter().flat_map(|e| e.actions.iter()).collect();
-                let out = self.net.forward(&self.rows(&steps)?)?;
-                Ok(self.head.log_prob(&out, &actions)?.mean_all()?.neg()?)
+                let x: Vec<f32> = idx.iter().flat_map(|&i| rows[i].iter().copied()).collect();
+                let n = x.len() / self.width();
+                let x = matrix(x, n, self.width())?;
+                let actions: Vec<&OwnedAction> = idx.iter().flat_map(|&i| demos[i].actions.iter()).collect();
+                self.net
+                    .differentiate(&x, |out| Ok(self.head.log_prob(out, &actions)?.mean_all()?.neg()?))
             },
             on_point,
         )
