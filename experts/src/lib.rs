@@ -7,7 +7,8 @@ use agents::acting::eval::{eval_seeds, mean_sem, run_lockstep};
 use agents::algorithms::ppo::{GaussianActorCritic, IterationStats, PpoConfig, PpoTrainer};
 use agents::numerics::normalizer::RunningNorm;
 use agents::orchestration::checkpoint::{
-    check_recorded_sha256, load_json_strict, load_tensors, restore_vars, save_json, save_tensors, sha256_hex,
+    check_recorded_sha256, load_json_strict, load_sealed_tensors, load_tensors, restore_vars, save_json,
+    save_sealed_tensors, save_tensors, sha256_hex,
 };
 use agents::orchestration::curve::write_csv;
 use agents::{AgentError, Result};
@@ -299,12 +300,12 @@ fn save_checkpoint(out: &Path, trainer: &PpoTrainer, state: &TrainState) -> Resu
     let n = json.len();
     tensors.insert(STATE_KEY.into(), Tensor::from_vec(json, n, &Device::Cpu)?);
     // One file, one rename: weights, optimizer and bookkeeping can never disagree.
-    save_tensors(&out.join(CHECKPOINT), &tensors)?;
+    save_sealed_tensors(&out.join(CHECKPOINT), &tensors)?;
     write_csv(&out.join("curve.csv"), &trainer.curve(&state.curve))
 }
 
 fn read_checkpoint(path: &Path) -> Result<(TrainState, HashMap<String, Tensor>)> {
-    let tensors = load_tensors(path)?;
+    let tensors = load_sealed_tensors(path)?;
     let bad = |detail: &str| AgentError::Checkpoint {
         path: path.display().to_string(),
         detail: detail.into(),

@@ -152,6 +152,28 @@ fn an_interrupted_run_resumes_from_its_checkpoint_and_matches_the_uninterrupted_
 }
 
 #[test]
+fn a_checkpoint_damaged_in_place_is_refused_not_resumed_from() {
+    agents::configure_threads(0);
+    let dir = temp_dir("damaged-checkpoint");
+    let mut opts = options(&dir);
+    opts.max_iterations = Some(1);
+    experts::train(EnvKind::HalfCheetahSpeed, &opts, |_, _| {}).unwrap_err();
+    let path = dir.join("checkpoint.safetensors");
+    let mut bytes = std::fs::read(&path).unwrap();
+    // One bit of the last tensor's data: the file still parses, its values do not.
+    let last = bytes.len() - 1;
+    bytes[last] ^= 0x01;
+    std::fs::write(&path, &bytes).unwrap();
+    opts.max_iterations = None;
+    let err = experts::train(EnvKind::HalfCheetahSpeed, &opts, |_, _| {})
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("is damaged") && err.contains("remove it"), "{err}");
+    assert!(!dir.join("expert.json").exists(), "nothing was trained from it");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn a_run_at_the_envs_own_horizon_resumes_when_that_horizon_is_named() {
     agents::configure_threads(0);
     let dir = temp_dir("resume-default-horizon");

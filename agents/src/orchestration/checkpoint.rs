@@ -168,6 +168,60 @@ pub fn check_recorded_sha256(weights: &Path, recorded: Option<&str>, json: &Path
     Ok(())
 }
 
+/// The key under which [`save_sealed_tensors`] stores the checksum of the other tensors.
+const SEAL_KEY: &str = "checksum_sha256";
+
+/// SHA-256 over the tensors in name order: each one's name, dtype, shape and values (as
+/// f64, which holds every f32, u8 and u32 exactly).
+fn tensors_sha256(tensors: &HashMap<String, Tensor>) -> Result<String> {
+    use sha2::Digest;
+    let mut names: Vec<&String> = tensors.keys().collect();
+    names.sort();
+    let mut hasher = sha2::Sha256::new();
+    for name in names {
+        let t = &tensors[name];
+        hasher.update((name.len() as u64).to_le_bytes());
+        hasher.update(name.as_bytes());
+        hasher.update(t.dtype().as_str().as_bytes());
+        hasher.update((t.rank() as u64).to_le_bytes());
+        for d in t.dims() {
+            hasher.update((*d as u64).to_le_bytes());
+        }
+        for x in t.flatten_all()?.to_dtype(candle_core::DType::F64)?.to_vec1::<f64>()? {
+            hasher.update(x.to_le_bytes());
+        }
+    }
+    Ok(hasher.finalize().iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// [`save_tensors`] with the tensors' checksum stored beside them in the same file, which
+/// [`load_sealed_tensors`] checks: a file damaged in place is refused, not resumed from.
+pub fn save_sealed_tensors(path: &Path, tensors: &HashMap<String, Tensor>) -> Result<()> {
+    let digest = tensors_sha256(tensors)?.into_bytes();
+    let n = digest.len();
+    let mut sealed = tensors.clone();
+    sealed.insert(SEAL_KEY.into(), Tensor::from_vec(digest, n, &Device::Cpu)?);
+    save_tensors(path, &sealed)
+}
+
+/// [`load_tensors`] of a file written by [`save_sealed_tensors`], refused unless its
+/// tensors still match their checksum. A file without one (written before the checksum
+/// existed) loads unchecked.
+pub fn load_sealed_tensors(path: &Path) -> Result<HashMap<String, Tensor>> {
+    let mut tensors = load_tensors(path)?;
+    if let Some(seal) = tensors.remove(SEAL_KEY) {
+        let recorded = String::from_utf8(seal.to_dtype(candle_core::DType::U8)?.to_vec1::<u8>()?).unwrap_or_default();
+        let actual = tensors_sha256(&tensors)?;
+        if actual != recorded {
+            return Err(err(
+                path,
+                format!("is damaged: its contents no longer match the checksum written with them (SHA-256 {actual}, recorded {recorded}); remove it to train from the start"),
+            ));
+        }
+    }
+    Ok(tensors)
+}
+
 pub fn load_tensors(path: &Path) -> Result<HashMap<String, Tensor>> {
     match fs::metadata(path) {
         Err(_) => return Err(err(path, "no such file")),
