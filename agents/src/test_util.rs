@@ -4,7 +4,9 @@ use crate::numerics::nn::Params;
 use candle_core::backprop::GradStore;
 use candle_core::Tensor;
 
-/// Every parameter's gradient in `grads`, by name, as bits (−0 read as +0).
+/// Every parameter's gradient in `grads`, by name, as bits, `-0.0` read as `0.0` (candle's
+/// gradient store adds each gradient to zeros, which turns a negative zero positive; Adam's
+/// step is the same for either).
 pub fn gradient_bits(params: &Params, grads: &GradStore) -> Vec<(String, Vec<u32>)> {
     params
         .vars()

@@ -4,7 +4,7 @@
 //! belief they read.
 
 use crate::acting::head::{ActionHead, PolicyHead, INITIAL_LOG_STD};
-use crate::numerics::nn::{matrix, Mlp, Params};
+use crate::numerics::nn::{stack_rows, Mlp, Params};
 use crate::numerics::optim::AdamW;
 use crate::Result;
 use candle_core::{Device, Tensor};
@@ -74,13 +74,9 @@ impl BeliefPolicy {
         let mut nll_sum = 0.0;
         for _ in 0..steps {
             let idx = sample(rng, demos.len(), batch.min(demos.len()));
-            let x: Vec<f32> = idx.iter().flat_map(|i| rows[i].iter().copied()).collect();
-            let n = x.len() / self.width;
-            let x = matrix(x, n, self.width)?;
+            let x = stack_rows(rows, idx.iter(), self.width)?;
             let actions: Vec<&OwnedAction> = idx.iter().flat_map(|i| demos[i].actions.iter()).collect();
-            let (nll, grads) = self
-                .mlp
-                .differentiate(&x, |out| Ok(self.head.log_prob(out, &actions)?.mean_all()?.neg()?))?;
+            let (nll, grads) = self.mlp.differentiate(&x, |out| self.head.nll(out, &actions))?;
             opt.step(&grads, Some(1.0))?;
             nll_sum += f64::from(nll.to_scalar::<f32>()?);
         }
@@ -91,6 +87,7 @@ impl BeliefPolicy {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::numerics::nn::matrix;
     use crate::test_util::gradient_bits;
     use rand::{Rng, SeedableRng};
 
@@ -114,7 +111,7 @@ mod tests {
                 })
                 .collect();
             let actions: Vec<&OwnedAction> = actions.iter().collect();
-            let nll = |out: &Tensor| -> Result<Tensor> { Ok(policy.head.log_prob(out, &actions)?.mean_all()?.neg()?) };
+            let nll = |out: &Tensor| policy.head.nll(out, &actions);
             let x = matrix(x, rows, policy.width()).unwrap();
             let by_candle = nll(&policy.forward_tensor(&x).unwrap()).unwrap().backward().unwrap();
             let (loss, by_hand) = policy.mlp.differentiate(&x, nll).unwrap();

@@ -59,6 +59,11 @@ impl PolicyHead {
             .ok_or_else(|| AgentError::Config("Gaussian head without log-std".into()))
     }
 
+    /// The cloning loss: the mean negative log-likelihood of `actions` under `outputs`.
+    pub fn nll(&self, outputs: &Tensor, actions: &[&OwnedAction]) -> Result<Tensor> {
+        Ok(self.log_prob(outputs, actions)?.mean_all()?.neg()?)
+    }
+
     /// Log-likelihood of `actions` under the head outputs `[N, outputs]`, per row.
     pub fn log_prob(&self, outputs: &Tensor, actions: &[&OwnedAction]) -> Result<Tensor> {
         let dev = Device::Cpu;

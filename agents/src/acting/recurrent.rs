@@ -185,7 +185,7 @@ impl RecurrentPolicy {
         if actions.len() != out.dims()[0] {
             return Err(AgentError::Config("one target per step is needed".into()));
         }
-        Ok(self.action_head.log_prob(&out, &actions)?.mean_all()?.neg()?)
+        self.action_head.nll(&out, &actions)
     }
 }
 

@@ -278,7 +278,7 @@ impl OfflineImitator {
         let z_steps = z.index_select(&Tensor::from_vec(step_episode, b * t, &Device::Cpu)?, 0)?;
         let out = im.policy.forward_tensor(&concat_columns(&obs, &z_steps)?)?;
         let actions: Vec<&OwnedAction> = demos.iter().flat_map(|e| e.actions.iter()).collect();
-        let nll = im.policy.head.log_prob(&out, &actions)?.mean_all()?.neg()?;
+        let nll = im.policy.head.nll(&out, &actions)?;
         Ok([recon, nll, (kl.mean_all()? / t as f64)?])
     }
 

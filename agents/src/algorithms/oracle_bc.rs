@@ -5,7 +5,7 @@
 use crate::acting::episode::Episode;
 use crate::acting::head::{ActionHead, PolicyHead, INITIAL_LOG_STD};
 use crate::algorithms::naive_bc::{adamw, fit_with_curve, BcConfig};
-use crate::numerics::nn::{matrix, Mlp, Params};
+use crate::numerics::nn::{stack_rows, Mlp, Params};
 use crate::numerics::normalizer::RunningNorm;
 use crate::orchestration::curve::CurvePoint;
 use crate::orchestration::presets::Preset;
@@ -120,12 +120,9 @@ impl OracleBc {
             demos.len(),
             &mut rng,
             |idx| {
-                let x: Vec<f32> = idx.iter().flat_map(|&i| rows[i].iter().copied()).collect();
-                let n = x.len() / self.width();
-                let x = matrix(x, n, self.width())?;
+                let x = stack_rows(&rows, idx.iter().copied(), self.width())?;
                 let actions: Vec<&OwnedAction> = idx.iter().flat_map(|&i| demos[i].actions.iter()).collect();
-                self.net
-                    .differentiate(&x, |out| Ok(self.head.log_prob(out, &actions)?.mean_all()?.neg()?))
+                self.net.differentiate(&x, |out| self.head.nll(out, &actions))
             },
             on_point,
         )

@@ -748,9 +748,6 @@ mod tests {
     use super::*;
     use crate::test_util::gradient_bits;
 
-    /// Every parameter's gradient as bits, `-0.0` read as `0.0` (candle's gradient store
-    /// adds each gradient to zeros, which turns a negative zero positive; Adam's step is
-    /// the same for either).
     #[test]
     fn hand_differentiated_mlps_give_candles_gradients_bit_for_bit() {
         let (obs_dim, act_dim, rows) = (7, 3, 37);

@@ -250,6 +250,14 @@ fn weight_gradient(x: &Tensor, d: &Tensor) -> Result<Tensor> {
     Ok(x.t()?.matmul(d)?.t()?.contiguous()?)
 }
 
+/// The `[n, width]` matrix of the picked items' rows, in order: `rows[i]` holds item `i`'s
+/// rows, each `width` long, concatenated.
+pub fn stack_rows(rows: &[Vec<f32>], picked: impl IntoIterator<Item = usize>, width: usize) -> Result<Tensor> {
+    let data: Vec<f32> = picked.into_iter().flat_map(|i| rows[i].iter().copied()).collect();
+    let n = data.len() / width;
+    matrix(data, n, width)
+}
+
 /// A `[rows, cols]` f32 tensor from row-major data.
 pub fn matrix(data: Vec<f32>, rows: usize, cols: usize) -> Result<Tensor> {
     Ok(Tensor::from_vec(data, (rows, cols), &Device::Cpu)?)

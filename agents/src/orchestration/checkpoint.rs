@@ -141,13 +141,18 @@ fn check_weights_file(path: &Path) -> Result<()> {
     Ok(())
 }
 
+/// A digest as lower-case hex.
+fn hex(digest: &[u8]) -> String {
+    digest.iter().map(|b| format!("{b:02x}")).collect()
+}
+
 /// The SHA-256 of a file, in hex (as `sha256sum` prints it).
 pub fn sha256_hex(path: &Path) -> Result<String> {
     use sha2::Digest;
     let mut file = fs::File::open(path).map_err(|e| err(path, format!("cannot read: {e}")))?;
     let mut hasher = sha2::Sha256::new();
     std::io::copy(&mut file, &mut hasher).map_err(|e| err(path, format!("cannot read: {e}")))?;
-    Ok(hasher.finalize().iter().map(|b| format!("{b:02x}")).collect())
+    Ok(hex(&hasher.finalize()))
 }
 
 /// Refuses `weights` unless its SHA-256 is the one its record `json` holds (`recorded`;
@@ -191,7 +196,7 @@ fn tensors_sha256(tensors: &HashMap<String, Tensor>) -> Result<String> {
             hasher.update(x.to_le_bytes());
         }
     }
-    Ok(hasher.finalize().iter().map(|b| format!("{b:02x}")).collect())
+    Ok(hex(&hasher.finalize()))
 }
 
 /// [`save_tensors`] with the tensors' checksum stored beside them in the same file, which
