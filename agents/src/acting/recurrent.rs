@@ -9,10 +9,11 @@ use crate::acting::episode::Episode;
 use crate::acting::head::{push_action, ActionHead, PolicyHead, INITIAL_LOG_STD};
 use crate::numerics::fused::concat_columns;
 use crate::numerics::gru::Gru;
-use crate::numerics::nn::{Mlp, Params};
+use crate::numerics::nn::{loss_from_leaf, Mlp, Params};
 use crate::numerics::normalizer::RunningNorm;
 use crate::orchestration::presets::Preset;
 use crate::{AgentError, Result};
+use candle_core::backprop::GradStore;
 use candle_core::{DType, Device, Tensor};
 use envs::{EnvKind, OwnedAction};
 use serde::{Deserialize, Serialize};
@@ -171,21 +172,50 @@ impl RecurrentPolicy {
         Ok((self.head.forward(&concat_columns(&h, &e)?)?, h))
     }
 
-    /// Behavioural-cloning loss: mean negative log-likelihood of the episodes' actions.
-    pub fn bc_loss(&self, episodes: &[&Episode]) -> Result<Tensor> {
+    /// `loss` of the head outputs ([`RecurrentPolicy::sequence_outputs`]) of a
+    /// `[B, T, input_dim]` batch, and its gradients in the policy's parameters and in
+    /// whatever else `loss` reads: the values candle's `backward` gives through
+    /// `sequence_outputs`, bit for bit, with the embedding, the GRU and the head
+    /// differentiated by hand and only the loss on candle's autograd, from the outputs as a
+    /// leaf.
+    pub fn differentiate(
+        &self,
+        inputs: &Tensor,
+        loss: impl FnOnce(&Tensor) -> Result<Tensor>,
+    ) -> Result<(Tensor, GradStore)> {
+        let (b, t, i) = inputs.dims3()?;
+        let (e, embed_tape) = self.embed.forward_taped(&inputs.reshape((b * t, i))?)?;
+        let (h, gru_tape) = self.gru.forward_taped(&e, b, t)?;
+        let (out, head_tape) = self.head.forward_taped(&concat_columns(&h, &e)?)?;
+        let (loss, d_out, mut grads) = loss_from_leaf(&out, loss)?;
+        let d_joint = self.head.backward_taped_to_input(head_tape, &d_out, &mut grads)?;
+        let (gru, embed) = (self.config.gru, self.config.embed);
+        let d_h = d_joint.narrow(1, 0, gru)?.contiguous()?;
+        let d_e_head = d_joint.narrow(1, gru, embed)?.contiguous()?;
+        // The embedding feeds both the GRU and the head.
+        let d_e = (d_e_head + self.gru.backward_taped(gru_tape, &d_h, &mut grads)?)?;
+        self.embed.backward_taped(embed_tape, &d_e, &mut grads)?;
+        Ok((loss, grads))
+    }
+
+    /// Behavioural-cloning loss, the mean negative log-likelihood of the episodes' actions,
+    /// and its gradients.
+    pub fn bc_loss(&self, episodes: &[&Episode]) -> Result<(Tensor, GradStore)> {
         let targets: Vec<&[OwnedAction]> = episodes.iter().map(|e| e.actions.as_slice()).collect();
         self.labelled_loss(episodes, &targets)
     }
 
     /// Mean negative log-likelihood of `targets` (one per step of each episode) given the
-    /// episodes' histories: the histories' own actions for BC, an expert's labels for DAgger.
-    pub fn labelled_loss(&self, episodes: &[&Episode], targets: &[&[OwnedAction]]) -> Result<Tensor> {
-        let out = self.sequence_outputs(&self.sequence_inputs(episodes)?)?;
+    /// episodes' histories, and its gradients: the histories' own actions for BC, an
+    /// expert's labels for DAgger.
+    pub fn labelled_loss(&self, episodes: &[&Episode], targets: &[&[OwnedAction]]) -> Result<(Tensor, GradStore)> {
         let actions: Vec<&OwnedAction> = targets.iter().flat_map(|t| t.iter()).collect();
-        if actions.len() != out.dims()[0] {
-            return Err(AgentError::Config("one target per step is needed".into()));
-        }
-        self.action_head.nll(&out, &actions)
+        self.differentiate(&self.sequence_inputs(episodes)?, |out| {
+            if actions.len() != out.dims()[0] {
+                return Err(AgentError::Config("one target per step is needed".into()));
+            }
+            self.action_head.nll(out, &actions)
+        })
     }
 }
 
@@ -280,5 +310,63 @@ impl crate::acting::policy::BatchPolicy for RecurrentActor<'_> {
     }
     fn action_std(&self) -> Result<Option<Vec<f32>>> {
         self.policy.action_head.action_std()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::test_util::gradient_bits;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// The hand-differentiated trunk gives the gradients of candle's `backward` through
+    /// `sequence_outputs` bit for bit, for both heads (the log-std's included).
+    #[test]
+    fn hand_differentiated_trunk_gives_candles_gradients_bit_for_bit() {
+        for head in [ActionHead::Gaussian(3), ActionHead::Categorical(4)] {
+            let config = RecurrentConfig {
+                embed: 8,
+                gru: 6,
+                head: vec![7],
+            };
+            let policy = RecurrentPolicy::new(5, head, config, 4).unwrap();
+            let mut rng = ChaCha8Rng::seed_from_u64(2);
+            let action = |rng: &mut ChaCha8Rng| match head {
+                ActionHead::Gaussian(d) => {
+                    OwnedAction::Continuous((0..d).map(|_| rng.random_range(-1.0..1.0)).collect())
+                }
+                ActionHead::Categorical(n) => OwnedAction::Discrete(rng.random_range(0..n)),
+            };
+            let episodes: Vec<Episode> = (0..3)
+                .map(|_| Episode {
+                    obs: (0..9)
+                        .map(|_| (0..5).map(|_| rng.random_range(-2.0..2.0)).collect())
+                        .collect(),
+                    actions: (0..9).map(|_| action(&mut rng)).collect(),
+                    last_obs: vec![0.0; 5],
+                    latent: vec![],
+                })
+                .collect();
+            let batch: Vec<&Episode> = episodes.iter().collect();
+            let actions: Vec<&OwnedAction> = episodes.iter().flat_map(|e| e.actions.iter()).collect();
+            let inputs = policy.sequence_inputs(&batch).unwrap();
+            let by_candle = policy
+                .action_head
+                .nll(&policy.sequence_outputs(&inputs).unwrap(), &actions)
+                .unwrap()
+                .backward()
+                .unwrap();
+            let (loss, by_hand) = policy.bc_loss(&batch).unwrap();
+            let expected = gradient_bits(&policy.params, &by_candle);
+            let learned_std = usize::from(matches!(head, ActionHead::Gaussian(_)));
+            assert_eq!(
+                expected.len(),
+                12 + learned_std,
+                "{head:?}: every parameter has a gradient"
+            );
+            assert_eq!(gradient_bits(&policy.params, &by_hand), expected, "{head:?}");
+            assert!(loss.to_scalar::<f32>().unwrap().is_finite());
+        }
     }
 }

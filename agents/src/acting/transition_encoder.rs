@@ -15,6 +15,7 @@ use crate::acting::head::{push_action, ActionHead};
 use crate::numerics::nn::{Mlp, Params};
 use crate::numerics::normalizer::RunningNorm;
 use crate::{AgentError, Result};
+use candle_core::backprop::GradStore;
 use candle_core::{Device, Tensor, D};
 use envs::OwnedAction;
 
@@ -72,9 +73,9 @@ impl TransitionEncoder {
         Ok(())
     }
 
-    /// (η, λ) of `[rows, input]` transitions, `[rows, latent]` each.
-    fn factors(&self, x: &Tensor) -> Result<(Tensor, Tensor)> {
-        let out = self.net.forward(x)?;
+    /// (η, λ), `[rows, latent]` each, from the factor MLP's outputs on `[rows, input]`
+    /// transitions.
+    fn factors(&self, out: &Tensor) -> Result<(Tensor, Tensor)> {
         let l = self.latent;
         Ok((
             out.narrow(1, 0, l)?,
@@ -95,16 +96,45 @@ impl TransitionEncoder {
     /// T observations o₀ … o_{T−1}, or `[B·(T + 1), 2·latent]` with the one after the last
     /// action when `with_last` (as [`crate::acting::recurrent::RecurrentPolicy::sequence_inputs_with_last`]).
     pub fn sequence_outputs(&self, episodes: &[&Episode], with_last: bool) -> Result<Tensor> {
+        match self.transitions(episodes, with_last)? {
+            Transitions::None(beliefs) => Ok(beliefs),
+            Transitions::Rows { x, batch, steps } => self.beliefs(&self.net.forward(&x)?, batch, steps),
+        }
+    }
+
+    /// `loss` of [`TransitionEncoder::sequence_outputs`] and its gradients in the
+    /// encoder's parameters and in whatever else `loss` reads: candle's values, bit for
+    /// bit, with the factor MLP differentiated by hand ([`Mlp::differentiate`]).
+    pub fn differentiate(
+        &self,
+        episodes: &[&Episode],
+        with_last: bool,
+        loss: impl FnOnce(&Tensor) -> Result<Tensor>,
+    ) -> Result<(Tensor, GradStore)> {
+        match self.transitions(episodes, with_last)? {
+            Transitions::None(beliefs) => {
+                let loss = loss(&beliefs)?;
+                let grads = loss.backward()?;
+                Ok((loss, grads))
+            }
+            Transitions::Rows { x, batch, steps } => self
+                .net
+                .differentiate(&x, |out| loss(&self.beliefs(out, batch, steps)?)),
+        }
+    }
+
+    /// The factor MLP's input rows of every transition of each episode, or the prior's
+    /// beliefs when the episodes have no transition.
+    fn transitions(&self, episodes: &[&Episode], with_last: bool) -> Result<Transitions> {
         let t = episodes.first().map_or(0, |e| e.obs.len());
         let steps = t + usize::from(with_last);
         let (b, l) = (episodes.len(), self.latent);
         let dev = Device::Cpu;
-        let prior = Tensor::zeros((b, 1, l), candle_core::DType::F32, &dev)?;
         if steps <= 1 {
             let none = Tensor::zeros((b, steps, l), candle_core::DType::F32, &dev)?;
-            return Self::posterior(&none, &none)?
-                .reshape((b * steps, 2 * l))
-                .map_err(Into::into);
+            return Ok(Transitions::None(
+                Self::posterior(&none, &none)?.reshape((b * steps, 2 * l))?,
+            ));
         }
         let mut data = Vec::with_capacity(b * (steps - 1) * self.input_dim());
         for e in episodes {
@@ -117,15 +147,31 @@ impl TransitionEncoder {
             }
         }
         let x = Tensor::from_vec(data, (b * (steps - 1), self.input_dim()), &dev)?;
-        let (eta, lambda) = self.factors(&x)?;
+        Ok(Transitions::Rows { x, batch: b, steps })
+    }
+
+    /// The beliefs at every step from the factor MLP's outputs on the transitions of
+    /// `batch` episodes of `steps` steps (`[B·(steps − 1), 2·latent]`).
+    fn beliefs(&self, net_out: &Tensor, batch: usize, steps: usize) -> Result<Tensor> {
+        let l = self.latent;
+        let prior = Tensor::zeros((batch, 1, l), candle_core::DType::F32, &Device::Cpu)?;
+        let (eta, lambda) = self.factors(net_out)?;
         // Summed over the transitions so far; step 0 has none.
         let sum = |f: Tensor| -> Result<Tensor> {
-            let cumulative = f.reshape((b, steps - 1, l))?.cumsum(1)?;
+            let cumulative = f.reshape((batch, steps - 1, l))?.cumsum(1)?;
             Ok(Tensor::cat(&[&prior, &cumulative], 1)?)
         };
         let out = Self::posterior(&sum(eta)?, &sum(lambda)?)?;
-        Ok(out.reshape((b * steps, 2 * l))?)
+        Ok(out.reshape((batch * steps, 2 * l))?)
     }
+}
+
+/// What the factor MLP reads from a batch of episodes.
+enum Transitions {
+    /// No transition: the prior's beliefs.
+    None(Tensor),
+    /// `[B·(steps − 1), input]` transitions of `batch` episodes.
+    Rows { x: Tensor, batch: usize, steps: usize },
 }
 
 /// The transition encoder online in `batch` episodes at once: it keeps each episode's
@@ -180,7 +226,7 @@ impl<'a> TransitionActor<'a> {
                 }
             }
             let x = Tensor::from_vec(x, (with_transition.len(), self.encoder.input_dim()), &Device::Cpu)?;
-            let (e, p) = self.encoder.factors(&x)?;
+            let (e, p) = self.encoder.factors(&self.encoder.net.infer(&x)?)?;
             let (e, p): (Vec<Vec<f32>>, Vec<Vec<f32>>) = (e.to_vec2()?, p.to_vec2()?);
             for (row, &i) in with_transition.iter().enumerate() {
                 for j in 0..l {

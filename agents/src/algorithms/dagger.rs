@@ -10,7 +10,7 @@ use crate::acting::episode::Episode;
 use crate::acting::eval::rollout_lockstep;
 use crate::acting::head::sample_action;
 use crate::acting::recurrent::{RecurrentActor, RecurrentPolicy};
-use crate::algorithms::naive_bc::{adamw, fit, with_gradients, BcConfig};
+use crate::algorithms::naive_bc::{adamw, fit, BcConfig};
 use crate::orchestration::curve::CurvePoint;
 use crate::orchestration::presets::Preset;
 use crate::seeds::imitation::own_episode;
@@ -116,7 +116,7 @@ where
             |idx| {
                 let batch: Vec<&Episode> = idx.iter().map(|&j| &episodes[j]).collect();
                 let targets: Vec<&[OwnedAction]> = idx.iter().map(|&j| labels[j].as_slice()).collect();
-                with_gradients(policy.labelled_loss(&batch, &targets)?)
+                policy.labelled_loss(&batch, &targets)
             },
             &mut |_| {},
         )?;

@@ -32,6 +32,7 @@ use crate::orchestration::curve::CurvePoint;
 use crate::orchestration::presets::Preset;
 use crate::seeds::imitation::{own_actions, own_episode};
 use crate::{AgentError, Result};
+use candle_core::backprop::GradStore;
 use candle_core::{Device, Tensor, D};
 use envs::{EnvKind, EnvOptions, OwnedAction};
 use rand::seq::index::sample;
@@ -350,6 +351,27 @@ impl BeliefEncoder {
             BeliefEncoder::Transitions(t) => t.sequence_outputs(episodes, with_last),
         }
     }
+
+    /// `loss` of [`BeliefEncoder::outputs_of`] and its gradients, with the encoder's
+    /// networks differentiated by hand (candle's values, bit for bit).
+    pub(crate) fn differentiate(
+        &self,
+        episodes: &[&Episode],
+        with_last: bool,
+        loss: impl FnOnce(&Tensor) -> Result<Tensor>,
+    ) -> Result<(Tensor, GradStore)> {
+        match self {
+            BeliefEncoder::Recurrent(r) => r.differentiate(
+                &if with_last {
+                    r.sequence_inputs_with_last(episodes)?
+                } else {
+                    r.sequence_inputs(episodes)?
+                },
+                loss,
+            ),
+            BeliefEncoder::Transitions(t) => t.differentiate(episodes, with_last, loss),
+        }
+    }
 }
 
 /// A [`BeliefEncoder`] online.
@@ -566,17 +588,17 @@ impl DeconfoundedImitator {
         ))
     }
 
-    /// The negative ELBO on a batch of the imitator's own episodes: (reconstruction per
-    /// anchor step, KL per step).
+    /// The negative ELBO on a batch of the imitator's own episodes from the encoder's
+    /// outputs `out` on them: (reconstruction per anchor step, KL per step).
     pub(crate) fn elbo(
         &self,
+        out: &Tensor,
         episodes: &[&Episode],
         prepared: &[&Prepared],
         rng: &mut ChaCha8Rng,
     ) -> Result<(Tensor, Tensor)> {
         let (b, t, l) = (episodes.len(), episodes[0].actions.len(), self.config.latent);
-        let out = self.encoder.outputs_of(episodes, false)?;
-        let (mu, log_sigma) = self.split(&out)?;
+        let (mu, log_sigma) = self.split(out)?;
         let eps: Vec<f32> = (0..b * t * l).map(|_| StandardNormal.sample(rng)).collect();
         let z = (&mu + (log_sigma.exp()? * Tensor::from_vec(eps, (b * t, l), &Device::Cpu)?)?)?;
         let (inputs, target, weights, anchors) =
@@ -616,9 +638,15 @@ impl DeconfoundedImitator {
             let idx = sample(rng, replay.len(), c.batch_episodes.min(replay.len()));
             let episodes: Vec<&Episode> = idx.iter().map(|i| &replay[i].0).collect();
             let prepared: Vec<&Prepared> = idx.iter().map(|i| &replay[i].1).collect();
-            let (recon, kl) = self.elbo(&episodes, &prepared, rng)?;
-            let loss = (&recon + (&kl * c.beta)?)?;
-            opt.step(&loss.backward()?, Some(1.0))?;
+            let mut terms = None;
+            let (_, grads) = self.encoder.differentiate(&episodes, false, |out| {
+                let (recon, kl) = self.elbo(out, &episodes, &prepared, rng)?;
+                let loss = (&recon + (&kl * c.beta)?)?;
+                terms = Some((recon, kl));
+                Ok(loss)
+            })?;
+            let (recon, kl) = terms.ok_or_else(|| AgentError::Config("no ELBO".into()))?;
+            opt.step(&grads, Some(1.0))?;
             recon_sum += f64::from(recon.to_scalar::<f32>()?);
             kl_sum += f64::from(kl.to_scalar::<f32>()?);
         }
@@ -1078,5 +1106,55 @@ impl crate::acting::policy::BatchPolicy for DeconfoundedActor<'_> {
     }
     fn beliefs(&self) -> Option<Vec<Vec<f32>>> {
         self.beliefs.clone()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::test_util::gradient_bits;
+    use rand::Rng;
+
+    /// The ELBO's gradients with the encoder differentiated by hand are candle's through
+    /// `outputs_of`, bit for bit, for both encoders (the decoder's included).
+    #[test]
+    fn elbo_gradients_by_hand_are_candles_bit_for_bit() {
+        for kind in [EncoderKind::Recurrent, EncoderKind::Transitions] {
+            let config = DeconfoundedConfig {
+                encoder_kind: kind,
+                ..DeconfoundedConfig::preset(EnvKind::HalfCheetahSpeed, Preset::Smoke)
+            };
+            let im = DeconfoundedImitator::new(4, ActionHead::Gaussian(2), &[3, 1], config, 7).unwrap();
+            let mut rng = ChaCha8Rng::seed_from_u64(5);
+            let mut row = |n: usize| -> Vec<f64> { (0..n).map(|_| rng.random_range(-1.0..1.0)).collect() };
+            let episodes: Vec<Episode> = (0..3)
+                .map(|_| Episode {
+                    obs: (0..12).map(|_| row(4)).collect(),
+                    actions: (0..12).map(|_| OwnedAction::Continuous(row(2))).collect(),
+                    last_obs: row(4),
+                    latent: vec![],
+                })
+                .collect();
+            let prepared: Vec<Prepared> = episodes.iter().map(|e| im.prepare(e).unwrap()).collect();
+            let (refs, prep): (Vec<&Episode>, Vec<&Prepared>) = (episodes.iter().collect(), prepared.iter().collect());
+            let loss_of = |out: &Tensor| {
+                let (recon, kl) = im.elbo(out, &refs, &prep, &mut ChaCha8Rng::seed_from_u64(9))?;
+                Ok((&recon + (&kl * im.config.beta)?)?)
+            };
+            let by_candle = loss_of(&im.encoder.outputs_of(&refs, false).unwrap())
+                .unwrap()
+                .backward()
+                .unwrap();
+            let (_, by_hand) = im.encoder.differentiate(&refs, false, loss_of).unwrap();
+            for params in [im.encoder.params(), &im.model_params] {
+                let expected = gradient_bits(params, &by_candle);
+                assert_eq!(
+                    expected.len(),
+                    params.vars().len(),
+                    "{kind:?}: every parameter has a gradient"
+                );
+                assert_eq!(gradient_bits(params, &by_hand), expected, "{kind:?}");
+            }
+        }
     }
 }

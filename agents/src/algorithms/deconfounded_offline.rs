@@ -238,9 +238,14 @@ impl OfflineImitator {
 
     /// q_off's posterior (mean, log σ) after each whole demonstration, `[B, latent]` each.
     fn offline_posteriors(&self, demos: &[&Episode]) -> Result<(Tensor, Tensor)> {
+        self.last_posteriors(&self.offline_encoder.sequence_outputs(demos, true)?, demos)
+    }
+
+    /// The posteriors after each whole demonstration from q_off's outputs `out` at every
+    /// step of `demos` (the step after the last action included).
+    fn last_posteriors(&self, out: &Tensor, demos: &[&Episode]) -> Result<(Tensor, Tensor)> {
         let b = demos.len();
         let steps = demos[0].obs.len() + 1;
-        let out = self.offline_encoder.sequence_outputs(demos, true)?;
         let last: Vec<u32> = (0..b).map(|i| (i * steps + steps - 1) as u32).collect();
         let out = out.index_select(&Tensor::from_vec(last, b, &Device::Cpu)?, 0)?;
         self.imitator.split(&out)
@@ -249,20 +254,31 @@ impl OfflineImitator {
     /// q_off's sample of θ̃ per demonstration, `[B, latent]`, and KL(q_off ‖ N(0, I)) summed
     /// over the latent, `[B]`.
     fn offline_latents(&self, demos: &[&Episode], rng: &mut ChaCha8Rng) -> Result<(Tensor, Tensor)> {
-        let (b, l) = (demos.len(), self.config.pieces.latent);
-        let (mu, log_sigma) = self.offline_posteriors(demos)?;
+        self.latents_of(self.offline_posteriors(demos)?, rng)
+    }
+
+    /// [`Self::offline_latents`] from the posteriors (mean, log σ), `[B, latent]` each.
+    fn latents_of(&self, (mu, log_sigma): (Tensor, Tensor), rng: &mut ChaCha8Rng) -> Result<(Tensor, Tensor)> {
+        let (b, l) = (mu.dim(0)?, self.config.pieces.latent);
         let eps: Vec<f32> = (0..b * l).map(|_| StandardNormal.sample(rng)).collect();
         let z = (&mu + (log_sigma.exp()? * Tensor::from_vec(eps, (b, l), &Device::Cpu)?)?)?;
         let kl = ((((mu.sqr()? + (&log_sigma * 2.0)?.exp()?)? - (&log_sigma * 2.0)?)? - 1.0)? * 0.5)?;
         Ok((z, kl.sum(D::Minus1)?))
     }
 
-    /// The offline VAE's loss per step on a batch of demonstrations: (the model's
-    /// reconstruction, π_η's negative log-likelihood, the KL per step).
-    fn vae_loss(&self, demos: &[&Episode], prepared: &[&Prepared], rng: &mut ChaCha8Rng) -> Result<[Tensor; 3]> {
+    /// The offline VAE's loss per step on a batch of demonstrations from q_off's outputs
+    /// `out` on them: (the model's reconstruction, π_η's negative log-likelihood, the KL
+    /// per step).
+    fn vae_loss(
+        &self,
+        out: &Tensor,
+        demos: &[&Episode],
+        prepared: &[&Prepared],
+        rng: &mut ChaCha8Rng,
+    ) -> Result<[Tensor; 3]> {
         let im = &self.imitator;
         let (b, t, o) = (demos.len(), demos[0].actions.len(), im.obs_dim());
-        let (z, kl) = self.offline_latents(demos, rng)?;
+        let (z, kl) = self.latents_of(self.last_posteriors(out, demos)?, rng)?;
         // The model on `anchors` steps of each demonstration, one step ahead.
         let (inputs, target, weights, anchors) = im.prediction_rows(prepared, im.config.anchors, 1, rng)?;
         let rows = anchors.len();
@@ -495,9 +511,15 @@ impl OfflineImitator {
                 let idx = sample(&mut rng, demos.len(), c.batch_episodes.min(demos.len()));
                 let batch: Vec<&Episode> = idx.iter().map(|i| &demos[i]).collect();
                 let prep: Vec<&Prepared> = idx.iter().map(|i| &prepared[i]).collect();
-                let [recon, nll, kl] = self.vae_loss(&batch, &prep, &mut rng)?;
-                let loss = ((&recon + &nll)? + (&kl * c.beta)?)?;
-                vae_opt.step(&loss.backward()?, Some(1.0))?;
+                let mut terms = None;
+                let (_, grads) = self.offline_encoder.differentiate(&batch, true, |out| {
+                    let [recon, nll, kl] = self.vae_loss(out, &batch, &prep, &mut rng)?;
+                    let loss = ((&recon + &nll)? + (&kl * c.beta)?)?;
+                    terms = Some([recon, nll, kl]);
+                    Ok(loss)
+                })?;
+                let [recon, nll, kl] = terms.ok_or_else(|| AgentError::Config("no VAE loss".into()))?;
+                vae_opt.step(&grads, Some(1.0))?;
                 for (s, v) in sums.iter_mut().zip([&recon, &nll, &kl]) {
                     *s += f64::from(v.to_scalar::<f32>()?);
                 }
@@ -583,6 +605,53 @@ mod tests {
     impl ExpertPolicy for Walker {
         fn act(&self, obs: &[Observation], _rng: &mut ChaCha8Rng) -> Result<Vec<OwnedAction>> {
             Ok(obs.iter().map(|_| OwnedAction::Continuous(vec![0.3; 6])).collect())
+        }
+    }
+
+    /// The offline VAE's gradients with q_off differentiated by hand are candle's, bit for
+    /// bit, in every network the loss reads (q_off, the model and π_η).
+    #[test]
+    fn vae_gradients_by_hand_are_candles_bit_for_bit() {
+        use crate::test_util::gradient_bits;
+        use rand::Rng;
+        let kind = EnvKind::HalfCheetahSpeed;
+        let im = OfflineImitator::new(
+            4,
+            ActionHead::Gaussian(2),
+            &[3, 1],
+            OfflineConfig::preset(kind, Preset::Smoke),
+            2,
+        )
+        .unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let mut row = |n: usize| -> Vec<f64> { (0..n).map(|_| rng.random_range(-1.0..1.0)).collect() };
+        let demos: Vec<Episode> = (0..3)
+            .map(|_| Episode {
+                obs: (0..10).map(|_| row(4)).collect(),
+                actions: (0..10).map(|_| OwnedAction::Continuous(row(2))).collect(),
+                last_obs: row(4),
+                latent: vec![],
+            })
+            .collect();
+        let prepared: Vec<Prepared> = demos.iter().map(|e| im.imitator.prepare(e).unwrap()).collect();
+        let (batch, prep): (Vec<&Episode>, Vec<&Prepared>) = (demos.iter().collect(), prepared.iter().collect());
+        let loss_of = |out: &Tensor| {
+            let [recon, nll, kl] = im.vae_loss(out, &batch, &prep, &mut ChaCha8Rng::seed_from_u64(8))?;
+            Ok(((&recon + &nll)? + (&kl * im.config.pieces.beta)?)?)
+        };
+        let by_candle = loss_of(&im.offline_encoder.sequence_outputs(&batch, true).unwrap())
+            .unwrap()
+            .backward()
+            .unwrap();
+        let (_, by_hand) = im.offline_encoder.differentiate(&batch, true, loss_of).unwrap();
+        for params in [
+            &im.offline_encoder.params,
+            &im.imitator.model_params,
+            &im.imitator.policy.params,
+        ] {
+            let expected = gradient_bits(params, &by_candle);
+            assert_eq!(expected.len(), params.vars().len(), "every parameter has a gradient");
+            assert_eq!(gradient_bits(params, &by_hand), expected);
         }
     }
 

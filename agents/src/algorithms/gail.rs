@@ -17,8 +17,8 @@ use crate::acting::head::ActionHead;
 use crate::acting::policy::act_lockstep;
 use crate::acting::recurrent::{RecurrentActor, RecurrentConfig, RecurrentPolicy};
 use crate::algorithms::ppo::{
-    gae, learning_rate, normalized_advantages, scale_reward, update, ActorCritic, IterationStats, Minibatch, PpoConfig,
-    PpoOptimizers,
+    gae, learning_rate, normalized_advantages, scale_reward, update, ActorCritic, Differentiated, IterationStats,
+    Minibatch, PpoConfig, PpoOptimizers,
 };
 use crate::numerics::nn::{Mlp, Params};
 use crate::numerics::normalizer::RunningNorm;
@@ -27,6 +27,7 @@ use crate::orchestration::curve::CurvePoint;
 use crate::orchestration::presets::Preset;
 use crate::seeds::imitation::{network, own_episode};
 use crate::{AgentError, Result};
+use candle_core::backprop::GradStore;
 use candle_core::{Device, Tensor};
 use envs::{EnvKind, EnvOptions, OwnedAction};
 use rand::seq::index::sample;
@@ -197,6 +198,38 @@ impl ActorCritic for RecurrentActorCritic {
     }
     fn values(&self, batch: &EpisodeBatch) -> Result<Tensor> {
         Ok(self.critic.sequence_outputs(&batch.inputs)?.squeeze(1)?)
+    }
+
+    /// Both recurrent networks are differentiated by hand ([`RecurrentPolicy::differentiate`]):
+    /// the gradients of candle's `backward` through [`Self::log_prob_and_entropy`] and
+    /// [`Self::values`], bit for bit, with only the heads' losses on candle's autograd.
+    fn policy_gradients(
+        &self,
+        batch: &EpisodeBatch,
+        loss: impl FnOnce(&Tensor, &Tensor) -> Result<Tensor>,
+    ) -> Result<Differentiated> {
+        let actions: Vec<&OwnedAction> = batch.actions.iter().collect();
+        let head = &self.policy.action_head;
+        let mut taken = None;
+        let (_, grads) = self.policy.differentiate(&batch.inputs, |out| {
+            let (log_probs, entropy) = (head.log_prob(out, &actions)?, head.entropy(out)?);
+            let l = loss(&log_probs, &entropy)?;
+            taken = Some((log_probs, entropy));
+            Ok(l)
+        })?;
+        let (log_probs, entropy) = taken.ok_or_else(|| AgentError::Config("no policy loss".into()))?;
+        Ok(Differentiated {
+            grads,
+            log_probs,
+            entropy,
+        })
+    }
+
+    fn value_gradients(&self, batch: &EpisodeBatch, loss: impl FnOnce(&Tensor) -> Result<Tensor>) -> Result<GradStore> {
+        Ok(self
+            .critic
+            .differentiate(&batch.inputs, |values| loss(&values.squeeze(1)?))?
+            .1)
     }
 }
 
@@ -505,6 +538,51 @@ mod tests {
         for (a, b) in y.iter().zip(expect) {
             assert!((a - b).abs() < 1e-5, "{a} vs {b}");
         }
+    }
+
+    /// The generator's hand-differentiated policy and value gradients are candle's, bit
+    /// for bit (the trait's default path, through `log_prob_and_entropy` and `values`).
+    #[test]
+    fn generator_gradients_by_hand_are_candles_bit_for_bit() {
+        use crate::test_util::gradient_bits;
+        let config = RecurrentConfig {
+            embed: 8,
+            gru: 6,
+            head: vec![7],
+        };
+        let ac = RecurrentActorCritic::new(4, ActionHead::Gaussian(2), config, 5).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let noise = Normal::new(0.0, 1.0).unwrap();
+        let episodes: Vec<Episode> = (0..3)
+            .map(|_| Episode {
+                obs: (0..7)
+                    .map(|_| (0..4).map(|_| noise.sample(&mut rng)).collect())
+                    .collect(),
+                actions: (0..7)
+                    .map(|_| OwnedAction::Continuous((0..2).map(|_| noise.sample(&mut rng)).collect()))
+                    .collect(),
+                last_obs: vec![0.0; 4],
+                latent: vec![],
+            })
+            .collect();
+        let refs: Vec<&Episode> = episodes.iter().collect();
+        let batch = EpisodeBatch {
+            inputs: ac.policy.sequence_inputs(&refs).unwrap(),
+            actions: episodes.iter().flat_map(|e| e.actions.iter().cloned()).collect(),
+        };
+        let policy_loss = |lp: &Tensor, ent: &Tensor| Ok((lp.sqr()?.mean_all()? - (ent * 0.01)?)?);
+        let value_loss = |v: &Tensor| Ok(v.sqr()?.mean_all()?);
+        let (lp, ent) = ac.log_prob_and_entropy(&batch).unwrap();
+        let by_candle = policy_loss(&lp, &ent).unwrap().backward().unwrap();
+        let by_hand = ac.policy_gradients(&batch, policy_loss).unwrap().grads;
+        let expected = gradient_bits(&ac.policy.params, &by_candle);
+        assert_eq!(expected.len(), 13, "every policy parameter has a gradient");
+        assert_eq!(gradient_bits(&ac.policy.params, &by_hand), expected);
+        let by_candle = value_loss(&ac.values(&batch).unwrap()).unwrap().backward().unwrap();
+        let by_hand = ac.value_gradients(&batch, value_loss).unwrap();
+        let expected = gradient_bits(&ac.critic.params, &by_candle);
+        assert_eq!(expected.len(), 12, "every value parameter has a gradient");
+        assert_eq!(gradient_bits(&ac.critic.params, &by_hand), expected);
     }
 
     /// `steps` one-step episodes whose s′ is drawn around `centre` in 3 dimensions.

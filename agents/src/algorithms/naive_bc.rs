@@ -76,7 +76,7 @@ pub fn train(
         &mut rng,
         |idx| {
             let picked: Vec<&Episode> = idx.iter().map(|&i| &demos[i]).collect();
-            with_gradients(policy.bc_loss(&picked)?)
+            policy.bc_loss(&picked)
         },
         on_point,
     )
@@ -114,12 +114,6 @@ pub fn adamw(params: &Params, config: &BcConfig) -> AdamW {
             ..Default::default()
         },
     )
-}
-
-/// A loss and its gradients by candle's `backward`.
-pub fn with_gradients(loss: Tensor) -> Result<(Tensor, GradStore)> {
-    let grads = loss.backward()?;
-    Ok((loss, grads))
 }
 
 /// The supervised loop shared by the cloning learners: `config.grad_steps` steps, each on

@@ -14,9 +14,10 @@ use crate::numerics::fused::{contiguous_f32, read_f32};
 use crate::numerics::nn::Params;
 use crate::numerics::simd::vectorized;
 use crate::Result;
+use candle_core::backprop::GradStore;
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 use rand::Rng;
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
 /// One step of `batch` rows: from input gates `x` and hidden gates `g` (both `[B, 3H]`,
 /// biases included, order r, z, n) updates the states `h` (`[B, H]`) in place and writes
@@ -182,10 +183,13 @@ pub fn gru_cell(xg: &Tensor, hg: &Tensor, h: &Tensor) -> Result<Tensor> {
 /// `[B·T, 3H]` (96 MB at paper sizes) was zeroed and added to by candle's gradient store,
 /// on freshly mapped pages, at every step. The op calls candle's matmul on the layouts
 /// candle's own backward pass would, so every value is the two-node form's.
+///
+/// Clones share the saved activations, so that a caller outside autograd keeps them.
+#[derive(Clone)]
 struct GruSequence {
     batch: usize,
     t_len: usize,
-    activations: Mutex<Vec<f32>>,
+    activations: Arc<Mutex<Vec<f32>>>,
 }
 
 /// `a [m, k] @ b [k, n]` through candle's matmul (no unsafe here, gemm speed there).
@@ -261,14 +265,7 @@ impl CustomOp3 for GruSequence {
         hs: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let (g3, inputs, _) = self.shapes(x.dims(), w.dims())?;
-        let (dxw, dw_hh, db) = self.recur_backward(w.narrow(1, inputs, g3 / 3)?, hs, grad)?;
-        // What candle's backward pass of `x.matmul(&w_ih.t())` computes from this
-        // gradient: `grad.matmul(&rhs.t())` with rhs = W_ihᵀ (a product with W_ih itself),
-        // and `lhs.t().matmul(&grad)`, transposed back by the transpose node.
-        let w_ih = w.narrow(1, 0, inputs)?.contiguous()?;
-        let dx = dxw.matmul(&w_ih)?;
-        let dw_ih = x.t()?.matmul(&dxw)?.t()?;
+        let (dx, dw_ih, dw_hh, db) = self.gradients(x, w, hs, grad)?;
         Ok((Some(dx), Some(Tensor::cat(&[&dw_ih, &dw_hh], 1)?), Some(db)))
     }
 }
@@ -289,6 +286,35 @@ fn split_columns(w: &[f32], inputs: usize, width: usize) -> (Vec<f32>, Vec<f32>)
 }
 
 impl GruSequence {
+    fn new(batch: usize, t_len: usize) -> GruSequence {
+        GruSequence {
+            batch,
+            t_len,
+            activations: Arc::default(),
+        }
+    }
+
+    /// The gradients of the inputs `x`, of W_ih, of W_hh and of both biases from the
+    /// states' gradient `grad`, for the forward pass that gave the states `hs` with the
+    /// weights `w = [W_ih | W_hh]`.
+    fn gradients(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        hs: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Tensor, Tensor, Tensor, Tensor)> {
+        let (g3, inputs, _) = self.shapes(x.dims(), w.dims())?;
+        let (dxw, dw_hh, db) = self.recur_backward(w.narrow(1, inputs, g3 / 3)?, hs, grad)?;
+        // What candle's backward pass of `x.matmul(&w_ih.t())` computes from this
+        // gradient: `grad.matmul(&rhs.t())` with rhs = W_ihᵀ (a product with W_ih itself),
+        // and `lhs.t().matmul(&grad)`, transposed back by the transpose node.
+        let w_ih = w.narrow(1, 0, inputs)?.contiguous()?;
+        let dx = dxw.matmul(&w_ih)?;
+        let dw_ih = x.t()?.matmul(&dxw)?.t()?;
+        Ok((dx, dw_ih, dw_hh, db))
+    }
+
     /// (3H, I, H) from the inputs' and the weights' dimensions.
     fn shapes(&self, x: &[usize], w: &[usize]) -> candle_core::Result<(usize, usize, usize)> {
         match (x, w) {
@@ -484,13 +510,51 @@ impl Gru {
     pub fn forward_rows(&self, x: &Tensor, batch: usize, t_len: usize) -> Result<Tensor> {
         let weights = Tensor::cat(&[&self.w_ih, &self.w_hh], 1)?;
         let biases = Tensor::cat(&[&self.b_ih, &self.b_hh], 0)?;
-        let op = GruSequence {
-            batch,
-            t_len,
-            activations: Mutex::default(),
-        };
-        Ok(x.contiguous()?.apply_op3(&weights, &biases, op)?)
+        Ok(x.contiguous()?
+            .apply_op3(&weights, &biases, GruSequence::new(batch, t_len))?)
     }
+
+    /// [`Gru::forward_rows`] outside candle's autograd, with the same values bit for bit:
+    /// the states, and what [`Gru::backward_taped`] needs.
+    pub fn forward_taped(&self, x: &Tensor, batch: usize, t_len: usize) -> Result<(Tensor, GruTape)> {
+        let x = x.detach().contiguous()?;
+        let weights = Tensor::cat(&[&self.w_ih.detach(), &self.w_hh.detach()], 1)?;
+        let biases = Tensor::cat(&[&self.b_ih.detach(), &self.b_hh.detach()], 0)?;
+        let op = GruSequence::new(batch, t_len);
+        let states = x.apply_op3(&weights, &biases, op.clone())?;
+        let tape = GruTape {
+            op,
+            x,
+            weights,
+            states: states.clone(),
+        };
+        Ok((states, tape))
+    }
+
+    /// The gradients of the GRU's weights and biases from the gradient `d_states` of the
+    /// states of [`Gru::forward_taped`], stored in `grads` under the parameters' tensors,
+    /// and the gradient of its inputs, returned: the values candle's `backward` gives
+    /// through [`Gru::forward_rows`], by the same arithmetic.
+    pub fn backward_taped(&self, tape: GruTape, d_states: &Tensor, grads: &mut GradStore) -> Result<Tensor> {
+        let (dx, dw_ih, dw_hh, db) =
+            tape.op
+                .gradients(&tape.x, &tape.weights, &tape.states, &d_states.contiguous()?)?;
+        let g3 = 3 * self.hidden;
+        grads.insert(&self.w_ih, dw_ih.contiguous()?);
+        grads.insert(&self.w_hh, dw_hh);
+        grads.insert(&self.b_ih, db.narrow(0, 0, g3)?.contiguous()?);
+        grads.insert(&self.b_hh, db.narrow(0, g3, g3)?.contiguous()?);
+        Ok(dx)
+    }
+}
+
+/// What [`Gru::forward_taped`] keeps for [`Gru::backward_taped`]: the op with its saved
+/// gate activations, its inputs, its weights side by side and the states it gave.
+pub struct GruTape {
+    op: GruSequence,
+    x: Tensor,
+    weights: Tensor,
+    states: Tensor,
 }
 
 #[cfg(test)]

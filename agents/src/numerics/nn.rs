@@ -196,13 +196,24 @@ impl Mlp {
     /// gradient store's zero-filled sums and without the input's gradient, which nothing
     /// uses.
     pub fn backward_taped(&self, tape: MlpTape, d_out: &Tensor, grads: &mut GradStore) -> Result<()> {
+        self.backward(tape, d_out, grads, false).map(|_| ())
+    }
+
+    /// [`Mlp::backward_taped`], also returning the gradient of the MLP's input (candle's
+    /// value for it), for a network whose input is another network's output.
+    pub fn backward_taped_to_input(&self, tape: MlpTape, d_out: &Tensor, grads: &mut GradStore) -> Result<Tensor> {
+        let d = self.backward(tape, d_out, grads, true)?;
+        d.ok_or_else(|| crate::AgentError::Config("no input gradient".into()))
+    }
+
+    fn backward(&self, tape: MlpTape, d_out: &Tensor, grads: &mut GradStore, to_input: bool) -> Result<Option<Tensor>> {
         let mut d = d_out.contiguous()?;
         if let Some(out) = &self.out {
             let k = out.bias.elem_count();
             let db = read_f32(&d, |g| Ok(column_sums(g, k)))?;
             grads.insert(&out.bias, Tensor::from_vec(db, out.bias.shape(), d.device())?);
             grads.insert(&out.weight, weight_gradient(&tape.last, &d)?);
-            if !self.hidden.is_empty() {
+            if to_input || !self.hidden.is_empty() {
                 d = d.matmul(&out.weight.detach())?;
             }
         }
@@ -213,11 +224,11 @@ impl Mlp {
             grads.insert(&lin.bias, Tensor::from_vec(dbias, lin.bias.shape(), &dev)?);
             grads.insert(affine, Tensor::from_vec(daffine, affine.shape(), &dev)?);
             grads.insert(&lin.weight, weight_gradient(&input, &dz)?);
-            if i > 0 {
+            if to_input || i > 0 {
                 d = dz.matmul(&lin.weight.detach())?;
             }
         }
-        Ok(())
+        Ok(to_input.then_some(d))
     }
 }
 
@@ -233,15 +244,26 @@ impl Mlp {
         loss: impl FnOnce(&Tensor) -> Result<Tensor>,
     ) -> Result<(Tensor, GradStore)> {
         let (out, tape) = self.forward_taped(x)?;
-        let out = Var::from_tensor(&out)?;
-        let loss = loss(out.as_tensor())?;
-        let mut grads = loss.backward()?;
-        let d_out = grads
-            .remove(out.as_tensor())
-            .ok_or_else(|| crate::AgentError::Config("the loss does not depend on the network's output".into()))?;
+        let (loss, d_out, mut grads) = loss_from_leaf(&out, loss)?;
         self.backward_taped(tape, &d_out, &mut grads)?;
         Ok((loss, grads))
     }
+}
+
+/// `loss` of a network's output `out` with the output as a leaf of candle's autograd: the
+/// loss, the output's gradient, and the gradients of whatever else the loss reads. The
+/// network's own part is then differentiated by hand from the output's gradient.
+pub fn loss_from_leaf(
+    out: &Tensor,
+    loss: impl FnOnce(&Tensor) -> Result<Tensor>,
+) -> Result<(Tensor, Tensor, GradStore)> {
+    let out = Var::from_tensor(out)?;
+    let loss = loss(out.as_tensor())?;
+    let mut grads = loss.backward()?;
+    let d_out = grads
+        .remove(out.as_tensor())
+        .ok_or_else(|| crate::AgentError::Config("the loss does not depend on the network's output".into()))?;
+    Ok((loss, d_out, grads))
 }
 
 /// The gradient of `W` in `x Wᵀ` from the output's gradient `d`: `(xᵀ d)ᵀ`, the product

@@ -51,8 +51,8 @@ pub fn imitator_grad_steps(preset: Preset, time: Duration) -> Result<ImitatorThr
     let batch: Vec<&Episode> = episodes.iter().collect();
     let mut opt = AdamW::new(policy.params.vars(), Default::default());
     let mut step = || -> Result<()> {
-        let loss = policy.bc_loss(&batch)?;
-        opt.step(&loss.backward()?, Some(1.0))?;
+        let (_, grads) = policy.bc_loss(&batch)?;
+        opt.step(&grads, Some(1.0))?;
         Ok(())
     };
     step()?;
