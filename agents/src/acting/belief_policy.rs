@@ -88,7 +88,7 @@ impl BeliefPolicy {
 mod tests {
     use super::*;
     use crate::numerics::nn::matrix;
-    use crate::test_util::gradient_bits;
+    use crate::test_util::{assert_same_gradients, random_action};
     use rand::{Rng, SeedableRng};
 
     /// The cloning loss's gradients, taken by hand through the MLP, are candle's bit for
@@ -102,27 +102,15 @@ mod tests {
             let x: Vec<f32> = (0..rows * policy.width())
                 .map(|_| rng.random_range(-2.0..2.0))
                 .collect();
-            let actions: Vec<OwnedAction> = (0..rows)
-                .map(|_| match head {
-                    ActionHead::Gaussian(d) => {
-                        OwnedAction::Continuous((0..d).map(|_| rng.random_range(-1.0..1.0)).collect())
-                    }
-                    ActionHead::Categorical(n) => OwnedAction::Discrete(rng.random_range(0..n)),
-                })
-                .collect();
+            let actions: Vec<OwnedAction> = (0..rows).map(|_| random_action(head, &mut rng)).collect();
             let actions: Vec<&OwnedAction> = actions.iter().collect();
             let nll = |out: &Tensor| policy.head.nll(out, &actions);
             let x = matrix(x, rows, policy.width()).unwrap();
             let by_candle = nll(&policy.forward_tensor(&x).unwrap()).unwrap().backward().unwrap();
             let (loss, by_hand) = policy.mlp.differentiate(&x, nll).unwrap();
-            let expected = gradient_bits(&policy.params, &by_candle);
             let learned_std = usize::from(matches!(head, ActionHead::Gaussian(_)));
-            assert_eq!(
-                expected.len(),
-                8 + learned_std,
-                "{head:?}: every parameter has a gradient"
-            );
-            assert_eq!(gradient_bits(&policy.params, &by_hand), expected, "{head:?}");
+            let what = format!("{head:?}");
+            assert_same_gradients(&policy.params, &by_candle, &by_hand, 8 + learned_std, &what);
             assert!(loss.to_scalar::<f32>().unwrap().is_finite());
         }
     }

@@ -316,7 +316,7 @@ impl crate::acting::policy::BatchPolicy for RecurrentActor<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::test_util::gradient_bits;
+    use crate::test_util::{assert_same_gradients, random_episodes};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -331,23 +331,7 @@ mod tests {
                 head: vec![7],
             };
             let policy = RecurrentPolicy::new(5, head, config, 4).unwrap();
-            let mut rng = ChaCha8Rng::seed_from_u64(2);
-            let action = |rng: &mut ChaCha8Rng| match head {
-                ActionHead::Gaussian(d) => {
-                    OwnedAction::Continuous((0..d).map(|_| rng.random_range(-1.0..1.0)).collect())
-                }
-                ActionHead::Categorical(n) => OwnedAction::Discrete(rng.random_range(0..n)),
-            };
-            let episodes: Vec<Episode> = (0..3)
-                .map(|_| Episode {
-                    obs: (0..9)
-                        .map(|_| (0..5).map(|_| rng.random_range(-2.0..2.0)).collect())
-                        .collect(),
-                    actions: (0..9).map(|_| action(&mut rng)).collect(),
-                    last_obs: vec![0.0; 5],
-                    latent: vec![],
-                })
-                .collect();
+            let episodes = random_episodes(3, 9, 5, head, &mut ChaCha8Rng::seed_from_u64(2));
             let batch: Vec<&Episode> = episodes.iter().collect();
             let actions: Vec<&OwnedAction> = episodes.iter().flat_map(|e| e.actions.iter()).collect();
             let inputs = policy.sequence_inputs(&batch).unwrap();
@@ -358,14 +342,9 @@ mod tests {
                 .backward()
                 .unwrap();
             let (loss, by_hand) = policy.bc_loss(&batch).unwrap();
-            let expected = gradient_bits(&policy.params, &by_candle);
             let learned_std = usize::from(matches!(head, ActionHead::Gaussian(_)));
-            assert_eq!(
-                expected.len(),
-                12 + learned_std,
-                "{head:?}: every parameter has a gradient"
-            );
-            assert_eq!(gradient_bits(&policy.params, &by_hand), expected, "{head:?}");
+            let what = format!("{head:?}");
+            assert_same_gradients(&policy.params, &by_candle, &by_hand, 12 + learned_std, &what);
             assert!(loss.to_scalar::<f32>().unwrap().is_finite());
         }
     }

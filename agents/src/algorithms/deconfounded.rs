@@ -1112,7 +1112,7 @@ impl crate::acting::policy::BatchPolicy for DeconfoundedActor<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::test_util::gradient_bits;
+    use crate::test_util::{assert_same_gradients, random_episodes};
     use rand::Rng;
 
     /// The ELBO's gradients with the encoder differentiated by hand are candle's through
@@ -1125,16 +1125,7 @@ mod tests {
                 ..DeconfoundedConfig::preset(EnvKind::HalfCheetahSpeed, Preset::Smoke)
             };
             let im = DeconfoundedImitator::new(4, ActionHead::Gaussian(2), &[3, 1], config, 7).unwrap();
-            let mut rng = ChaCha8Rng::seed_from_u64(5);
-            let mut row = |n: usize| -> Vec<f64> { (0..n).map(|_| rng.random_range(-1.0..1.0)).collect() };
-            let episodes: Vec<Episode> = (0..3)
-                .map(|_| Episode {
-                    obs: (0..12).map(|_| row(4)).collect(),
-                    actions: (0..12).map(|_| OwnedAction::Continuous(row(2))).collect(),
-                    last_obs: row(4),
-                    latent: vec![],
-                })
-                .collect();
+            let episodes = random_episodes(3, 12, 4, ActionHead::Gaussian(2), &mut ChaCha8Rng::seed_from_u64(5));
             let prepared: Vec<Prepared> = episodes.iter().map(|e| im.prepare(e).unwrap()).collect();
             let (refs, prep): (Vec<&Episode>, Vec<&Prepared>) = (episodes.iter().collect(), prepared.iter().collect());
             let loss_of = |out: &Tensor| {
@@ -1147,13 +1138,8 @@ mod tests {
                 .unwrap();
             let (_, by_hand) = im.encoder.differentiate(&refs, false, loss_of).unwrap();
             for params in [im.encoder.params(), &im.model_params] {
-                let expected = gradient_bits(params, &by_candle);
-                assert_eq!(
-                    expected.len(),
-                    params.vars().len(),
-                    "{kind:?}: every parameter has a gradient"
-                );
-                assert_eq!(gradient_bits(params, &by_hand), expected, "{kind:?}");
+                let what = format!("{kind:?}");
+                assert_same_gradients(params, &by_candle, &by_hand, params.vars().len(), &what);
             }
         }
     }

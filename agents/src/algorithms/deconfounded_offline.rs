@@ -612,7 +612,7 @@ mod tests {
     /// bit, in every network the loss reads (q_off, the model and π_η).
     #[test]
     fn vae_gradients_by_hand_are_candles_bit_for_bit() {
-        use crate::test_util::gradient_bits;
+        use crate::test_util::{assert_same_gradients, random_episodes};
         use rand::Rng;
         let kind = EnvKind::HalfCheetahSpeed;
         let im = OfflineImitator::new(
@@ -623,16 +623,7 @@ mod tests {
             2,
         )
         .unwrap();
-        let mut rng = ChaCha8Rng::seed_from_u64(4);
-        let mut row = |n: usize| -> Vec<f64> { (0..n).map(|_| rng.random_range(-1.0..1.0)).collect() };
-        let demos: Vec<Episode> = (0..3)
-            .map(|_| Episode {
-                obs: (0..10).map(|_| row(4)).collect(),
-                actions: (0..10).map(|_| OwnedAction::Continuous(row(2))).collect(),
-                last_obs: row(4),
-                latent: vec![],
-            })
-            .collect();
+        let demos = random_episodes(3, 10, 4, ActionHead::Gaussian(2), &mut ChaCha8Rng::seed_from_u64(4));
         let prepared: Vec<Prepared> = demos.iter().map(|e| im.imitator.prepare(e).unwrap()).collect();
         let (batch, prep): (Vec<&Episode>, Vec<&Prepared>) = (demos.iter().collect(), prepared.iter().collect());
         let loss_of = |out: &Tensor| {
@@ -649,9 +640,7 @@ mod tests {
             &im.imitator.model_params,
             &im.imitator.policy.params,
         ] {
-            let expected = gradient_bits(params, &by_candle);
-            assert_eq!(expected.len(), params.vars().len(), "every parameter has a gradient");
-            assert_eq!(gradient_bits(params, &by_hand), expected);
+            assert_same_gradients(params, &by_candle, &by_hand, params.vars().len(), "the VAE");
         }
     }
 

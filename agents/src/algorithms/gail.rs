@@ -210,19 +210,11 @@ impl ActorCritic for RecurrentActorCritic {
     ) -> Result<Differentiated> {
         let actions: Vec<&OwnedAction> = batch.actions.iter().collect();
         let head = &self.policy.action_head;
-        let mut taken = None;
-        let (_, grads) = self.policy.differentiate(&batch.inputs, |out| {
-            let (log_probs, entropy) = (head.log_prob(out, &actions)?, head.entropy(out)?);
-            let l = loss(&log_probs, &entropy)?;
-            taken = Some((log_probs, entropy));
-            Ok(l)
-        })?;
-        let (log_probs, entropy) = taken.ok_or_else(|| AgentError::Config("no policy loss".into()))?;
-        Ok(Differentiated {
-            grads,
-            log_probs,
-            entropy,
-        })
+        Differentiated::through_heads(
+            |loss_of_outputs| self.policy.differentiate(&batch.inputs, loss_of_outputs),
+            |out| Ok((head.log_prob(out, &actions)?, head.entropy(out)?)),
+            loss,
+        )
     }
 
     fn value_gradients(&self, batch: &EpisodeBatch, loss: impl FnOnce(&Tensor) -> Result<Tensor>) -> Result<GradStore> {
@@ -544,27 +536,14 @@ mod tests {
     /// for bit (the trait's default path, through `log_prob_and_entropy` and `values`).
     #[test]
     fn generator_gradients_by_hand_are_candles_bit_for_bit() {
-        use crate::test_util::gradient_bits;
+        use crate::test_util::{assert_same_gradients, random_episodes};
         let config = RecurrentConfig {
             embed: 8,
             gru: 6,
             head: vec![7],
         };
         let ac = RecurrentActorCritic::new(4, ActionHead::Gaussian(2), config, 5).unwrap();
-        let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let noise = Normal::new(0.0, 1.0).unwrap();
-        let episodes: Vec<Episode> = (0..3)
-            .map(|_| Episode {
-                obs: (0..7)
-                    .map(|_| (0..4).map(|_| noise.sample(&mut rng)).collect())
-                    .collect(),
-                actions: (0..7)
-                    .map(|_| OwnedAction::Continuous((0..2).map(|_| noise.sample(&mut rng)).collect()))
-                    .collect(),
-                last_obs: vec![0.0; 4],
-                latent: vec![],
-            })
-            .collect();
+        let episodes = random_episodes(3, 7, 4, ActionHead::Gaussian(2), &mut ChaCha8Rng::seed_from_u64(3));
         let refs: Vec<&Episode> = episodes.iter().collect();
         let batch = EpisodeBatch {
             inputs: ac.policy.sequence_inputs(&refs).unwrap(),
@@ -575,14 +554,10 @@ mod tests {
         let (lp, ent) = ac.log_prob_and_entropy(&batch).unwrap();
         let by_candle = policy_loss(&lp, &ent).unwrap().backward().unwrap();
         let by_hand = ac.policy_gradients(&batch, policy_loss).unwrap().grads;
-        let expected = gradient_bits(&ac.policy.params, &by_candle);
-        assert_eq!(expected.len(), 13, "every policy parameter has a gradient");
-        assert_eq!(gradient_bits(&ac.policy.params, &by_hand), expected);
+        assert_same_gradients(&ac.policy.params, &by_candle, &by_hand, 13, "the policy");
         let by_candle = value_loss(&ac.values(&batch).unwrap()).unwrap().backward().unwrap();
         let by_hand = ac.value_gradients(&batch, value_loss).unwrap();
-        let expected = gradient_bits(&ac.critic.params, &by_candle);
-        assert_eq!(expected.len(), 12, "every value parameter has a gradient");
-        assert_eq!(gradient_bits(&ac.critic.params, &by_hand), expected);
+        assert_same_gradients(&ac.critic.params, &by_candle, &by_hand, 12, "the critic");
     }
 
     /// `steps` one-step episodes whose s′ is drawn around `centre` in 3 dimensions.

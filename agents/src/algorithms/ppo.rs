@@ -485,6 +485,31 @@ pub struct Differentiated {
     pub entropy: Tensor,
 }
 
+impl Differentiated {
+    /// `loss(log-probabilities, entropy)` differentiated by a network's hand pass:
+    /// `differentiate` runs the network and hands the loss its output, from which `heads`
+    /// makes both, kept for the update's statistics.
+    pub fn through_heads(
+        differentiate: impl FnOnce(Box<dyn FnOnce(&Tensor) -> Result<Tensor> + '_>) -> Result<(Tensor, GradStore)>,
+        heads: impl FnOnce(&Tensor) -> Result<(Tensor, Tensor)>,
+        loss: impl FnOnce(&Tensor, &Tensor) -> Result<Tensor>,
+    ) -> Result<Self> {
+        let mut taken = None;
+        let (_, grads) = differentiate(Box::new(|out| {
+            let (log_probs, entropy) = heads(out)?;
+            let l = loss(&log_probs, &entropy)?;
+            taken = Some((log_probs, entropy));
+            Ok(l)
+        }))?;
+        let (log_probs, entropy) = taken.ok_or_else(|| AgentError::Config("no policy loss".into()))?;
+        Ok(Self {
+            grads,
+            log_probs,
+            entropy,
+        })
+    }
+}
+
 impl ActorCritic for GaussianActorCritic {
     /// Normalised observations and actions, one row per step.
     type Batch = (Tensor, Tensor);
@@ -506,20 +531,11 @@ impl ActorCritic for GaussianActorCritic {
         (obs, actions): &Self::Batch,
         loss: impl FnOnce(&Tensor, &Tensor) -> Result<Tensor>,
     ) -> Result<Differentiated> {
-        let mut taken = None;
-        let (_, grads) = self.actor.differentiate(obs, |mean| {
-            let log_probs = self.head.gaussian_log_prob(mean, actions)?;
-            let entropy = self.head.entropy(mean)?;
-            let l = loss(&log_probs, &entropy)?;
-            taken = Some((log_probs, entropy));
-            Ok(l)
-        })?;
-        let (log_probs, entropy) = taken.ok_or_else(|| AgentError::Config("no policy loss".into()))?;
-        Ok(Differentiated {
-            grads,
-            log_probs,
-            entropy,
-        })
+        Differentiated::through_heads(
+            |loss_of_means| self.actor.differentiate(obs, loss_of_means),
+            |mean| Ok((self.head.gaussian_log_prob(mean, actions)?, self.head.entropy(mean)?)),
+            loss,
+        )
     }
 
     fn value_gradients(
@@ -746,7 +762,7 @@ pub fn gae(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::test_util::gradient_bits;
+    use crate::test_util::assert_same_gradients;
 
     #[test]
     fn hand_differentiated_mlps_give_candles_gradients_bit_for_bit() {
@@ -769,13 +785,13 @@ mod tests {
         let (logp, entropy) = model.log_prob_and_entropy(&batch).unwrap();
         let by_candle = surrogate(&logp, &entropy).unwrap().backward().unwrap();
         let by_hand = model.policy_gradients(&batch, surrogate).unwrap();
-        let expected = gradient_bits(&model.params, &by_candle);
-        assert_eq!(
-            expected.len(),
+        assert_same_gradients(
+            &model.params,
+            &by_candle,
+            &by_hand.grads,
             9,
-            "every actor parameter and the log-std have gradients"
+            "the actor and the log-std",
         );
-        assert_eq!(gradient_bits(&model.params, &by_hand.grads), expected);
         assert_eq!(
             by_hand.log_probs.to_vec1::<f32>().unwrap(),
             logp.to_vec1::<f32>().unwrap()
@@ -786,9 +802,7 @@ mod tests {
         };
         let by_candle = value_loss(&model.values(&batch).unwrap()).unwrap().backward().unwrap();
         let by_hand = model.value_gradients(&batch, value_loss).unwrap();
-        let expected = gradient_bits(&model.params, &by_candle);
-        assert_eq!(expected.len(), 8, "every critic parameter has a gradient");
-        assert_eq!(gradient_bits(&model.params, &by_hand), expected);
+        assert_same_gradients(&model.params, &by_candle, &by_hand, 8, "the critic");
     }
 
     #[test]
