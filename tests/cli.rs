@@ -77,6 +77,25 @@ fn perf_json_reports_env_and_raw_rates() {
     ] {
         assert!(t[key].as_f64().is_some_and(|x| x > 0.0), "{key}: {t}");
     }
+    // PPO: rounds of the same iterations, the best one reported beside the median.
+    let p = &v["ppo"]["halfcheetah-speed"];
+    let rounds: Vec<f64> = p["round_env_steps_per_s"]
+        .as_array()
+        .expect("the rounds' rates")
+        .iter()
+        .map(|r| r.as_f64().expect("a rate"))
+        .collect();
+    assert_eq!(rounds.len(), 3, "{p}");
+    let best = rounds.iter().copied().fold(0.0, f64::max);
+    assert_eq!(p["train_env_steps_per_s"].as_f64(), Some(best), "{p}");
+    let median = p["median_env_steps_per_s"].as_f64().expect("the median rate");
+    assert!(
+        rounds.iter().filter(|&&r| r <= median).count() >= 2 && median <= best,
+        "{p}"
+    );
+    let fraction = p["fraction_of_all_cores_env_rate"].as_f64().expect("the fraction");
+    let all_cores = t["env_steps_per_s_all_cores"].as_f64().expect("the all-cores rate");
+    assert!((fraction - best / all_cores).abs() < 1e-12, "{p}");
 }
 
 #[test]

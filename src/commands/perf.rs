@@ -38,37 +38,79 @@ pub struct PerfArgs {
 /// The whole PPO training loop (rollout and update) at the expert's real config.
 #[derive(Serialize)]
 struct PpoThroughput {
+    /// The best round's rate: the least disturbed by other work on a shared machine, as
+    /// the env rates are taken.
     train_env_steps_per_s: f64,
+    /// The median round's rate.
+    median_env_steps_per_s: f64,
+    /// Every round's rate, in order.
+    round_env_steps_per_s: Vec<f64>,
+    /// Iterations and env steps of one round.
     iterations: u64,
     env_steps: u64,
-    /// Share of the wall time in physics, policy inference and the update.
+    /// The best round's shares of its wall time in physics, policy inference and the update.
     physics_share: f64,
     inference_share: f64,
     update_share: f64,
-    /// The training rate over the all-cores env step rate of the same run (when measured).
+    /// The best round's rate over the all-cores env step rate of the same run (when
+    /// measured; both are best rounds).
     #[serde(skip_serializing_if = "Option::is_none")]
     fraction_of_all_cores_env_rate: Option<f64>,
 }
 
-fn measure_ppo(kind: EnvKind, budget: Duration) -> anyhow::Result<PpoThroughput> {
+/// Rounds of the PPO measurement: each trains the same iterations from seed 0, so rounds
+/// differ only by what else the machine did meanwhile.
+const PPO_ROUNDS: usize = 3;
+
+/// One round: (env steps/s, iterations, env steps, physics, inference and update shares).
+fn ppo_round(kind: EnvKind, iterations: Option<u64>, budget: Duration) -> anyhow::Result<(f64, u64, u64, [f64; 3])> {
     let config = experts::ppo_config(kind)?;
     let mut trainer = agents::algorithms::ppo::PpoTrainer::new(kind, &envs::EnvOptions::default(), config, 0)?;
     let start = std::time::Instant::now();
     let (mut physics, mut inference, mut update) = (0.0, 0.0, 0.0);
-    while trainer.iteration == 0 || start.elapsed() < budget {
+    let more = |t: &agents::algorithms::ppo::PpoTrainer| match iterations {
+        Some(n) => t.iteration < n,
+        None => t.iteration == 0 || start.elapsed() < budget,
+    };
+    while more(&trainer) {
         let s = trainer.iterate()?;
         physics += s.physics_s;
         inference += s.inference_s;
         update += s.update_s;
     }
     let wall = start.elapsed().as_secs_f64();
+    Ok((
+        trainer.env_steps as f64 / wall,
+        trainer.iteration,
+        trainer.env_steps,
+        [physics / wall, inference / wall, update / wall],
+    ))
+}
+
+/// [`PPO_ROUNDS`] rounds; the first trains for `budget` and sets the others' iterations.
+fn measure_ppo(kind: EnvKind, budget: Duration) -> anyhow::Result<PpoThroughput> {
+    let first = ppo_round(kind, None, budget)?;
+    let (iterations, env_steps) = (first.1, first.2);
+    let mut rounds = vec![first];
+    for _ in 1..PPO_ROUNDS {
+        rounds.push(ppo_round(kind, Some(iterations), budget)?);
+    }
+    let rates: Vec<f64> = rounds.iter().map(|r| r.0).collect();
+    let mut sorted = rates.clone();
+    sorted.sort_by(f64::total_cmp);
+    let best = rounds
+        .iter()
+        .max_by(|a, b| a.0.total_cmp(&b.0))
+        .map_or([0.0; 3], |r| r.3);
     Ok(PpoThroughput {
-        train_env_steps_per_s: trainer.env_steps as f64 / wall,
-        iterations: trainer.iteration,
-        env_steps: trainer.env_steps,
-        physics_share: physics / wall,
-        inference_share: inference / wall,
-        update_share: update / wall,
+        train_env_steps_per_s: sorted[sorted.len() - 1],
+        median_env_steps_per_s: sorted[sorted.len() / 2],
+        round_env_steps_per_s: rates,
+        iterations,
+        env_steps,
+        physics_share: best[0],
+        inference_share: best[1],
+        update_share: best[2],
         fraction_of_all_cores_env_rate: None,
     })
 }
@@ -219,7 +261,7 @@ pub fn run(args: PerfArgs) -> anyhow::Result<()> {
         };
         if !args.skip_ppo {
             eprintln!(
-                "measuring PPO training on {kind} for {:.1} s (at least one iteration) ...",
+                "measuring PPO training on {kind}: {PPO_ROUNDS} rounds of the iterations of {:.1} s (at least one) ...",
                 args.seconds
             );
             let mut p = measure_ppo(kind, budget)?;
@@ -280,23 +322,25 @@ pub fn run(args: PerfArgs) -> anyhow::Result<()> {
     }
     println!();
     println!(
-        "{:<18} {:>20} {:>9} {:>10} {:>8} {:>22}",
-        "PPO training", "env steps/s", "physics", "inference", "update", "of all-cores env rate"
+        "{:<18} {:>14} {:>14} {:>9} {:>10} {:>8} {:>22}",
+        "PPO training", "best steps/s", "median", "physics", "inference", "update", "of all-cores env rate"
     );
     for (name, p) in &out.ppo {
         let fraction = p
             .fraction_of_all_cores_env_rate
             .map_or("-".to_string(), |f| format!("{:.0}%", 100.0 * f));
         println!(
-            "{:<18} {:>20.0} {:>8.0}% {:>9.0}% {:>7.0}% {:>22}",
+            "{:<18} {:>14.0} {:>14.0} {:>8.0}% {:>9.0}% {:>7.0}% {:>22}",
             name,
             p.train_env_steps_per_s,
+            p.median_env_steps_per_s,
             100.0 * p.physics_share,
             100.0 * p.inference_share,
             100.0 * p.update_share,
             fraction
         );
     }
+    println!("{PPO_ROUNDS} rounds of the same iterations; the shares and the fraction are the best round's");
     Ok(())
 }
 

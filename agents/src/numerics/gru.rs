@@ -192,10 +192,17 @@ struct GruSequence {
     activations: Arc<Mutex<Vec<f32>>>,
 }
 
-/// `a [m, k] @ b [k, n]` through candle's matmul (no unsafe here, gemm speed there).
-fn matmul(a: &[f32], m: usize, k: usize, b: &Tensor) -> candle_core::Result<Vec<f32>> {
+/// `f(a [m, k] @ b [k, n])` through candle's matmul (no unsafe here, gemm speed there),
+/// the product read where candle wrote it rather than copied out.
+fn with_product<R>(
+    a: &[f32],
+    m: usize,
+    k: usize,
+    b: &Tensor,
+    f: impl FnOnce(&[f32]) -> candle_core::Result<R>,
+) -> candle_core::Result<R> {
     let a = Tensor::from_slice(a, (m, k), b.device())?;
-    a.matmul(b)?.flatten_all()?.to_vec1::<f32>()
+    read_f32(&a.matmul(b)?, f)
 }
 
 /// Rows `[t]` of a batch-major `[B, T, width]` buffer, gathered into `out` (`[B, width]`),
@@ -343,13 +350,16 @@ impl GruSequence {
         let [r_all, z_all, n_all, hn_all] = quarters(&mut acts);
         let mut h = vec![0.0f32; step];
         let mut x = vec![0.0f32; batch * g3];
+        let mut hg = vec![0.0f32; batch * g3];
         for t in 0..t_len {
-            let mut hg = matmul(&h, batch, hidden, w_t)?;
-            for row in hg.chunks_exact_mut(g3) {
-                for (g, b) in row.iter_mut().zip(b_hh) {
-                    *g += b;
+            with_product(&h, batch, hidden, w_t, |product| {
+                for (row, product) in hg.chunks_exact_mut(g3).zip(product.chunks_exact(g3)) {
+                    for ((g, p), b) in row.iter_mut().zip(product).zip(b_hh) {
+                        *g = p + b;
+                    }
                 }
-            }
+                Ok(())
+            })?;
             gather_step(xw, t, t_len, g3, Some(b_ih), &mut x);
             let span = t * step..(t + 1) * step;
             let keep = [
@@ -423,10 +433,12 @@ impl GruSequence {
                 scatter_step(&dx_t, t, t_len, g3, &mut dx);
                 // Through W_hh into h_{t−1}.
                 if t > 0 {
-                    let through = matmul(&dg[t * step3..(t + 1) * step3], batch, g3, &w_c)?;
-                    for (a, b) in dh.iter_mut().zip(through) {
-                        *a += b;
-                    }
+                    with_product(&dg[t * step3..(t + 1) * step3], batch, g3, &w_c, |through| {
+                        for (a, b) in dh.iter_mut().zip(through) {
+                            *a += b;
+                        }
+                        Ok(())
+                    })?;
                 }
             }
             Ok(())
