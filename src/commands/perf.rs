@@ -10,7 +10,8 @@ use std::time::Duration;
 
 #[derive(Args, Debug)]
 pub struct PerfArgs {
-    /// Measurement time per environment, in seconds.
+    /// Measurement time per environment and part, in seconds (the PPO loop runs three
+    /// rounds of the iterations that the first fits in it).
     #[arg(long, default_value_t = 6.0)]
     seconds: f64,
     /// Measure only this environment.
