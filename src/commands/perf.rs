@@ -63,55 +63,26 @@ struct PpoThroughput {
 /// differ only by what else the machine did meanwhile.
 const PPO_ROUNDS: usize = 3;
 
-/// One round: (env steps/s, iterations, env steps, physics, inference and update shares).
-fn ppo_round(kind: EnvKind, iterations: Option<u64>, budget: Duration) -> anyhow::Result<(f64, u64, u64, [f64; 3])> {
-    let config = experts::ppo_config(kind)?;
-    let mut trainer = agents::algorithms::ppo::PpoTrainer::new(kind, &envs::EnvOptions::default(), config, 0)?;
-    let start = std::time::Instant::now();
-    let (mut physics, mut inference, mut update) = (0.0, 0.0, 0.0);
-    let more = |t: &agents::algorithms::ppo::PpoTrainer| match iterations {
-        Some(n) => t.iteration < n,
-        None => t.iteration == 0 || start.elapsed() < budget,
-    };
-    while more(&trainer) {
-        let s = trainer.iterate()?;
-        physics += s.physics_s;
-        inference += s.inference_s;
-        update += s.update_s;
-    }
-    let wall = start.elapsed().as_secs_f64();
-    Ok((
-        trainer.env_steps as f64 / wall,
-        trainer.iteration,
-        trainer.env_steps,
-        [physics / wall, inference / wall, update / wall],
-    ))
-}
-
 /// [`PPO_ROUNDS`] rounds; the first trains for `budget` and sets the others' iterations.
 fn measure_ppo(kind: EnvKind, budget: Duration) -> anyhow::Result<PpoThroughput> {
-    let first = ppo_round(kind, None, budget)?;
-    let (iterations, env_steps) = (first.1, first.2);
+    let first = ppo_run(kind, None, budget, None)?;
+    let (iterations, env_steps) = (first.iterations, first.env_steps);
     let mut rounds = vec![first];
     for _ in 1..PPO_ROUNDS {
-        rounds.push(ppo_round(kind, Some(iterations), budget)?);
+        rounds.push(ppo_run(kind, Some(iterations), budget, None)?);
     }
-    let rates: Vec<f64> = rounds.iter().map(|r| r.0).collect();
-    let mut sorted = rates.clone();
-    sorted.sort_by(f64::total_cmp);
-    let best = rounds
-        .iter()
-        .max_by(|a, b| a.0.total_cmp(&b.0))
-        .map_or([0.0; 3], |r| r.3);
+    let rates: Vec<f64> = rounds.iter().map(|r| r.env_steps_per_s).collect();
+    rounds.sort_by(|a, b| a.env_steps_per_s.total_cmp(&b.env_steps_per_s));
+    let (best, median) = (&rounds[rounds.len() - 1], &rounds[rounds.len() / 2]);
     Ok(PpoThroughput {
-        train_env_steps_per_s: sorted[sorted.len() - 1],
-        median_env_steps_per_s: sorted[sorted.len() / 2],
+        train_env_steps_per_s: best.env_steps_per_s,
+        median_env_steps_per_s: median.env_steps_per_s,
         round_env_steps_per_s: rates,
         iterations,
         env_steps,
-        physics_share: best[0],
-        inference_share: best[1],
-        update_share: best[2],
+        physics_share: best.shares[0],
+        inference_share: best.shares[1],
+        update_share: best.shares[2],
         fraction_of_all_cores_env_rate: None,
     })
 }
@@ -161,15 +132,24 @@ fn logging_cost(kind: EnvKind, file: &std::path::Path) -> f64 {
     start.elapsed().as_secs_f64() / LOGGED_POINTS as f64
 }
 
+/// One training run of the PPO loop.
+struct PpoRun {
+    env_steps_per_s: f64,
+    iterations: u64,
+    env_steps: u64,
+    /// Shares of the wall time in physics, policy inference and the update.
+    shares: [f64; 3],
+}
+
 /// Trains `kind`'s expert from seed 0 for `iterations` (or, without, for `budget`),
-/// streaming every iteration's point to `file` when given; (iterations, env steps/s). The
-/// live log's last flush is inside the time.
+/// streaming every iteration's point to `file` when given. The live log's last flush is
+/// inside the time.
 fn ppo_run(
     kind: EnvKind,
     iterations: Option<u64>,
     budget: Duration,
     file: Option<&std::path::Path>,
-) -> anyhow::Result<(u64, f64)> {
+) -> anyhow::Result<PpoRun> {
     use recording::live::{LiveLog, Sink};
     let config = experts::ppo_config(kind)?;
     let mut trainer = agents::algorithms::ppo::PpoTrainer::new(kind, &envs::EnvOptions::default(), config, 0)?;
@@ -182,15 +162,22 @@ fn ppo_run(
         Some(n) => t.iteration < n,
         None => t.iteration == 0 || start.elapsed() < budget,
     };
+    let (mut physics, mut inference, mut update) = (0.0, 0.0, 0.0);
     while more(&trainer) {
         let s = trainer.iterate()?;
+        physics += s.physics_s;
+        inference += s.inference_s;
+        update += s.update_s;
         live.point("expert/seed0", &s.point(0));
     }
     drop(live);
-    Ok((
-        trainer.iteration,
-        trainer.env_steps as f64 / start.elapsed().as_secs_f64(),
-    ))
+    let wall = start.elapsed().as_secs_f64();
+    Ok(PpoRun {
+        env_steps_per_s: trainer.env_steps as f64 / wall,
+        iterations: trainer.iteration,
+        env_steps: trainer.env_steps,
+        shares: [physics / wall, inference / wall, update / wall],
+    })
 }
 
 /// Alternates plain and streamed runs of the same iterations.
@@ -199,13 +186,13 @@ fn measure_streaming(kind: EnvKind, budget: Duration) -> anyhow::Result<Streamin
     let file = dir.join("live.rrd");
     // A first plain run, not counted, warms up and sets the iterations of the others.
     let clock = std::time::Instant::now();
-    let (iterations, _) = ppo_run(kind, None, budget, None)?;
+    let iterations = ppo_run(kind, None, budget, None)?.iterations;
     let points_per_s = iterations as f64 / clock.elapsed().as_secs_f64();
     let (mut plain, mut streamed) = (Vec::new(), Vec::new());
     for _ in 0..STREAMING_ROUNDS {
-        plain.push(ppo_run(kind, Some(iterations), budget, None)?.1);
+        plain.push(ppo_run(kind, Some(iterations), budget, None)?.env_steps_per_s);
         let _ = std::fs::remove_file(&file);
-        streamed.push(ppo_run(kind, Some(iterations), budget, Some(&file))?.1);
+        streamed.push(ppo_run(kind, Some(iterations), budget, Some(&file))?.env_steps_per_s);
     }
     recording::read_back(&file)?;
     let _ = std::fs::remove_file(&file);
