@@ -28,6 +28,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
+use std::sync::Arc;
 use std::time::Instant;
 
 /// Every PPO hyperparameter in one place.
@@ -447,7 +448,7 @@ impl PpoTrainer {
 /// A policy and a value function that share no parameters, as PPO trains them.
 pub trait ActorCritic: Sync {
     /// The inputs of one minibatch (rows of steps, or whole episodes).
-    type Batch: Sync;
+    type Batch: Send + Sync;
     /// Log-probabilities `[n]` of the minibatch's taken actions, and the policy's mean
     /// entropy (a scalar).
     fn log_prob_and_entropy(&self, batch: &Self::Batch) -> Result<(Tensor, Tensor)>;
@@ -622,6 +623,14 @@ pub fn normalized_advantages(advantages: &[f32]) -> Vec<f32> {
 /// rollout's `units` (single steps, or whole episodes for a recurrent policy) in shuffled
 /// minibatches of `units_per_minibatch`, built by `minibatch` from unit indices. A last
 /// incomplete minibatch of a pass is skipped, which keeps the gradient scale constant.
+///
+/// The policy and value losses touch disjoint networks and their gradient norms are clipped
+/// apart, so the two networks' steps form two independent chains, run on two threads
+/// (candle's matmuls are single-threaded by design). The value side, the lighter one,
+/// shuffles, builds each minibatch and sends it to the policy side before taking its own
+/// step, so the policy side waits for nothing after the first. Each chain takes the same
+/// steps in the same order as one thread would, and the channel never blocks its sender:
+/// on a single thread the value side runs to the end first.
 #[allow(clippy::too_many_arguments)] // one call site per policy kind; a struct would only rename them
 pub fn update<M: ActorCritic>(
     model: &M,
@@ -629,59 +638,29 @@ pub fn update<M: ActorCritic>(
     config: &PpoConfig,
     units: usize,
     units_per_minibatch: usize,
-    mut minibatch: impl FnMut(&[u32]) -> Result<Minibatch<M::Batch>>,
+    mut minibatch: impl FnMut(&[u32]) -> Result<Minibatch<M::Batch>> + Send,
     rng: &mut ChaCha8Rng,
     stats: &mut IterationStats,
 ) -> Result<()> {
     let mb = units_per_minibatch.clamp(1, units.max(1));
-    let mut order: Vec<u32> = (0..units as u32).collect();
-    let (mut n_mb, mut pl, mut vl, mut kl, mut cf, mut ent) = (0usize, 0.0, 0.0, 0.0, 0.0, 0.0);
     let (lo, hi) = (1.0 - config.clip, 1.0 + config.clip);
-    for _ in 0..config.epochs {
-        order.shuffle(rng);
-        for chunk in order.chunks(mb) {
-            if chunk.len() < mb {
-                continue;
-            }
-            let batch = minibatch(chunk)?;
-            // The policy and value losses touch disjoint networks: differentiate and step
-            // them on two threads (candle's matmuls are single-threaded by design, so the
-            // second core would otherwise idle during the update).
-            let (actor_opt, critic_opt) = (&mut opts.actor, &mut opts.critic);
-            let (policy, value) = rayon::join(
-                || -> Result<(f64, f64, Vec<f32>, Vec<f32>)> {
-                    let mut policy_loss = None;
-                    let d = model.policy_gradients(&batch.inputs, |logp, entropy| {
-                        let surrogate = crate::numerics::fused::clipped_surrogate(
-                            logp,
-                            &batch.old_logp,
-                            &batch.advantages,
-                            config.clip,
-                        )?;
-                        policy_loss = Some(surrogate.clone());
-                        Ok(if config.ent_coef == 0.0 {
-                            surrogate
-                        } else {
-                            (&surrogate - (entropy * config.ent_coef)?)?
-                        })
-                    })?;
-                    let (logp, entropy) = (&d.log_probs, &d.entropy);
-                    let policy_loss = policy_loss.ok_or_else(|| AgentError::Config("no policy loss".into()))?;
-                    actor_opt.step(&d.grads, Some(config.max_grad_norm))?;
-                    let log_ratio: Vec<f32> = logp
-                        .to_vec1::<f32>()?
-                        .iter()
-                        .zip(batch.old_logp.to_vec1::<f32>()?)
-                        .map(|(l, o)| l - o)
-                        .collect();
-                    Ok((
-                        f64::from(policy_loss.to_scalar::<f32>()?),
-                        f64::from(entropy.to_scalar::<f32>()?),
-                        log_ratio.iter().map(|l| l.exp()).collect(),
-                        log_ratio,
-                    ))
-                },
-                || -> Result<f64> {
+    let (actor_opt, critic_opt) = (&mut opts.actor, &mut opts.critic);
+    let (to_policy, batches) = std::sync::mpsc::channel::<Arc<Minibatch<M::Batch>>>();
+    let (value, policy) = rayon::join(
+        move || -> Result<f64> {
+            let mut order: Vec<u32> = (0..units as u32).collect();
+            let mut vl = 0.0;
+            for _ in 0..config.epochs {
+                order.shuffle(rng);
+                for chunk in order.chunks(mb) {
+                    if chunk.len() < mb {
+                        continue;
+                    }
+                    let batch = Arc::new(minibatch(chunk)?);
+                    if to_policy.send(batch.clone()).is_err() {
+                        // The policy side stopped on an error, which it reports.
+                        return Ok(vl);
+                    }
                     let mut value_loss = None;
                     let grads = model.value_gradients(&batch.inputs, |value| {
                         let n = value.elem_count().max(1) as f64;
@@ -695,29 +674,61 @@ pub fn update<M: ActorCritic>(
                     })?;
                     critic_opt.step(&grads, Some(config.max_grad_norm))?;
                     let value_loss = value_loss.ok_or_else(|| AgentError::Config("no value loss".into()))?;
-                    Ok(f64::from(value_loss.to_scalar::<f32>()?))
-                },
-            );
-            let (policy_loss, entropy, ratio_v, lr_v) = policy?;
-            let steps = ratio_v.len().max(1) as f64;
-            pl += policy_loss;
-            ent += entropy;
-            vl += value?;
-            kl += ratio_v
-                .iter()
-                .zip(&lr_v)
-                .map(|(r, l)| f64::from(r - 1.0 - l))
-                .sum::<f64>()
-                / steps;
-            cf += ratio_v
-                .iter()
-                .filter(|&&r| f64::from(r) < lo || f64::from(r) > hi)
-                .count() as f64
-                / steps;
-            n_mb += 1;
-        }
-    }
-    let n = n_mb.max(1) as f64;
+                    vl += f64::from(value_loss.to_scalar::<f32>()?);
+                }
+            }
+            Ok(vl)
+        },
+        move || -> Result<[f64; 5]> {
+            let (mut n_mb, mut pl, mut kl, mut cf, mut ent) = (0usize, 0.0, 0.0, 0.0, 0.0);
+            for batch in batches {
+                let mut policy_loss = None;
+                let d = model.policy_gradients(&batch.inputs, |logp, entropy| {
+                    let surrogate = crate::numerics::fused::clipped_surrogate(
+                        logp,
+                        &batch.old_logp,
+                        &batch.advantages,
+                        config.clip,
+                    )?;
+                    policy_loss = Some(surrogate.clone());
+                    Ok(if config.ent_coef == 0.0 {
+                        surrogate
+                    } else {
+                        (&surrogate - (entropy * config.ent_coef)?)?
+                    })
+                })?;
+                let policy_loss = policy_loss.ok_or_else(|| AgentError::Config("no policy loss".into()))?;
+                actor_opt.step(&d.grads, Some(config.max_grad_norm))?;
+                let log_ratio: Vec<f32> = d
+                    .log_probs
+                    .to_vec1::<f32>()?
+                    .iter()
+                    .zip(batch.old_logp.to_vec1::<f32>()?)
+                    .map(|(l, o)| l - o)
+                    .collect();
+                let ratio: Vec<f32> = log_ratio.iter().map(|l| l.exp()).collect();
+                let steps = ratio.len().max(1) as f64;
+                pl += f64::from(policy_loss.to_scalar::<f32>()?);
+                ent += f64::from(d.entropy.to_scalar::<f32>()?);
+                kl += ratio
+                    .iter()
+                    .zip(&log_ratio)
+                    .map(|(r, l)| f64::from(r - 1.0 - l))
+                    .sum::<f64>()
+                    / steps;
+                cf += ratio
+                    .iter()
+                    .filter(|&&r| f64::from(r) < lo || f64::from(r) > hi)
+                    .count() as f64
+                    / steps;
+                n_mb += 1;
+            }
+            Ok([n_mb as f64, pl, kl, cf, ent])
+        },
+    );
+    let vl = value?;
+    let [n_mb, pl, kl, cf, ent] = policy?;
+    let n = n_mb.max(1.0);
     stats.policy_loss = pl / n;
     stats.value_loss = vl / n;
     stats.approx_kl = kl / n;
