@@ -816,6 +816,83 @@ mod tests {
         assert_same_gradients(&model.params, &by_candle, &by_hand, 8, "the critic");
     }
 
+    /// The update's two chains hand minibatches over a channel: on one thread (a bench's
+    /// cell, a Slurm task with one CPU) the value side must run to the end first, and the
+    /// weights must not depend on how many threads took the steps.
+    #[test]
+    fn the_update_gives_the_same_weights_on_one_thread_as_on_two() {
+        let (obs_dim, act_dim, rows) = (5, 2, 96);
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut draw = |n: usize| -> Vec<f32> { (0..n).map(|_| StandardNormal.sample(&mut rng)).collect() };
+        let (obs, actions, logp, adv, returns) = (
+            draw(rows * obs_dim),
+            draw(rows * act_dim),
+            draw(rows),
+            draw(rows),
+            draw(rows),
+        );
+        let config = PpoConfig::standard(4, vec![8, 8], 3, 16, 1000);
+        let train = |threads: usize| -> (Vec<Vec<f32>>, [f64; 5]) {
+            let model = GaussianActorCritic::new(obs_dim, act_dim, &config.hidden, -0.5, 9).unwrap();
+            let (critic, actor): (Vec<_>, Vec<_>) = model
+                .params
+                .vars()
+                .into_iter()
+                .partition(|(name, _)| name.starts_with("critic."));
+            let mut opts = PpoOptimizers::new(actor, critic, config.lr);
+            let mut stats = IterationStats::default();
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                update(
+                    &model,
+                    &mut opts,
+                    &config,
+                    rows,
+                    config.minibatch_size,
+                    |chunk| {
+                        let n = chunk.len();
+                        let dev = Device::Cpu;
+                        Ok(Minibatch {
+                            inputs: (
+                                matrix(gather_rows(&obs, obs_dim, chunk), n, obs_dim)?,
+                                matrix(gather_rows(&actions, act_dim, chunk), n, act_dim)?,
+                            ),
+                            old_logp: Tensor::from_vec(gather_rows(&logp, 1, chunk), n, &dev)?,
+                            advantages: Tensor::from_vec(gather_rows(&adv, 1, chunk), n, &dev)?,
+                            returns: Tensor::from_vec(gather_rows(&returns, 1, chunk), n, &dev)?,
+                        })
+                    },
+                    &mut ChaCha8Rng::seed_from_u64(1),
+                    &mut stats,
+                )
+            })
+            .unwrap();
+            let weights = model
+                .params
+                .vars()
+                .iter()
+                .map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap())
+                .collect();
+            let s = &stats;
+            (
+                weights,
+                [s.policy_loss, s.value_loss, s.approx_kl, s.clip_fraction, s.entropy],
+            )
+        };
+        let (one, two) = (train(1), train(2));
+        assert_eq!(one, two);
+        let untrained = GaussianActorCritic::new(obs_dim, act_dim, &config.hidden, -0.5, 9).unwrap();
+        let moved = untrained
+            .params
+            .vars()
+            .iter()
+            .zip(&one.0)
+            .filter(|((_, v), w)| v.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap() != **w)
+            .count();
+        assert_eq!(moved, one.0.len(), "every parameter took steps");
+        assert!(one.1.iter().all(|v| v.is_finite()) && one.1[1] > 0.0, "{:?}", one.1);
+    }
+
     #[test]
     fn gae_matches_a_hand_computed_two_step_case() {
         // One env, two steps, γ = 0.5, λ = 1: δ1 = 1 + 0.5·4 − 3 = 0, δ0 = 2 + 0.5·3 − 1 = 2.5,
