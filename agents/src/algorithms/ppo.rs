@@ -116,6 +116,16 @@ impl GaussianActorCritic {
         })
     }
 
+    /// The actor's (with the log-std) and the critic's optimizers, over their parameters.
+    pub fn optimizers(&self, lr: f64) -> PpoOptimizers {
+        let (critic, actor): (Vec<_>, Vec<_>) = self
+            .params
+            .vars()
+            .into_iter()
+            .partition(|(name, _)| name.starts_with("critic."));
+        PpoOptimizers::new(actor, critic, lr)
+    }
+
     /// Normalised observations as a `[rows, obs_dim]` tensor.
     pub fn obs_tensor(&self, rows: &[&[f64]]) -> Result<Tensor> {
         let mut data = Vec::with_capacity(rows.len() * self.obs_dim);
@@ -200,6 +210,30 @@ struct Rollout {
     returns: Vec<f32>,
 }
 
+impl Rollout {
+    /// The minibatch of steps `chunk`, with the (normalised) `advantages` given: plain
+    /// copies of the rows, which cost less than candle's `index_select`.
+    fn minibatch(
+        &self,
+        advantages: &[f32],
+        obs_dim: usize,
+        act_dim: usize,
+        chunk: &[u32],
+    ) -> Result<Minibatch<(Tensor, Tensor)>> {
+        let n = chunk.len();
+        let column = |v: &[f32]| Tensor::from_vec(gather_rows(v, 1, chunk), n, &Device::Cpu);
+        Ok(Minibatch {
+            inputs: (
+                matrix(gather_rows(&self.obs, obs_dim, chunk), n, obs_dim)?,
+                matrix(gather_rows(&self.actions, act_dim, chunk), n, act_dim)?,
+            ),
+            old_logp: column(&self.logp)?,
+            advantages: column(advantages)?,
+            returns: column(&self.returns)?,
+        })
+    }
+}
+
 impl PpoTrainer {
     pub fn new(kind: EnvKind, options: &EnvOptions, config: PpoConfig, seed: u64) -> Result<PpoTrainer> {
         let envs = (0..config.num_envs)
@@ -230,12 +264,7 @@ impl PpoTrainer {
             config.init_log_std,
             seeds::ppo::init(seed),
         )?;
-        let (critic_vars, actor_vars): (Vec<_>, Vec<_>) = model
-            .params
-            .vars()
-            .into_iter()
-            .partition(|(name, _)| name.starts_with("critic."));
-        let opts = PpoOptimizers::new(actor_vars, critic_vars, config.lr);
+        let opts = model.optimizers(config.lr);
         Ok(PpoTrainer {
             config,
             model,
@@ -408,20 +437,7 @@ impl PpoTrainer {
             &config,
             b,
             config.minibatch_size,
-            |chunk| {
-                // A plain copy of the rows: candle's index_select costs more, on one core
-                // while the other waits.
-                let n = chunk.len();
-                Ok(Minibatch {
-                    inputs: (
-                        matrix(gather_rows(&r.obs, obs_dim, chunk), n, obs_dim)?,
-                        matrix(gather_rows(&r.actions, act_dim, chunk), n, act_dim)?,
-                    ),
-                    old_logp: Tensor::from_vec(gather_rows(&r.logp, 1, chunk), n, &Device::Cpu)?,
-                    advantages: Tensor::from_vec(gather_rows(&adv, 1, chunk), n, &Device::Cpu)?,
-                    returns: Tensor::from_vec(gather_rows(&r.returns, 1, chunk), n, &Device::Cpu)?,
-                })
-            },
+            |chunk| r.minibatch(&adv, obs_dim, act_dim, chunk),
             rng,
             stats,
         )
@@ -824,22 +840,17 @@ mod tests {
         let (obs_dim, act_dim, rows) = (5, 2, 96);
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let mut draw = |n: usize| -> Vec<f32> { (0..n).map(|_| StandardNormal.sample(&mut rng)).collect() };
-        let (obs, actions, logp, adv, returns) = (
-            draw(rows * obs_dim),
-            draw(rows * act_dim),
-            draw(rows),
-            draw(rows),
-            draw(rows),
-        );
+        let rollout = Rollout {
+            obs: draw(rows * obs_dim),
+            actions: draw(rows * act_dim),
+            logp: draw(rows),
+            advantages: draw(rows),
+            returns: draw(rows),
+        };
         let config = PpoConfig::standard(4, vec![8, 8], 3, 16, 1000);
         let train = |threads: usize| -> (Vec<Vec<f32>>, [f64; 5]) {
             let model = GaussianActorCritic::new(obs_dim, act_dim, &config.hidden, -0.5, 9).unwrap();
-            let (critic, actor): (Vec<_>, Vec<_>) = model
-                .params
-                .vars()
-                .into_iter()
-                .partition(|(name, _)| name.starts_with("critic."));
-            let mut opts = PpoOptimizers::new(actor, critic, config.lr);
+            let mut opts = model.optimizers(config.lr);
             let mut stats = IterationStats::default();
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             pool.install(|| {
@@ -849,19 +860,7 @@ mod tests {
                     &config,
                     rows,
                     config.minibatch_size,
-                    |chunk| {
-                        let n = chunk.len();
-                        let dev = Device::Cpu;
-                        Ok(Minibatch {
-                            inputs: (
-                                matrix(gather_rows(&obs, obs_dim, chunk), n, obs_dim)?,
-                                matrix(gather_rows(&actions, act_dim, chunk), n, act_dim)?,
-                            ),
-                            old_logp: Tensor::from_vec(gather_rows(&logp, 1, chunk), n, &dev)?,
-                            advantages: Tensor::from_vec(gather_rows(&adv, 1, chunk), n, &dev)?,
-                            returns: Tensor::from_vec(gather_rows(&returns, 1, chunk), n, &dev)?,
-                        })
-                    },
+                    |chunk| rollout.minibatch(&rollout.advantages, obs_dim, act_dim, chunk),
                     &mut ChaCha8Rng::seed_from_u64(1),
                     &mut stats,
                 )
