@@ -239,7 +239,14 @@ fn bandit_smoke_bench_writes_a_summary_and_resumes_without_redoing_cells() {
     }
     let p = first["p_deconfounded_beats_naive"].as_f64().unwrap();
     assert!((0.0..=1.0).contains(&p), "{p}");
-    assert!(first["statistics"].as_str().unwrap().contains("bootstrap"));
+    assert!(first["statistics"].as_str().unwrap().contains("Satterthwaite"));
+    // Two seeds: the summary says its intervals rest on few training runs.
+    assert!(
+        first["caution"].as_str().unwrap().contains("2 training seeds"),
+        "{}",
+        first["caution"]
+    );
+    assert!(first["algos"]["naive-bc"]["worst_seed"]["seed"].is_u64());
     let late = |algo: &str| first["algos"][algo]["best_arm_online"][99].as_f64().unwrap();
     assert!(late("true-interventional") > 0.55 && late("true-conditional") < 0.45);
     for f in ["summary.json", "summary.md", "cells/naive-bc-seed1.json"] {
@@ -254,7 +261,7 @@ fn bandit_smoke_bench_writes_a_summary_and_resumes_without_redoing_cells() {
     assert!(out2.status.success());
     let log = String::from_utf8_lossy(&out2.stderr);
     assert!(
-        log.contains("reusing 15 finished cells") && log.contains("training naive-bc seed 1"),
+        log.contains("reusing 17 finished cells") && log.contains("training naive-bc seed 1"),
         "{log}"
     );
     assert!(!log.contains("training naive-bc seed 0"), "{log}");
@@ -381,6 +388,54 @@ fn a_smoke_sweep_benches_each_strength_and_summarises_them() {
     let e = one_line_error(&bench_args(Some("0.35")));
     assert!(e.contains("environment options"), "{e}");
 
+    // With --default-bench the level at the default strength is that bench, read and not
+    // trained again, so one setting has one number; the other levels keep their own seeds.
+    let reads = dir.join("reads-default");
+    let sweep_args = [
+        "sweep",
+        "--env",
+        "halfcheetah-speed",
+        "--values",
+        "0,0.2",
+        "--algos",
+        "naive-bc",
+        "--seeds",
+        "2",
+        "--preset",
+        "smoke",
+        "--out",
+        reads.to_str().unwrap(),
+        "--default-bench",
+        bench.to_str().unwrap(),
+        "--json",
+    ];
+    let s = json(&sweep_args);
+    let b: Value = serde_json::from_slice(&std::fs::read(bench.join("summary.json")).unwrap()).unwrap();
+    let at_default = &s["points"][1];
+    assert_eq!(at_default["value"], 0.2);
+    assert_eq!(at_default["bench"], "../default");
+    assert_eq!(
+        (at_default["seeds"].as_u64(), s["points"][0]["seeds"].as_u64()),
+        (Some(1), Some(2))
+    );
+    for key in ["normalized", "ci95", "seed_sd", "worst_seed"] {
+        assert_eq!(
+            at_default["algos"]["naive-bc"][key], b["algos"]["naive-bc"][key],
+            "{key}"
+        );
+    }
+    assert!(
+        !reads.join("indicator-noise-0.2").exists(),
+        "the default level was trained again"
+    );
+    let md = std::fs::read_to_string(reads.join("summary.md")).unwrap();
+    assert!(md.contains("Few seeds"), "{md}");
+    // A bench without a learner of the sweep cannot stand for its level.
+    let mut more = sweep_args.to_vec();
+    more[6] = "naive-bc,oracle-bc";
+    let e = one_line_error(&more);
+    assert!(e.contains("is not this sweep's bench"), "{e}");
+
     let e = one_line_error(&["sweep", "--env", "bandit", "--out", out]);
     assert!(e.contains("bandit"), "{e}");
     let e = one_line_error(&["sweep", "--env", "ant-goal", "--values", "1,1", "--out", out]);
@@ -452,6 +507,7 @@ fn every_learner_trains_on_every_env_and_its_checkpoint_replays() {
         let algos = [
             "oracle-bc",
             "naive-bc",
+            "markov-bc",
             "dagger",
             "deconfounded",
             "deconfounded-offline",
@@ -574,6 +630,7 @@ fn mujoco_smoke_benches_write_summary_plot_and_recording_and_resume() {
                 "deconfounded-offline",
                 "exact-belief",
                 "gail",
+                "markov-bc",
                 "naive-bc",
                 "oracle-bc"
             ],
@@ -660,7 +717,7 @@ fn mujoco_smoke_benches_write_summary_plot_and_recording_and_resume() {
         let out2 = succeeds(&args);
         assert!(!half.exists(), "the killed run's temporary file is left");
         let log = String::from_utf8_lossy(&out2.stderr);
-        assert!(log.contains("reusing 13 finished cells"), "{log}");
+        assert!(log.contains("reusing 15 finished cells"), "{log}");
         let second: Value = serde_json::from_slice(&out2.stdout).unwrap();
         for (algo, a) in first["algos"].as_object().unwrap() {
             for key in ["mean_return", "sem_return", "normalized", "mean_metric"] {

@@ -13,7 +13,7 @@ const SEEDS: &str = "2";
 
 /// The learners whose ordering the suite guards (the exact-belief reference has no margin
 /// measured yet, and would add a minute).
-const ALGOS: &str = "oracle-bc,naive-bc,dagger,deconfounded,deconfounded-offline,gail";
+const ALGOS: &str = "oracle-bc,naive-bc,markov-bc,dagger,deconfounded,deconfounded-offline,gail";
 
 /// The offline imitator's margins above naive BC (normalised), set from its four-seed
 /// spread as the others' were (docs/regression.md).
@@ -71,6 +71,7 @@ fn table(s: &Value) -> String {
         "deconfounded",
         "deconfounded-offline",
         "naive-bc",
+        "markov-bc",
         "gail",
     ] {
         let (n, r, m) = score(s, algo);
@@ -125,6 +126,7 @@ fn ordering(s: &Value, m: &Margins) -> Vec<(String, bool)> {
         ),
         ("oracle-bc above random".into(), n("oracle-bc") > 0.0),
         ("dagger above random".into(), n("dagger") > 0.0),
+        ("markov-bc above random".into(), n("markov-bc") > 0.0),
         ("deconfounded above random".into(), n("deconfounded") > 0.0),
         (
             "gail did not diverge (finite, normalised ≥ -0.5)".into(),

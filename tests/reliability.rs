@@ -3,7 +3,7 @@
 
 mod common;
 
-use agents::orchestration::lock::FolderLock;
+use agents::records::lock::FolderLock;
 use common::{deconfound, json, one_line_error, succeeds};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -15,7 +15,7 @@ fn temp(name: &str) -> PathBuf {
     dir
 }
 
-/// How every temporary file's name starts (`agents::orchestration::temporary`).
+/// How every temporary file's name starts (`agents::records::temporary`).
 const TEMPORARY: &str = ".deconfound-tmp-";
 
 /// Every file under `dir` whose name marks it temporary.
@@ -1085,6 +1085,63 @@ fn a_live_recording_through_a_link_to_the_bench_is_refused() {
 }
 
 #[test]
+fn a_live_recording_named_through_dot_dot_is_refused() {
+    // The bench's folder does not exist yet, so nothing can be resolved through it: the
+    // `..` must be resolved by name. Both forms replaced the bench's recording once.
+    let dir = temp("live-dotdot");
+    let bench = dir.join("b5");
+    let parent = dir.file_name().unwrap().to_str().unwrap();
+    for save in [
+        format!("save:{}/cells/../recording.rrd", bench.display()),
+        format!("save:{}/../{parent}/b5/recording.rrd", dir.display()),
+    ] {
+        let e = one_line_error(&smoke_bench(
+            bench.to_str().unwrap(),
+            &["--seeds", "1", "--rerun", &save],
+        ));
+        assert!(e.contains("the recording this command writes"), "{save}: {e}");
+    }
+    // An --out named with `..` is the same folder as its plain name.
+    let out = dir.join("b6/x/..");
+    let save = format!("save:{}/b6/recording.rrd", dir.display());
+    let e = one_line_error(&smoke_bench(out.to_str().unwrap(), &["--seeds", "1", "--rerun", &save]));
+    assert!(e.contains("the recording this command writes"), "{e}");
+    assert!(!dir.join("b5").exists() && !dir.join("b6/recording.rrd").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn rayon_num_threads_is_capped_at_the_cores() {
+    // 100 000 threads, each with its stack, made a half-second train take minutes.
+    let dir = temp("rayon-threads");
+    let mut train = Command::new(env!("CARGO_BIN_EXE_deconfound"))
+        .args([
+            "train", "--env", "bandit", "--algo", "naive-bc", "--preset", "smoke", "--out",
+        ])
+        .arg(&dir)
+        .env("RAYON_NUM_THREADS", "100000")
+        .stderr(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .map(common::Running)
+        .unwrap();
+    let start = std::time::Instant::now();
+    let status = loop {
+        if let Some(status) = train.0.try_wait().unwrap() {
+            break status;
+        }
+        // Far beyond the half second it takes, far below what 100 000 threads take.
+        assert!(
+            start.elapsed().as_secs() < 120,
+            "a smoke train with RAYON_NUM_THREADS=100000 did not end"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    assert!(status.success());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn a_train_inside_a_finished_bench_keeps_a_later_bench_and_collect_out() {
     let dir = temp("inside");
     let out = dir.to_str().unwrap();
@@ -1137,6 +1194,126 @@ fn a_train_inside_a_finished_bench_keeps_a_later_bench_and_collect_out() {
     assert!(!cell.join("deep").exists());
     drop(train);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn train_and_expert_train_never_replace_each_others_curve() {
+    let dir = temp("curves-apart");
+    let (expert, imitator) = (dir.join("expert"), dir.join("imitator"));
+    succeeds(
+        &[
+            &TINY_EXPERT[..],
+            &["--eval-episodes", "1", "--out", expert.to_str().unwrap()],
+        ]
+        .concat(),
+    );
+    let curve = std::fs::read(expert.join("curve.csv")).unwrap();
+    let train = |out: &Path, extra: &[&str]| {
+        let mut a = vec![
+            "train",
+            "--env",
+            "halfcheetah-speed",
+            "--algo",
+            "naive-bc",
+            "--preset",
+            "smoke",
+        ];
+        a.extend(["--out", out.to_str().unwrap()]);
+        a.extend(extra.iter().copied());
+        a.iter().map(|s| s.to_string()).collect::<Vec<_>>()
+    };
+    let args = train(&expert, &["--overwrite"]);
+    let e = one_line_error(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(e.contains("an expert's folder"), "{e}");
+    assert_eq!(
+        std::fs::read(expert.join("curve.csv")).unwrap(),
+        curve,
+        "the expert's curve was replaced"
+    );
+    let args = train(&imitator, &[]);
+    succeeds(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let curve = std::fs::read(imitator.join("curve.csv")).unwrap();
+    let e = one_line_error(&[&TINY_EXPERT[..], &["--out", imitator.to_str().unwrap()]].concat());
+    assert!(e.contains("an imitator's folder"), "{e}");
+    assert_eq!(
+        std::fs::read(imitator.join("curve.csv")).unwrap(),
+        curve,
+        "the imitator's curve was replaced"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_bench_cell_of_a_long_horizon_does_not_overflow_its_stack() {
+    // 50 000 steps (the limit is 100 000) overflowed the 2 MiB stack of the pool's threads
+    // that run a bench's cells, and aborted the bench (exit 134).
+    let dir = temp("long-horizon");
+    let out = dir.join("bench");
+    let smoke = json(&[
+        "bench",
+        "--env",
+        "halfcheetah-speed",
+        "--preset",
+        "smoke",
+        "--algos",
+        "naive-bc",
+        "--seeds",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    let mut budget = smoke["budget"].clone();
+    budget["horizon"] = 50_000.into();
+    budget["demos"] = 2.into();
+    budget["eval_episodes"] = 1.into();
+    let file = dir.join("long.json");
+    std::fs::write(&file, budget.to_string()).unwrap();
+    let long = dir.join("long");
+    let args = [
+        "bench",
+        "--env",
+        "halfcheetah-speed",
+        "--preset",
+        "smoke",
+        "--algos",
+        "naive-bc",
+        "--seeds",
+        "1",
+        "--budget",
+        file.to_str().unwrap(),
+        "--out",
+        long.to_str().unwrap(),
+    ];
+    let run = deconfound(&args);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(long.join("cells/naive-bc-seed0.json").is_file());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_bench_killed_before_its_plan_was_written_resumes() {
+    // What a kill at plan.json's rename left before the plan came first: an empty cells/
+    // and no plan. The rerun recognises its own half-made folder.
+    let dir = temp("half-made");
+    std::fs::create_dir_all(dir.join("cells")).unwrap();
+    succeeds(&smoke_bench(
+        dir.to_str().unwrap(),
+        &["--seeds", "1", "--algos", "naive-bc"],
+    ));
+    assert!(dir.join("summary.json").is_file() && dir.join("cells/naive-bc-seed0.json").is_file());
+    // A cells/ that holds something of its own is still someone else's.
+    let other = temp("half-made-other");
+    std::fs::create_dir_all(other.join("cells")).unwrap();
+    std::fs::write(other.join("cells/notes.txt"), "mine").unwrap();
+    let e = one_line_error(&smoke_bench(
+        other.to_str().unwrap(),
+        &["--seeds", "1", "--algos", "naive-bc"],
+    ));
+    assert!(e.contains("not a bench's folder"), "{e}");
+    assert_eq!(std::fs::read_to_string(other.join("cells/notes.txt")).unwrap(), "mine");
+    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&other);
 }
 
 #[test]

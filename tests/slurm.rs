@@ -312,6 +312,52 @@ fn cell_and_collect_refuse_bad_input_in_one_line() {
         "{printed}"
     );
     assert!(!dir.join("plan.json").exists(), "a dry run writes nothing");
+    // With --json, one JSON object: the scripts, the commands and the cells.
+    let mut as_json = args.to_vec();
+    as_json.push("--json");
+    let dry: Value = serde_json::from_slice(&common::succeeds(&as_json).stdout).unwrap();
+    assert_eq!(
+        (&dry["dry_run"], &dry["cells"]),
+        (&Value::Bool(true), &serde_json::json!(["naive-bc/0"]))
+    );
+    assert!(dry["cells_script"]["text"]
+        .as_str()
+        .unwrap()
+        .contains("#SBATCH --array=0\n"));
+    assert_eq!(dry["submit"].as_array().map(Vec::len), Some(2));
+    // A sweep's dry run: one object for every strength, and no folder or lock made.
+    let sweep_out = dir.with_extension("sweep");
+    let sweep: Value = serde_json::from_slice(
+        &common::succeeds(&[
+            "sweep",
+            "--env",
+            "halfcheetah-speed",
+            "--values",
+            "0,0.5",
+            "--algos",
+            "naive-bc",
+            "--seeds",
+            "1",
+            "--preset",
+            "smoke",
+            "--out",
+            sweep_out.to_str().unwrap(),
+            "--launcher",
+            "slurm",
+            "--dry-run",
+            "--json",
+        ])
+        .stdout,
+    )
+    .unwrap();
+    let values: Vec<&Value> = sweep["levels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| &l["value"])
+        .collect();
+    assert_eq!(values, [&serde_json::json!(0.0), &serde_json::json!(0.5)]);
+    assert!(!sweep_out.exists(), "a sweep's dry run made {}", sweep_out.display());
     // An squeue that fails: the submission is refused before the folder is made.
     let bin = std::env::temp_dir().join(format!("deconfound-slurm-fake-{}", std::process::id()));
     std::fs::create_dir_all(&bin).unwrap();

@@ -1,6 +1,6 @@
 //! Runs the recurrent imitator's training step for profiling:
 //! `imitator_step [cpu|paper] [seconds]` (e.g. under `perf record`).
-use agents::orchestration::presets::Preset;
+use agents::presets::Preset;
 use std::time::Duration;
 
 #[global_allocator]

@@ -6,7 +6,7 @@ use agents::acting::recurrent::{RecurrentActor, RecurrentPolicy};
 use agents::algorithms::naive_bc::{self, BcConfig};
 use agents::bandit::truth::{best_arm_curves, BanditExpert, Evidence, ExactActor};
 use agents::orchestration::learners::{budget, Algo, Imitator, Shapes};
-use agents::orchestration::presets::Preset;
+use agents::presets::Preset;
 use envs::{BanditParams, EnvKind, EnvOptions};
 use std::time::Instant;
 
@@ -71,7 +71,7 @@ fn deconfounded_imitator_escapes_the_conditional_plateau() {
     // The cpu preset with a quarter of its rounds (the replay never fills at this length).
     let cpu = budget(EnvKind::Bandit, Preset::Cpu);
     let config = DeconfoundedConfig {
-        iterations: 10,
+        iterations: 20,
         ..cpu.deconfounded
     };
     let shapes = Shapes::of(EnvKind::Bandit, &EnvOptions::default()).unwrap();

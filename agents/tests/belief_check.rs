@@ -4,7 +4,7 @@
 use agents::acting::eval::eval_seeds;
 use agents::acting::policy::ExpertPolicy;
 use agents::orchestration::learners::{budget, train, Algo, Imitator};
-use agents::orchestration::presets::Preset;
+use agents::presets::Preset;
 use envs::{EnvKind, EnvOptions, Observation, OwnedAction};
 use rand_chacha::ChaCha8Rng;
 

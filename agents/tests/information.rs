@@ -7,7 +7,7 @@ use agents::acting::head::ActionHead;
 use agents::acting::policy::{BatchPolicy, ExpertPolicy};
 use agents::algorithms::deconfounded::{DeconfoundedActor, DeconfoundedConfig, DeconfoundedImitator, EncoderKind};
 use agents::orchestration::learners::{budget, train, train_sharing, Algo, Budget, DemoCache, Shapes};
-use agents::orchestration::presets::Preset;
+use agents::presets::Preset;
 use envs::{EnvKind, EnvOptions, Observation, OwnedAction};
 use rand_chacha::ChaCha8Rng;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -158,7 +158,7 @@ fn never_reads_theta(encoder: EncoderKind) {
         weights(&blind),
         "{encoder:?}: θ in the demonstrations changed the training"
     );
-    let strip = |c: &[agents::orchestration::curve::CurvePoint]| -> Vec<Vec<(String, f64)>> {
+    let strip = |c: &[agents::records::curve::CurvePoint]| -> Vec<Vec<(String, f64)>> {
         c.iter()
             .map(|p| {
                 p.values

@@ -6,11 +6,11 @@
 use agents::acting::eval::{eval_seeds, mean_sem, run_lockstep};
 use agents::algorithms::ppo::{GaussianActorCritic, IterationStats, PpoConfig, PpoTrainer};
 use agents::numerics::normalizer::RunningNorm;
-use agents::orchestration::checkpoint::{
+use agents::records::checkpoint::{
     check_recorded_sha256, load_json_strict, load_sealed_tensors, load_tensors, restore_vars, save_json,
     save_sealed_tensors, save_tensors, sha256_hex,
 };
-use agents::orchestration::curve::write_csv;
+use agents::records::curve::write_csv;
 use agents::{AgentError, Result};
 use candle_core::{DType, Device, Tensor};
 use envs::{EnvKind, EnvOptions, EpisodeResult, Observation, OwnedAction};
@@ -198,7 +198,7 @@ impl Expert {
             embedded(kind).ok_or_else(|| AgentError::Config(format!("{kind} has no trained expert")))?;
         let json_path = origin.join("expert.json");
         let meta: ExpertMeta =
-            agents::orchestration::validate::from_json_strict(json).map_err(|e| AgentError::Checkpoint {
+            agents::records::checkpoint::from_json_strict(json).map_err(|e| AgentError::Checkpoint {
                 path: json_path.display().to_string(),
                 detail: format!("corrupt metadata: {e}"),
             })?;

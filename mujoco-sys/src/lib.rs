@@ -9,8 +9,8 @@ pub mod ffi;
 mod model;
 mod version;
 
-pub use model::{Data, GeomType, Model, Warning};
-pub use version::{check_version, ensure_version, HEADER_VERSION};
+pub use model::{ensure_version, Data, GeomType, Model, Warning};
+pub use version::{check_version, HEADER_VERSION};
 
 /// Everything that can go wrong when talking to MuJoCo.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]

@@ -1,9 +1,10 @@
-use crate::{ffi, version::ensure_version, MjError};
+use crate::version::{check_version, HEADER_VERSION};
+use crate::{ffi, MjError};
 use std::alloc::{alloc_zeroed, dealloc, Layout};
 use std::cell::RefCell;
 use std::ffi::{c_char, c_int, CStr, CString};
 use std::ptr::NonNull;
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 // ---------------------------------------------------------------------------------------
 // Error and warning hooks
@@ -39,13 +40,28 @@ unsafe extern "C" fn on_error(msg: *const c_char) {
 
 /// Routes MuJoCo's warnings to [`Data::take_warning`] instead of a `MUJOCO_LOG.TXT` file in
 /// the working directory, and its fatal errors to one line on stderr.
-pub(crate) fn install_hooks() {
+fn install_hooks() {
     // SAFETY: the hooks are plain global function pointers; they are set once, before any
     // model is loaded (ensure_version runs inside a OnceLock), and never changed again.
     unsafe {
         ffi::mju_user_warning = Some(on_warning);
         ffi::mju_user_error = Some(on_error);
     }
+}
+
+/// Checks the loaded library once per process and installs MuJoCo's error and warning
+/// hooks. Every entry point of the safe layer calls this first.
+pub fn ensure_version() -> Result<(), MjError> {
+    static CHECKED: OnceLock<Result<(), MjError>> = OnceLock::new();
+    CHECKED
+        .get_or_init(|| {
+            // SAFETY: mj_version takes no arguments and only returns a constant.
+            let library = unsafe { ffi::mj_version() };
+            check_version(HEADER_VERSION, library)?;
+            install_hooks();
+            Ok(())
+        })
+        .clone()
 }
 
 // ---------------------------------------------------------------------------------------

@@ -2,7 +2,6 @@
 //! the struct layouts in [`crate::ffi`] are only valid for that version.
 
 use crate::{ffi, MjError};
-use std::sync::OnceLock;
 
 /// The MuJoCo version of the headers the bindings were generated from (222 for 2.2.2).
 pub const HEADER_VERSION: i32 = ffi::mjVERSION_HEADER as i32;
@@ -14,21 +13,6 @@ pub fn check_version(header: i32, library: i32) -> Result<(), MjError> {
     } else {
         Err(MjError::VersionMismatch { header, library })
     }
-}
-
-/// Checks the loaded library once per process and installs MuJoCo's error and warning
-/// hooks. Every entry point of the safe layer calls this first.
-pub fn ensure_version() -> Result<(), MjError> {
-    static CHECKED: OnceLock<Result<(), MjError>> = OnceLock::new();
-    CHECKED
-        .get_or_init(|| {
-            // SAFETY: mj_version takes no arguments and only returns a constant.
-            let library = unsafe { ffi::mj_version() };
-            check_version(HEADER_VERSION, library)?;
-            crate::model::install_hooks();
-            Ok(())
-        })
-        .clone()
 }
 
 #[cfg(test)]
@@ -57,6 +41,6 @@ mod tests {
     #[test]
     fn installed_library_matches_headers() {
         assert_eq!(HEADER_VERSION, 222);
-        ensure_version().expect("system MuJoCo must match its headers");
+        crate::ensure_version().expect("system MuJoCo must match its headers");
     }
 }

@@ -15,10 +15,11 @@ from .envs import ConfoundedEnv, ConfoundedVectorEnv, env_name
 STATISTICS = (
     "normalised score of an episode = (return - random) / (expert - random), with the random and "
     "expert references of the evaluation (robots: mean returns on the same evaluation seeds; "
-    "bandit: exact expectations); ci95: percentile bootstrap of the mean (2000 resamples, fixed "
-    "resampling seed) over the evaluation episodes, and for pool_seeds over the training seeds, "
-    "then each drawn seed's episodes, as a bench summary; iqm: mean of the middle half of all "
-    "episode scores"
+    "bandit: exact expectations); ci95: for one training seed a Student t interval over the "
+    "evaluation episodes, and for pool_seeds the interval of a bench summary: mean +- t * sqrt(V) "
+    "with V the variance of the mean of the crossed design of training seeds x shared evaluation "
+    "episodes (two-way ANOVA components, Satterthwaite's degrees of freedom); iqm: mean of the "
+    "middle half of all episode scores"
 )
 
 
@@ -204,7 +205,7 @@ def evaluate(
 ) -> dict:
     """Scores ``policy`` under the benchmark's protocol: the evaluation seeds, horizon and
     episode count of ``preset``, returns normalised by the random and expert references on
-    the same seeds, and a bootstrap 95% interval over the episodes: the numbers a bench
+    the same seeds, and a t 95% interval over the episodes: the numbers a bench
     summary reports for one training seed.
 
     ``policy`` is called on each observation and returns an action; where it has a
@@ -268,10 +269,12 @@ def evaluate(
 def pool_seeds(results: list) -> dict:
     """The statistics a bench summary reports for one learner, from ``evaluate`` results of
     its training seeds (same env, preset, options and observation): the mean normalised
-    score over every (seed, episode), its two-level bootstrap 95% interval (seeds, then each
-    drawn seed's episodes), the interquartile mean of the pooled scores, and the mean return
-    with its standard error over seeds. This, not one ``evaluate``, is what a table's row
-    is: set a new method's ``pool_seeds`` of three seeds beside it."""
+    score over every (seed, episode), its 95% interval for seeds crossed with the shared
+    evaluation episodes (as a bench summary computes it), the interquartile mean of the
+    pooled scores, and the mean return with its standard error over seeds. This, not one
+    ``evaluate``, is what a table's row is: set a new method's ``pool_seeds`` of ten seeds
+    beside it, as the tables have (below 5 its interval knows little of the spread between
+    training runs)."""
     if not isinstance(results, (list, tuple)) or not results or not all(isinstance(r, dict) for r in results):
         raise _native.Error("pool_seeds takes a list of evaluate() results, one per training seed")
     keys = ("env", "preset", "episodes", "horizon", "observation", "env_options", "seeds")

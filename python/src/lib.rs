@@ -13,9 +13,9 @@ use agents::acting::episode::Episode;
 use agents::acting::eval::eval_seeds;
 use agents::acting::policy::ExpertPolicy;
 use agents::orchestration::learners::{budget, demos_for};
-use agents::orchestration::presets::Preset;
 use agents::orchestration::protocol::{references, References};
 use agents::orchestration::stats::score_stats;
+use agents::presets::Preset;
 use envs::{Action, ActionSpace, AntIndicator, EnvKind, EnvOptions, Observation, OwnedAction};
 use pyo3::create_exception;
 use pyo3::exceptions::PyValueError;
@@ -586,7 +586,7 @@ fn protocol<'py>(
     let options = b.env_options(&options_of(None, indicator_noise, indicator)?);
     let expert = experts::shipped_policy(kind).map_err(err)?;
     let refs: References = py
-        .detach(|| references(kind, &options, b.eval_episodes, expert.as_ref()))
+        .detach(|| references(kind, &options, b.eval_set, b.eval_episodes, expert.as_ref()))
         .map_err(err)?;
     let d = PyDict::new(py);
     d.set_item("seeds", eval_seeds(b.eval_episodes))?;
@@ -598,9 +598,9 @@ fn protocol<'py>(
     Ok(d)
 }
 
-/// Mean, percentile-bootstrap 95% interval and interquartile mean of normalised scores,
-/// `scores[seed][episode]`, as a bench summary has them (the bootstrap draws seeds, then
-/// each drawn seed's episodes; with one seed, its episodes).
+/// Mean, 95% interval and interquartile mean of normalised scores, `scores[seed][episode]`,
+/// as a bench summary has them (the crossed design's t interval: seeds, shared episodes and
+/// their interaction; with one seed, a t interval over its episodes).
 #[pyfunction]
 fn score(scores: Vec<Vec<f64>>) -> PyResult<(f64, [f64; 2], f64)> {
     if scores.is_empty() || scores.iter().any(Vec::is_empty) {

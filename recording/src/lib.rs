@@ -10,7 +10,7 @@
 //! disk is full; this way a full disk is an error like any other write's). [`live`]
 //! streams the same curves while a run trains.
 
-use agents::orchestration::curve::CurvePoint;
+use agents::records::curve::CurvePoint;
 use envs::EnvKind;
 use rerun::{RecordingStream, RecordingStreamBuilder};
 use std::collections::{BTreeMap, BTreeSet};
@@ -391,7 +391,7 @@ pub struct Contents {
 /// regular file holding a rerun recording (someone's notes are never replaced by one);
 /// `true` when a recording is there, which the new one replaces.
 pub fn check_target(path: &Path) -> Result<bool> {
-    agents::orchestration::checkpoint::check_replaceable(path)?;
+    agents::records::checkpoint::check_replaceable(path)?;
     if path.extension().and_then(|e| e.to_str()) != Some("rrd") {
         return Err(io_err(path, "a recording's file name must end in .rrd"));
     }

@@ -10,7 +10,7 @@
 //! is one warning line, and the run goes on without streaming.
 
 use crate::{layout, Recording, Result, Target};
-use agents::orchestration::curve::CurvePoint;
+use agents::records::curve::CurvePoint;
 use envs::EnvKind;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -94,7 +94,7 @@ impl Recording {
         };
         let (stream, target) = match sink {
             Sink::Save(path) => {
-                agents::orchestration::checkpoint::check_replaceable(path)?;
+                agents::records::checkpoint::check_replaceable(path)?;
                 // Never replaced: a recording there is kept and followed; anything else is refused.
                 let messages = match std::fs::symlink_metadata(path) {
                     Ok(_) => crate::read_messages(path)?,
@@ -152,7 +152,7 @@ impl Recording {
                 storages.push(storage);
                 let bytes = rerun::sink::MemorySinkStorage::concat_memory_sinks_as_bytes(&storages)
                     .map_err(|e| crate::io_err(path, format!("cannot encode: {e}")))?;
-                Ok(agents::orchestration::checkpoint::write_atomic(path, &bytes)?)
+                Ok(agents::records::checkpoint::write_atomic(path, &bytes)?)
             }
             Target::Rewritten {
                 path,
@@ -166,7 +166,7 @@ impl Recording {
                 }
                 let bytes = re_log_encoding::Encoder::encode(messages.iter().map(Ok))
                     .map_err(|e| crate::io_err(path, format!("cannot encode: {e}")))?;
-                Ok(agents::orchestration::checkpoint::write_atomic(path, &bytes)?)
+                Ok(agents::records::checkpoint::write_atomic(path, &bytes)?)
             }
             Target::Viewer => self
                 .stream

@@ -5,8 +5,10 @@
 mod cells;
 mod collect;
 mod plan;
+mod record;
 mod report;
 mod slurm;
+mod summary;
 mod sweep;
 pub(crate) use report::{run_style, scores};
 
@@ -17,7 +19,7 @@ pub use sweep::{run as run_sweep, SweepArgs};
 use super::support::{command_line, expert_for, print_json, progress_bar, take_output_folder};
 use super::COMMIT;
 use agents::orchestration::learners;
-use agents::orchestration::lock::FolderLock;
+use agents::records::lock::FolderLock;
 use anyhow::{bail, Context};
 use cells::{longest_first, train_cell, Setup};
 use clap::Args;
@@ -37,7 +39,7 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=plan::MAX_SEEDS))]
     seeds: u64,
     #[arg(long, default_value = "cpu")]
-    preset: agents::orchestration::presets::Preset,
+    preset: agents::presets::Preset,
     /// Output folder (default: results/<env>). A rerun with the same folder reuses the
     /// (learner, seed) cells that already finished.
     #[arg(long)]
@@ -65,6 +67,20 @@ pub struct BenchArgs {
 }
 
 impl BenchArgs {
+    /// Whether the bench's environment is the env's default one (its default strength).
+    fn is_default_strength(&self) -> bool {
+        let with = envs::EnvOptions {
+            indicator_noise: self.env_args.indicator_noise,
+            indicator: self.env_args.indicator,
+            ..Default::default()
+        };
+        let default = envs::EnvOptions {
+            indicator_noise: None,
+            ..with.clone()
+        };
+        self.env.resolve(&with) == self.env.resolve(&default)
+    }
+
     /// The plan of this bench: its learners, cells and the budget, resolved once.
     fn plan(&self) -> anyhow::Result<Plan> {
         let kind = self.env;
@@ -84,6 +100,18 @@ impl BenchArgs {
 }
 
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
+    if let Some(dry) = launch(&args)? {
+        if args.json {
+            print_json(&dry)?;
+        } else {
+            dry.print();
+        }
+    }
+    Ok(())
+}
+
+/// Runs the bench here or submits it to Slurm; a Slurm dry run returns what it would do.
+pub(crate) fn launch(args: &BenchArgs) -> anyhow::Result<Option<slurm::DryRun>> {
     let plan = args.plan()?;
     let out = args
         .out
@@ -98,7 +126,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         }
         slurm::Launcher::Local => {
             args.slurm.refuse_unless(args.launcher)?;
-            run_here(&plan, &out, &args.rerun, args.json)
+            run_here(&plan, &out, &args.rerun, args.json).map(|()| None)
         }
     }
 }
@@ -120,7 +148,6 @@ fn run_here(plan: &Plan, out: &Path, rerun: &super::options::RerunArgs, json: bo
     rerun.check_not(&out.join("recording.rrd"))?;
     Plan::check_folder(out)?;
     let _lock = take_bench_folder(out)?;
-    std::fs::create_dir_all(&cells_dir).with_context(|| format!("cannot create {}", cells_dir.display()))?;
     super::plot::ensure_font()?;
     let mut setup = Setup::new(plan)?;
     setup.live = rerun.start(
@@ -133,7 +160,10 @@ fn run_here(plan: &Plan, out: &Path, rerun: &super::options::RerunArgs, json: bo
     // foreign output folder fails at once with one line.
     plan.check_nothing_left_out(&cells_dir)?;
     let (done, todo) = plan.progress(&cells_dir)?;
+    // The plan first, then its folders: a bench killed in between leaves a folder that
+    // its rerun recognises as its own.
     plan.save(out)?;
+    std::fs::create_dir_all(&cells_dir).with_context(|| format!("cannot create {}", cells_dir.display()))?;
     // A resumed bench's live recording starts with the cells it reuses.
     for cell in &done {
         let (run, label, color) = run_style(&cell.algo, cell.seed);

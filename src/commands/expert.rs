@@ -92,6 +92,12 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     a.env.make(&env_options)?;
     let out = a.out.unwrap_or_else(|| default_train_dir(a.env));
     let _lock = take_output_folder(&out)?;
+    // Never an imitator's folder: its curve.csv would be replaced.
+    super::support::refuse_to_replace(
+        &out,
+        &["imitator.json", "imitator.safetensors"],
+        "it is an imitator's folder, whose curve.csv an expert's would replace; choose another --out",
+    )?;
     // A run resumes from its checkpoint; without one, the folder must not hold an expert
     // or a curve that the new run would replace.
     if !out.join("checkpoint.safetensors").exists() {

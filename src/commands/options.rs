@@ -60,6 +60,11 @@ pub struct LearnerArgs {
     /// the thesis's) or `transitions` (a product of per-transition Gaussian factors).
     #[arg(long, value_name = "ENCODER")]
     pub encoder: Option<agents::algorithms::deconfounded::EncoderKind>,
+    /// The evaluation episodes that score the run: `report` (the default: the episodes
+    /// every table reports) or `validation` (a disjoint set of seeds, to choose a budget or
+    /// a hyperparameter on without tuning on the reported episodes).
+    #[arg(long, value_name = "SET")]
+    pub eval_set: Option<agents::acting::eval::EvalSet>,
 }
 
 impl LearnerArgs {
@@ -68,16 +73,16 @@ impl LearnerArgs {
     pub fn budget(
         &self,
         kind: envs::EnvKind,
-        preset: agents::orchestration::presets::Preset,
+        preset: agents::presets::Preset,
         env: &envs::EnvOptions,
     ) -> anyhow::Result<agents::orchestration::learners::Budget> {
         use anyhow::Context;
         let mut budget = match &self.budget {
             None => agents::orchestration::learners::budget(kind, preset),
             Some(path) => {
-                let text = agents::orchestration::checkpoint::read_json_text(path)
+                let text = agents::records::checkpoint::read_json_text(path)
                     .with_context(|| format!("--budget {}", path.display()))?;
-                agents::orchestration::validate::from_json_strict(&text)
+                agents::records::checkpoint::from_json_strict(&text)
                     .map_err(|e| anyhow::anyhow!("--budget {}: {e}", path.display()))?
             }
         };
@@ -86,6 +91,7 @@ impl LearnerArgs {
         d.act_on = self.act_on.unwrap_or(d.act_on);
         d.decoder = self.decoder.unwrap_or(d.decoder);
         d.encoder_kind = self.encoder.unwrap_or(d.encoder_kind);
+        budget.eval_set = self.eval_set.unwrap_or(budget.eval_set);
         if let Some(path) = &self.budget {
             budget
                 .check(kind, env)

@@ -264,10 +264,7 @@ pub fn run(args: PerfArgs) -> anyhow::Result<()> {
     }
     let mut imitator = BTreeMap::new();
     if !args.skip_imitator {
-        for preset in [
-            agents::orchestration::presets::Preset::Cpu,
-            agents::orchestration::presets::Preset::Paper,
-        ] {
+        for preset in [agents::presets::Preset::Cpu, agents::presets::Preset::Paper] {
             eprintln!("measuring the recurrent imitator at the {preset} sizes (at least one gradient step) ...");
             imitator.insert(
                 preset.name(),

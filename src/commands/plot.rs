@@ -85,11 +85,9 @@ pub fn write_png(path: &Path, title: &str, panels: &[Panel]) -> anyhow::Result<(
         bail!("nothing to plot");
     }
     // plotters picks the format by the extension: the temporary file keeps `.png`.
-    Ok(agents::orchestration::checkpoint::write_via(
-        path,
-        Some("png"),
-        |tmp| draw(tmp, title, panels),
-    )?)
+    Ok(agents::records::checkpoint::write_via(path, Some("png"), |tmp| {
+        draw(tmp, title, panels)
+    })?)
 }
 
 fn draw(path: &Path, title: &str, panels: &[Panel]) -> Result<(), Box<dyn std::error::Error>> {

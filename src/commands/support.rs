@@ -28,29 +28,40 @@ pub fn expert_for(
 
 /// Takes the output folder `dir` for this process alone before any work starts: creates
 /// it, checks that files can be written into it (with a temporary file of its own, removed
-/// at once) and locks it against any other run (see `agents::orchestration::lock`).
-pub fn take_output_folder(dir: &std::path::Path) -> anyhow::Result<agents::orchestration::lock::FolderLock> {
+/// at once) and locks it against any other run (see `agents::records::lock`).
+pub fn take_output_folder(dir: &std::path::Path) -> anyhow::Result<agents::records::lock::FolderLock> {
     use anyhow::Context;
     // Locked first: a run refused because the folder lies inside a held one creates nothing.
-    let lock = agents::orchestration::lock::FolderLock::exclusive(dir)?;
-    let probe = agents::orchestration::temporary::path_for(&dir.join("write-probe"), None);
+    let lock = agents::records::lock::FolderLock::exclusive(dir)?;
+    let probe = agents::records::temporary::path_for(&dir.join("write-probe"), None);
     let written = std::fs::write(&probe, b"ok");
     let _ = std::fs::remove_file(&probe);
     written.with_context(|| format!("the output folder {} is not writable", dir.display()))?;
     Ok(lock)
 }
 
-/// `path` with its folder resolved through every link (`path` itself need not exist): two
-/// names of one file compare equal.
+/// `path` resolved through every link of its longest existing ancestor, and its `.` and
+/// `..` after that resolved by name (`path` itself, and folders a command will create,
+/// need not exist): two names of one file compare equal, `b/../x` and `x` included.
 pub fn real_path(path: &std::path::Path) -> Option<std::path::PathBuf> {
-    let parent = path
-        .parent()
-        .filter(|d| !d.as_os_str().is_empty())
-        .unwrap_or(std::path::Path::new("."));
-    let parent = std::fs::canonicalize(parent)
-        .or_else(|_| std::path::absolute(parent))
-        .ok()?;
-    Some(parent.join(path.file_name()?))
+    use std::path::{Component, PathBuf};
+    let absolute = std::path::absolute(path).ok()?;
+    let components: Vec<Component> = absolute.components().collect();
+    // The longest prefix that exists, through its links.
+    let (mut real, rest) = (0..=components.len()).rev().find_map(|n| {
+        let prefix: PathBuf = components[..n].iter().collect();
+        std::fs::canonicalize(&prefix).ok().map(|real| (real, &components[n..]))
+    })?;
+    for c in rest {
+        match c {
+            Component::ParentDir => {
+                real.pop();
+            }
+            Component::Normal(name) => real.push(name),
+            _ => {}
+        }
+    }
+    Some(real)
 }
 
 /// Refuses to write into `dir` when it holds any of `outputs`, which this command would

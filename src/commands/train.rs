@@ -1,10 +1,10 @@
 use super::support::{expert_for, print_json, take_output_folder};
 use super::COMMIT;
-use agents::acting::eval::{eval_seeds, mean_sem};
+use agents::acting::eval::mean_sem;
 use agents::acting::policy::evaluate;
-use agents::orchestration::curve::write_csv;
 use agents::orchestration::learners::{self, Algo, ImitatorMeta};
-use agents::orchestration::presets::Preset;
+use agents::presets::Preset;
+use agents::records::curve::write_csv;
 use anyhow::Context;
 use clap::Args;
 use envs::EnvKind;
@@ -82,6 +82,12 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     algo.check_options(args.env, &env_options)?;
     let expert = expert_for(args.env, args.learner.expert.as_deref())?;
     let _lock = take_output_folder(&out)?;
+    // --overwrite replaces an imitator, never an expert's files (its curve.csv among them).
+    super::support::refuse_to_replace(
+        &out,
+        &["expert.json", "expert.safetensors", "checkpoint.safetensors"],
+        "it is an expert's folder, whose curve.csv an imitator's would replace (--overwrite replaces only an imitator); choose another --out",
+    )?;
     if !args.overwrite {
         super::support::refuse_to_replace(
             &out,
@@ -92,7 +98,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     // Refused now, not after training: an output name that a folder, a link or a device
     // holds, which no write ever replaces.
     for name in OUTPUTS {
-        agents::orchestration::checkpoint::check_replaceable(&out.join(name))?;
+        agents::records::checkpoint::check_replaceable(&out.join(name))?;
     }
     eprintln!(
         "training {algo} on {} ({} preset, seed {}) ...",
@@ -105,7 +111,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     );
     let (run, label, color) = super::bench::run_style(algo.name(), args.seed);
     live.begin(&run, &label, color);
-    let mut stream = |p: &agents::orchestration::curve::CurvePoint| live.point(&run, p);
+    let mut stream = |p: &agents::records::curve::CurvePoint| live.point(&run, p);
     let trained = learners::train(
         args.env,
         algo,
@@ -127,13 +133,13 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     )?;
     learners::save(&out, &trained.imitator, &meta)?;
     write_csv(&out.join("curve.csv"), &trained.curve)?;
-    let seeds = eval_seeds(b.eval_episodes);
+    let seeds = b.eval_seeds();
     let rollouts = evaluate(
         trained.imitator.actor(seeds.len())?.as_mut(),
         args.env,
         &env,
         &seeds,
-        agents::acting::eval::EVAL_SEED_BASE,
+        b.eval_set.seed(0),
     )
     .context("evaluating the trained imitator")?;
     let returns: Vec<f64> = rollouts.results.iter().map(|r| r.ret).collect();
@@ -158,7 +164,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         env_options: env,
         commit: COMMIT,
     };
-    agents::orchestration::checkpoint::save_json(&out.join("eval.json"), &result)?;
+    agents::records::checkpoint::save_json(&out.join("eval.json"), &result)?;
     live.curve(
         &run,
         &[super::bench::scores(

@@ -42,7 +42,7 @@ pub fn one_line_error(args: &[&str]) -> String {
 /// The name a write of `target` killed part way would have left: this program's temporary
 /// name for it, under a process id that no process has.
 pub fn killed_temporary(target: &std::path::Path) -> std::path::PathBuf {
-    let mine = agents::orchestration::temporary::path_for(target, None);
+    let mine = agents::records::temporary::path_for(target, None);
     let name = mine.file_name().unwrap().to_str().unwrap();
     let (stem, _pid) = name.rsplit_once('-').unwrap();
     mine.with_file_name(format!("{stem}-4294967294"))

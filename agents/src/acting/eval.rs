@@ -6,12 +6,67 @@ use crate::acting::episode::Episode;
 use crate::{AgentError, Result};
 use envs::{EnvKind, EnvOptions, EpisodeResult, Observation, OwnedAction, VecEnv};
 
-/// First evaluation seed; training never uses seeds from this range.
+/// First evaluation seed of the reported set; training never uses seeds from this range.
 pub const EVAL_SEED_BASE: u64 = 1_000_000_000;
+/// First seed of the validation set, on which budgets and hyperparameters are chosen.
+pub const VALIDATION_SEED_BASE: u64 = 1_500_000_000;
+/// The most evaluation episodes a set holds: the two sets never overlap.
+pub const MAX_EVAL_EPISODES: usize = 1_000_000;
 
-/// The evaluation seeds for `episodes` episodes.
+/// Which evaluation episodes score a run. The tables report `report`; every choice of a
+/// budget or hyperparameter is made on `validation`, a disjoint set of seeds, so that the
+/// reported numbers were never tuned on.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EvalSet {
+    #[default]
+    Report,
+    Validation,
+}
+
+impl EvalSet {
+    pub fn is_report(&self) -> bool {
+        *self == EvalSet::Report
+    }
+    /// The seed of episode `i` of this set.
+    pub fn seed(self, i: u64) -> u64 {
+        match self {
+            EvalSet::Report => EVAL_SEED_BASE + i,
+            EvalSet::Validation => VALIDATION_SEED_BASE + i,
+        }
+    }
+    /// The seeds of the first `episodes` episodes.
+    pub fn seeds(self, episodes: usize) -> Vec<u64> {
+        (0..episodes as u64).map(|i| self.seed(i)).collect()
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            EvalSet::Report => "report",
+            EvalSet::Validation => "validation",
+        }
+    }
+}
+
+impl std::str::FromStr for EvalSet {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "report" => Ok(EvalSet::Report),
+            "validation" => Ok(EvalSet::Validation),
+            _ => Err(format!("unknown evaluation set `{s}`; choose report or validation")),
+        }
+    }
+}
+
+impl std::fmt::Display for EvalSet {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// The reported evaluation seeds for `episodes` episodes.
 pub fn eval_seeds(episodes: usize) -> Vec<u64> {
-    (0..episodes as u64).map(|i| EVAL_SEED_BASE + i).collect()
+    EvalSet::Report.seeds(episodes)
 }
 
 /// Episodes stepped at once where their count is the user's (`rollout`, `expert eval`):

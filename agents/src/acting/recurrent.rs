@@ -11,7 +11,7 @@ use crate::numerics::fused::concat_columns;
 use crate::numerics::gru::Gru;
 use crate::numerics::nn::{loss_from_leaf, Mlp, Params};
 use crate::numerics::normalizer::RunningNorm;
-use crate::orchestration::presets::Preset;
+use crate::presets::Preset;
 use crate::{AgentError, Result};
 use candle_core::backprop::GradStore;
 use candle_core::{DType, Device, Tensor};
@@ -317,7 +317,7 @@ impl crate::acting::policy::BatchPolicy for RecurrentActor<'_> {
 mod tests {
     use super::*;
     use crate::test_util::{assert_same_gradients, random_episodes};
-    use rand::{Rng, SeedableRng};
+    use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
     /// The hand-differentiated trunk gives the gradients of candle's `backward` through

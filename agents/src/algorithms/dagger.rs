@@ -11,8 +11,8 @@ use crate::acting::eval::rollout_lockstep;
 use crate::acting::head::sample_action;
 use crate::acting::recurrent::{RecurrentActor, RecurrentPolicy};
 use crate::algorithms::naive_bc::{adamw, fit, BcConfig};
-use crate::orchestration::curve::CurvePoint;
-use crate::orchestration::presets::Preset;
+use crate::presets::Preset;
+use crate::records::curve::CurvePoint;
 use crate::seeds::imitation::own_episode;
 use crate::{AgentError, Result};
 use envs::{EnvKind, EnvOptions, Observation, OwnedAction};
@@ -77,7 +77,6 @@ where
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut opt = adamw(&policy.params, &config.fit);
-    let std = policy.action_head.action_std()?;
     let mut episodes: Vec<Episode> = Vec::new();
     let mut labels: Vec<Vec<OwnedAction>> = Vec::new();
     let mut curve = Vec::with_capacity(config.iterations);
@@ -89,6 +88,9 @@ where
             1.0 - i as f64 / (config.iterations - 1) as f64
         };
         let n = config.episodes_per_iteration;
+        // The policy's own actions sample with its learned std as it stands after the
+        // rounds so far, as the deconfounded imitator's rollouts do.
+        let std = policy.action_head.action_std()?;
         let seeds: Vec<u64> = (0..n).map(|k| own_episode(seed, (i * n + k) as u64)).collect();
         let mut actor = RecurrentActor::batched(policy, n)?;
         let mut round_labels: Vec<Vec<OwnedAction>> = vec![Vec::new(); n];

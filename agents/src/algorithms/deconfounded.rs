@@ -28,8 +28,8 @@ use crate::numerics::fused::concat_columns;
 use crate::numerics::nn::{Mlp, Params};
 use crate::numerics::normalizer::RunningNorm;
 use crate::numerics::optim::{AdamW, AdamWConfig};
-use crate::orchestration::curve::CurvePoint;
-use crate::orchestration::presets::Preset;
+use crate::presets::Preset;
+use crate::records::curve::CurvePoint;
 use crate::seeds::imitation::{own_actions, own_episode};
 use crate::{AgentError, Result};
 use candle_core::backprop::GradStore;
@@ -841,7 +841,7 @@ impl DeconfoundedImitator {
         let own: Vec<Vec<Vec<f32>>> = (0..normal.episodes.len())
             .map(|i| beliefs.iter().map(|step| step[i].clone()).collect())
             .collect();
-        let exact = crate::algorithms::exact_belief::Posterior::for_env(kind, options).ok();
+        let exact = crate::acting::posterior::Posterior::for_env(kind, options).ok();
         let on_own = ProbeByStep::of(
             &Self::probe_steps(&normal.episodes),
             &normal.episodes,
@@ -948,7 +948,7 @@ impl ProbeByStep {
         steps: &[usize],
         episodes: &[Episode],
         beliefs: &[Vec<Vec<f32>>],
-        exact: Option<&crate::algorithms::exact_belief::Posterior>,
+        exact: Option<&crate::acting::posterior::Posterior>,
     ) -> ProbeByStep {
         use crate::numerics::probe::two_fold_r2;
         let y: Vec<Vec<f64>> = episodes.iter().map(|e| e.latent.clone()).collect();
@@ -1113,7 +1113,6 @@ impl crate::acting::policy::BatchPolicy for DeconfoundedActor<'_> {
 mod tests {
     use super::*;
     use crate::test_util::{assert_same_gradients, random_episodes};
-    use rand::Rng;
 
     /// The ELBO's gradients with the encoder differentiated by hand are candle's through
     /// `outputs_of`, bit for bit, for both encoders (the decoder's included).

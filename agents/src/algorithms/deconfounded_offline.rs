@@ -46,8 +46,8 @@ use crate::numerics::fused::concat_columns;
 use crate::numerics::normalizer::RunningNorm;
 use crate::numerics::optim::{AdamW, AdamWConfig};
 use crate::numerics::probe::two_fold_r2;
-use crate::orchestration::curve::CurvePoint;
-use crate::orchestration::presets::Preset;
+use crate::presets::Preset;
+use crate::records::curve::CurvePoint;
 use crate::{AgentError, Result};
 use candle_core::{Device, Tensor, D};
 use envs::{EnvKind, OwnedAction};
@@ -613,7 +613,6 @@ mod tests {
     #[test]
     fn vae_gradients_by_hand_are_candles_bit_for_bit() {
         use crate::test_util::{assert_same_gradients, random_episodes};
-        use rand::Rng;
         let kind = EnvKind::HalfCheetahSpeed;
         let im = OfflineImitator::new(
             4,

@@ -23,8 +23,8 @@ use crate::algorithms::ppo::{
 use crate::numerics::nn::{Mlp, Params};
 use crate::numerics::normalizer::RunningNorm;
 use crate::numerics::optim::{AdamW, AdamWConfig};
-use crate::orchestration::curve::CurvePoint;
-use crate::orchestration::presets::Preset;
+use crate::presets::Preset;
+use crate::records::curve::CurvePoint;
 use crate::seeds::imitation::{network, own_episode};
 use crate::{AgentError, Result};
 use candle_core::backprop::GradStore;
@@ -637,7 +637,7 @@ mod tests {
         let mut return_norm = RunningNorm::new(1);
         let mut rng = ChaCha8Rng::seed_from_u64(4);
         let mut per_step = Vec::new();
-        for it in 0..60u64 {
+        for it in 0..100u64 {
             let seeds: Vec<u64> = (0..32).map(|i| it * 32 + i).collect();
             let r = gail
                 .rollouts(EnvKind::Bandit, &EnvOptions::default(), &seeds, &mut rng)
@@ -663,7 +663,7 @@ mod tests {
             assert!(stats.approx_kl.is_finite() && stats.value_loss.is_finite());
         }
         let early = per_step[..5].iter().sum::<f32>() / 5.0;
-        let late = per_step[55..].iter().sum::<f32>() / 5.0;
+        let late = per_step[90..].iter().sum::<f32>() / 10.0;
         eprintln!("bandit reward per step under recurrent PPO: {early:.3} → {late:.3}");
         assert!(
             early < 0.42 && late > 0.5,

@@ -7,8 +7,8 @@ use crate::acting::episode::Episode;
 use crate::acting::recurrent::RecurrentPolicy;
 use crate::numerics::nn::Params;
 use crate::numerics::optim::{AdamW, AdamWConfig};
-use crate::orchestration::curve::{Chunks, CurvePoint, LOSS_CURVE_POINTS};
-use crate::orchestration::presets::Preset;
+use crate::presets::Preset;
+use crate::records::curve::{Chunks, CurvePoint, LOSS_CURVE_POINTS};
 use crate::{AgentError, Result};
 use candle_core::backprop::GradStore;
 use candle_core::Tensor;
@@ -53,7 +53,7 @@ impl BcConfig {
 }
 
 /// Fits `policy` to `demos`; returns the loss of every gradient step, and hands out the
-/// curve's rows ([`chunked`](crate::orchestration::curve::chunked) of the losses) as they
+/// curve's rows ([`chunked`](crate::records::curve::chunked) of the losses) as they
 /// complete.
 pub fn train(
     policy: &RecurrentPolicy,

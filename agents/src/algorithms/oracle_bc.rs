@@ -1,14 +1,15 @@
 //! Oracle behavioural cloning: an MLP on (imitator observation ⊕ the true θ), cloned from
 //! the expert's demonstrations. It cannot be confounded — it is told θ — and is the upper
-//! reference the other imitators are measured against.
+//! reference the other imitators are measured against. The same MLP without θ
+//! (`latent_dim` 0) is Markov BC (`markov_bc.rs`).
 
 use crate::acting::episode::Episode;
 use crate::acting::head::{ActionHead, PolicyHead, INITIAL_LOG_STD};
 use crate::algorithms::naive_bc::{adamw, fit_with_curve, BcConfig};
 use crate::numerics::nn::{stack_rows, Mlp, Params};
 use crate::numerics::normalizer::RunningNorm;
-use crate::orchestration::curve::CurvePoint;
-use crate::orchestration::presets::Preset;
+use crate::presets::Preset;
+use crate::records::curve::CurvePoint;
 use crate::{AgentError, Result};
 use candle_core::{Device, Tensor};
 use envs::{EnvKind, OwnedAction};
@@ -37,8 +38,20 @@ pub struct OracleBc {
 
 impl OracleBc {
     pub fn new(obs_dim: usize, latent_dim: usize, head: ActionHead, hidden: &[usize], seed: u64) -> Result<Self> {
+        Self::named("oracle", obs_dim, latent_dim, head, hidden, seed)
+    }
+
+    /// The MLP with its parameters named `name`: `latent_dim` 0 reads the observation alone.
+    pub(crate) fn named(
+        name: &str,
+        obs_dim: usize,
+        latent_dim: usize,
+        head: ActionHead,
+        hidden: &[usize],
+        seed: u64,
+    ) -> Result<Self> {
         let mut params = Params::new(seed);
-        let net = Mlp::new(&mut params, "oracle", obs_dim + latent_dim, hidden, head.outputs(), 0.1)?;
+        let net = Mlp::new(&mut params, name, obs_dim + latent_dim, hidden, head.outputs(), 0.1)?;
         let head = PolicyHead::new(&mut params, head, INITIAL_LOG_STD)?;
         let norm = RunningNorm::identity(obs_dim + latent_dim);
         Ok(OracleBc {
@@ -76,6 +89,25 @@ impl OracleBc {
         self.obs_dim + self.latent_dim
     }
 
+    /// The action distributions at the given (observation, θ) steps (θ empty without one).
+    pub(crate) fn distributions(&self, steps: &[(&[f64], &[f64])]) -> Result<Vec<Vec<f32>>> {
+        let out = self.net.forward(&self.rows(steps)?)?;
+        self.head.distributions(&out)
+    }
+
+    pub(crate) fn head(&self) -> &PolicyHead {
+        &self.head
+    }
+
+    /// What a demonstration step hands the network beside its observation.
+    fn latent_of<'e>(&self, e: &'e Episode) -> &'e [f64] {
+        if self.latent_dim == 0 {
+            &[]
+        } else {
+            &e.latent
+        }
+    }
+
     /// Fits the normaliser of observation ⊕ θ to the demonstrations, then freezes it:
     /// the observation part as `obs_norm` (the other imitators' normaliser), θ by its own
     /// statistics.
@@ -101,7 +133,7 @@ impl OracleBc {
     ) -> Result<Vec<f64>> {
         if demos.is_empty() || config.batch_episodes == 0 {
             return Err(AgentError::Config(
-                "oracle BC needs demonstrations and a positive batch".into(),
+                "behavioural cloning needs demonstrations and a positive batch".into(),
             ));
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -110,7 +142,7 @@ impl OracleBc {
         let rows = demos
             .iter()
             .map(|e| {
-                let steps: Vec<(&[f64], &[f64])> = e.obs.iter().map(|o| (o.as_slice(), e.latent.as_slice())).collect();
+                let steps: Vec<(&[f64], &[f64])> = e.obs.iter().map(|o| (o.as_slice(), self.latent_of(e))).collect();
                 self.row_data(&steps)
             })
             .collect::<Result<Vec<_>>>()?;
@@ -137,8 +169,7 @@ pub struct OracleActor<'a> {
 impl crate::acting::policy::BatchPolicy for OracleActor<'_> {
     fn distributions(&mut self, imitator: &[&[f64]], latents: &[Vec<f64>]) -> Result<Vec<Vec<f32>>> {
         let steps: Vec<(&[f64], &[f64])> = imitator.iter().zip(latents).map(|(o, l)| (*o, l.as_slice())).collect();
-        let out = self.policy.net.forward(&self.policy.rows(&steps)?)?;
-        self.policy.head.distributions(&out)
+        self.policy.distributions(&steps)
     }
     fn taken(&mut self, _actions: &[OwnedAction]) {}
     fn head(&self) -> ActionHead {

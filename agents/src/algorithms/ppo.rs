@@ -16,7 +16,7 @@ use crate::numerics::fused::LN_2PI;
 use crate::numerics::nn::{matrix, Mlp, Params};
 use crate::numerics::normalizer::RunningNorm;
 use crate::numerics::optim::{AdamW, AdamWConfig};
-use crate::orchestration::curve::CurvePoint;
+use crate::records::curve::CurvePoint;
 use crate::seeds;
 use crate::{AgentError, Result};
 use candle_core::backprop::GradStore;
@@ -455,7 +455,7 @@ impl PpoTrainer {
 
     /// Restores weights and optimizer state saved by [`PpoTrainer::state_tensors`].
     pub fn load_state_tensors(&mut self, path: &std::path::Path, saved: &HashMap<String, Tensor>) -> Result<()> {
-        crate::orchestration::checkpoint::restore_vars(path, &self.model.params.vars(), saved)?;
+        crate::records::checkpoint::restore_vars(path, &self.model.params.vars(), saved)?;
         self.opts.actor.load_state(saved, "actor")?;
         self.opts.critic.load_state(saved, "critic")
     }

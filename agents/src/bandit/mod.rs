@@ -1,4 +1,3 @@
-//! Exact answers on the confounded bandit, and its bench of learners.
+//! Exact answers on the confounded bandit.
 
-pub mod bench;
 pub mod truth;

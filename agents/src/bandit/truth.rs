@@ -227,6 +227,12 @@ where
     })
 }
 
+/// Expected episode return of a policy that pulls the good arm with probability `p`
+/// at every step: used for the random (p = 1/arms) and expert references.
+pub fn return_at_best_arm_rate(params: &BanditParams, p: f64) -> f64 {
+    params.horizon as f64 * (p * params.p_good + (1.0 - p) * params.p_bad)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

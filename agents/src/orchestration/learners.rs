@@ -2,6 +2,7 @@
 //! budget of each (env, preset), training from an expert, acting, and checkpoints.
 
 use crate::acting::episode::Episode;
+use crate::acting::eval::EvalSet;
 use crate::acting::head::ActionHead;
 use crate::acting::policy::{demonstrations, BatchPolicy, ExpertPolicy};
 use crate::acting::recurrent::{RecurrentActor, RecurrentConfig, RecurrentPolicy};
@@ -10,15 +11,16 @@ use crate::algorithms::deconfounded::{DeconfoundedActor, DeconfoundedConfig, Dec
 use crate::algorithms::deconfounded_offline::{OfflineConfig, OfflineImitator};
 use crate::algorithms::exact_belief::{ExactBeliefActor, ExactBeliefImitator};
 use crate::algorithms::gail::{GailConfig, GailImitator};
+use crate::algorithms::markov_bc::{MarkovActor, MarkovBc};
 use crate::algorithms::naive_bc::{self, BcConfig};
 use crate::algorithms::oracle_bc::{self, OracleActor, OracleBc};
 use crate::bandit::truth::{Evidence, ExactActor};
 use crate::numerics::normalizer::RunningNorm;
-use crate::orchestration::checkpoint::{
+use crate::presets::Preset;
+use crate::records::checkpoint::{
     check_recorded_sha256, load_json_strict, load_tensors, restore_vars, save_json, save_tensors, sha256_hex,
 };
-use crate::orchestration::curve::{chunked, CurvePoint, LOSS_CURVE_POINTS};
-use crate::orchestration::presets::Preset;
+use crate::records::curve::{chunked, CurvePoint, LOSS_CURVE_POINTS};
 use crate::seeds::imitation as streams;
 use crate::{AgentError, Result};
 use candle_core::Tensor;
@@ -45,10 +47,12 @@ pub enum Algo {
     Gail,
     /// The deconfounded imitator's policy on the exact posterior of θ (a reference).
     ExactBelief,
+    /// Behavioural cloning of an MLP on the current observation alone (no history).
+    MarkovBc,
 }
 
 impl Algo {
-    pub const ALL: [Algo; 9] = [
+    pub const ALL: [Algo; 10] = [
         Algo::TrueConditional,
         Algo::TrueInterventional,
         Algo::OracleBc,
@@ -58,6 +62,7 @@ impl Algo {
         Algo::DeconfoundedOffline,
         Algo::Gail,
         Algo::ExactBelief,
+        Algo::MarkovBc,
     ];
 
     pub fn name(self) -> &'static str {
@@ -71,6 +76,7 @@ impl Algo {
             Algo::DeconfoundedOffline => "deconfounded-offline",
             Algo::Gail => "gail",
             Algo::ExactBelief => "exact-belief",
+            Algo::MarkovBc => "markov-bc",
         }
     }
 
@@ -93,7 +99,7 @@ impl Algo {
     /// Why `self` cannot run on `kind` with these options, if it cannot.
     pub fn check_options(self, kind: EnvKind, options: &EnvOptions) -> Result<()> {
         if self == Algo::ExactBelief {
-            crate::algorithms::exact_belief::Posterior::for_env(kind, options)?;
+            crate::acting::posterior::Posterior::for_env(kind, options)?;
         }
         Ok(())
     }
@@ -147,6 +153,9 @@ pub struct Budget {
     pub demos: usize,
     /// Evaluation episodes (on the fixed evaluation seeds).
     pub eval_episodes: usize,
+    /// The evaluation seeds: the reported set, or the validation set budgets are chosen on.
+    #[serde(default, skip_serializing_if = "EvalSet::is_report")]
+    pub eval_set: EvalSet,
     /// The recurrent imitator of naive BC and DAgger.
     pub policy: RecurrentConfig,
     pub oracle_hidden: Vec<usize>,
@@ -166,10 +175,10 @@ impl Budget {
     /// cell of `algo` must share with a bench that reuses it.
     pub fn of_learner(&self, algo: Algo) -> serde_json::Value {
         use serde_json::json;
-        let shared = json!({"horizon": self.horizon, "demos": self.demos, "eval_episodes": self.eval_episodes});
+        let shared = json!({"horizon": self.horizon, "demos": self.demos, "eval_episodes": self.eval_episodes, "eval_set": self.eval_set});
         let own = match algo {
             Algo::TrueConditional | Algo::TrueInterventional => json!({}),
-            Algo::OracleBc => json!({"oracle_hidden": self.oracle_hidden, "bc": self.bc}),
+            Algo::OracleBc | Algo::MarkovBc => json!({"oracle_hidden": self.oracle_hidden, "bc": self.bc}),
             Algo::NaiveBc => json!({"policy": self.policy, "bc": self.bc}),
             Algo::Dagger => json!({"policy": self.policy, "dagger": self.dagger}),
             Algo::Deconfounded => json!({"deconfounded": self.deconfounded}),
@@ -182,6 +191,11 @@ impl Budget {
             Algo::Gail => json!({"policy": self.policy, "gail": self.gail}),
         };
         json!({"shared": shared, "own": own})
+    }
+
+    /// The seeds of the evaluation episodes.
+    pub fn eval_seeds(&self) -> Vec<u64> {
+        self.eval_set.seeds(self.eval_episodes)
     }
 
     /// The environment a run with these options trains and is evaluated in: `env` with the
@@ -211,6 +225,7 @@ pub fn budget(kind: EnvKind, preset: Preset) -> Budget {
         horizon,
         demos,
         eval_episodes,
+        eval_set: EvalSet::Report,
         policy: RecurrentConfig::preset(kind, preset),
         oracle_hidden: oracle_bc::hidden_preset(kind, preset),
         bc: BcConfig::preset(kind, preset),
@@ -227,6 +242,7 @@ pub enum Imitator {
     Exact(Evidence),
     Recurrent(RecurrentPolicy),
     Oracle(OracleBc),
+    Markov(MarkovBc),
     Deconfounded(DeconfoundedImitator),
     DeconfoundedOffline(OfflineImitator),
     ExactBelief(ExactBeliefImitator),
@@ -288,6 +304,9 @@ impl Imitator {
                 &budget.oracle_hidden,
                 seed,
             )?),
+            Algo::MarkovBc => {
+                Imitator::Markov(MarkovBc::new(shapes.obs_dim, shapes.head, &budget.oracle_hidden, seed)?)
+            }
             Algo::Deconfounded => Imitator::Deconfounded(DeconfoundedImitator::new(
                 shapes.obs_dim,
                 shapes.head,
@@ -326,6 +345,7 @@ impl Imitator {
             Imitator::Exact(evidence) => Box::new(ExactActor::new(*evidence, &BanditParams::default(), batch)),
             Imitator::Recurrent(p) => Box::new(RecurrentActor::batched(p, batch)?),
             Imitator::Oracle(p) => Box::new(OracleActor { policy: p }),
+            Imitator::Markov(p) => Box::new(MarkovActor { policy: p }),
             Imitator::Deconfounded(d) => Box::new(DeconfoundedActor::batched(d, batch)?),
             Imitator::DeconfoundedOffline(o) => Box::new(DeconfoundedActor::batched(&o.imitator, batch)?),
             Imitator::ExactBelief(e) => Box::new(ExactBeliefActor::batched(e, batch)),
@@ -361,6 +381,7 @@ impl Imitator {
             Imitator::Exact(_) => Vec::new(),
             Imitator::Recurrent(p) => prefixed("policy", &p.params),
             Imitator::Oracle(p) => prefixed("oracle", &p.params),
+            Imitator::Markov(p) => prefixed("policy", p.params()),
             Imitator::Deconfounded(d) => deconfounded_vars(d),
             Imitator::DeconfoundedOffline(o) => {
                 let mut v = deconfounded_vars(&o.imitator);
@@ -382,6 +403,7 @@ impl Imitator {
             Imitator::Exact(_) => None,
             Imitator::Recurrent(p) => Some(&p.obs_norm),
             Imitator::Oracle(p) => Some(&p.norm),
+            Imitator::Markov(p) => Some(p.norm()),
             Imitator::Deconfounded(d) => Some(d.encoder.obs_norm()),
             Imitator::DeconfoundedOffline(o) => Some(o.obs_norm()),
             Imitator::ExactBelief(e) => Some(&e.obs_norm),
@@ -394,6 +416,7 @@ impl Imitator {
             Imitator::Exact(_) => {}
             Imitator::Recurrent(p) => p.obs_norm = norm,
             Imitator::Oracle(p) => p.norm = norm,
+            Imitator::Markov(p) => p.set_norm(norm),
             Imitator::Deconfounded(d) => d.encoder.set_obs_norm(norm),
             Imitator::DeconfoundedOffline(o) => o.set_obs_norm(norm),
             Imitator::ExactBelief(e) => e.obs_norm = norm,
@@ -536,6 +559,11 @@ pub fn train_sharing(
             LOSS_CURVE_POINTS,
             "loss",
         ),
+        Imitator::Markov(p) => chunked(
+            &p.train(&demos, &budget.bc, train_seed, on_point)?,
+            LOSS_CURVE_POINTS,
+            "loss",
+        ),
         Imitator::Deconfounded(d) => d.train(&demos, kind, &options, train_seed, on_point)?,
         Imitator::DeconfoundedOffline(o) => o.train(&demos, train_seed, on_point)?,
         Imitator::ExactBelief(e) => e.train(&demos, train_seed, on_point)?,
@@ -630,7 +658,7 @@ pub fn cost_estimate(algo: Algo, budget: &Budget, horizon: usize) -> f64 {
     let supervised = |steps: usize, batch: usize| steps as f64 * batch as f64 * t;
     match algo {
         Algo::TrueConditional | Algo::TrueInterventional => 0.0,
-        Algo::OracleBc => MLP_ROW * supervised(bc.grad_steps, bc.batch_episodes),
+        Algo::OracleBc | Algo::MarkovBc => MLP_ROW * supervised(bc.grad_steps, bc.batch_episodes),
         Algo::NaiveBc => supervised(bc.grad_steps, bc.batch_episodes),
         Algo::Dagger => {
             let d = &budget.dagger;
@@ -853,7 +881,7 @@ mod tests {
         assert!(found.len() > 100, "the committed cells: {}", found.len());
         for path in found {
             let text = std::fs::read_to_string(&path).unwrap();
-            if let Err(e) = crate::orchestration::validate::from_json_strict::<ImitatorMeta>(&text) {
+            if let Err(e) = crate::records::checkpoint::from_json_strict::<ImitatorMeta>(&text) {
                 panic!("{}: {e}", path.display());
             }
         }

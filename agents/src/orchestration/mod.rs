@@ -1,14 +1,10 @@
-//! Choosing, building, training, saving and loading learners: budgets, checkpoints, curves, locks,
-//! the one rule for what may be removed (`temporary`), and the evaluation protocol every score
-//! is reported under (`protocol`, `stats`).
+//! What uses every learner: the learner table (choosing, building, training, saving and
+//! loading them), their budgets and the checks of a budget a user edited, and the
+//! evaluation protocol every score is reported under (`protocol`, `stats`). Nothing below
+//! (`records`, `acting`, `algorithms`, `bandit`) imports from here.
 
-pub mod checkpoint;
-pub mod curve;
 pub mod learners;
-pub mod lock;
-pub mod presets;
 pub mod protocol;
 pub mod stats;
-pub mod temporary;
 pub mod throughput;
 pub mod validate;

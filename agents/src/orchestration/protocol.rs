@@ -3,9 +3,9 @@
 //! `(return − random) / (expert − random)`. Benches and the Python package share it, so a
 //! score computed outside a bench sits beside the committed tables.
 
-use crate::acting::eval::{eval_seeds, run_lockstep, EVAL_SEED_BASE};
+use crate::acting::eval::{run_lockstep, EvalSet};
 use crate::acting::policy::ExpertPolicy;
-use crate::bandit::bench::return_at_best_arm_rate;
+use crate::bandit::truth::return_at_best_arm_rate;
 use crate::Result;
 use envs::{BanditParams, EnvKind, EnvOptions, EpisodeResult};
 use rand::SeedableRng;
@@ -30,13 +30,14 @@ impl References {
     }
 }
 
-/// The references on the first `episodes` evaluation seeds of `kind` built with `options`
+/// The references on the first `episodes` seeds of the evaluation set `set` of `kind` built with `options`
 /// (a bench passes its plan's options, its budget's horizon filled in). The bandit's are
 /// exact expectations; on the robots both policies run the seeds in one lockstep batch,
 /// the random one drawing from a generator seeded with the first evaluation seed.
 pub fn references(
     kind: EnvKind,
     options: &EnvOptions,
+    set: EvalSet,
     episodes: usize,
     expert: &dyn ExpertPolicy,
 ) -> Result<References> {
@@ -48,13 +49,13 @@ pub fn references(
             expert_metric: params.expert_p_good,
         });
     }
-    let seeds = eval_seeds(episodes);
+    let seeds = set.seeds(episodes);
     let space = kind.spec(options)?.action_space.clone();
-    let mut rng = ChaCha8Rng::seed_from_u64(EVAL_SEED_BASE);
+    let mut rng = ChaCha8Rng::seed_from_u64(set.seed(0));
     let random = run_lockstep(kind, options, &seeds, |obs, _| {
         Ok(obs.iter().map(|_| space.sample_owned(&mut rng)).collect())
     })?;
-    let mut rng = ChaCha8Rng::seed_from_u64(EVAL_SEED_BASE);
+    let mut rng = ChaCha8Rng::seed_from_u64(set.seed(0));
     let by_expert = run_lockstep(kind, options, &seeds, |obs, _| expert.act(obs, &mut rng))?;
     let mean = |v: &[EpisodeResult], f: fn(&EpisodeResult) -> f64| v.iter().map(f).sum::<f64>() / v.len().max(1) as f64;
     Ok(References {

@@ -6,7 +6,7 @@ use crate::acting::head::ActionHead;
 use crate::acting::recurrent::RecurrentPolicy;
 use crate::numerics::optim::AdamW;
 use crate::orchestration::learners::budget;
-use crate::orchestration::presets::Preset;
+use crate::presets::Preset;
 use crate::Result;
 use envs::{EnvKind, OwnedAction};
 use rand::{Rng, SeedableRng};

@@ -6,7 +6,6 @@
 
 use crate::orchestration::learners::Budget;
 use envs::{EnvKind, EnvOptions};
-use serde::de::DeserializeOwned;
 
 /// The widest layer of any network.
 pub const MAX_WIDTH: usize = 4096;
@@ -27,35 +26,6 @@ pub const MAX_PARAMETERS: f64 = 1e8;
 /// The most one gradient step of a recurrent net may keep, by [`recurrent_floats_per_row`]'s
 /// estimate (the `paper` budgets need about 1.2 GiB).
 pub const MAX_STEP_BYTES: f64 = 16.0 * (1u64 << 30) as f64;
-
-/// `T` from JSON `text`, refusing keys that `T` does not have (a typo'd key would otherwise
-/// be ignored and its default used): the first unknown key is named with its path.
-pub fn from_json_strict<T: DeserializeOwned>(text: &str) -> std::result::Result<T, String> {
-    let mut unknown: Option<String> = None;
-    let mut de = serde_json::Deserializer::from_str(text);
-    let value: T = serde_ignored::deserialize(&mut de, |path| {
-        unknown.get_or_insert_with(|| path.to_string());
-    })
-    .map_err(|e| short(&e.to_string()))?;
-    de.end().map_err(|e| short(&e.to_string()))?;
-    match unknown {
-        Some(key) => Err(format!(
-            "unknown key `{}` (a typo?); remove it or spell it as the preset's budget does",
-            short(&key)
-        )),
-        None => Ok(value),
-    }
-}
-
-/// `text` cut to a length one line of an error can carry (a 10 MB string in a file would
-/// otherwise be echoed whole).
-fn short(text: &str) -> String {
-    const MAX: usize = 200;
-    match text.char_indices().nth(MAX) {
-        Some((cut, _)) => format!("{}…", &text[..cut]),
-        None => text.to_string(),
-    }
-}
 
 /// The first out-of-range field of a budget, as one message naming its path.
 struct Checker(Option<String>);
@@ -332,7 +302,7 @@ impl Budget {
 mod tests {
     use super::*;
     use crate::orchestration::learners::budget;
-    use crate::orchestration::presets::Preset;
+    use crate::presets::Preset;
 
     #[test]
     fn every_preset_passes() {
@@ -359,7 +329,7 @@ mod tests {
             b.to_string()
         };
         let check = |text: String| -> String {
-            match from_json_strict::<Budget>(&text) {
+            match crate::records::checkpoint::from_json_strict::<Budget>(&text) {
                 Err(e) => e,
                 Ok(b) => b.check(kind, &EnvOptions::default()).unwrap_err(),
             }

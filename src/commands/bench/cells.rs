@@ -3,60 +3,20 @@
 //! `deconfound cell`, which runs one cell of a plan alone, as a Slurm array task does.
 
 use super::plan::{CellId, Plan};
+use super::record::TASK_FILE;
+use super::record::{Cell, TaskRecord};
 use super::{expert_for, COMMIT};
-use agents::acting::eval::{eval_seeds, EVAL_SEED_BASE};
 use agents::acting::policy::{evaluate, ExpertPolicy};
 use agents::bandit::truth::best_arm_curves;
-use agents::orchestration::checkpoint::{load_json, save_json};
-use agents::orchestration::curve::{write_csv, CurvePoint};
-use agents::orchestration::learners::{self, Budget, ImitatorMeta};
-use agents::orchestration::lock::FolderLock;
+use agents::orchestration::learners::{self, ImitatorMeta};
+use agents::records::checkpoint::save_json;
+use agents::records::curve::{write_csv, CurvePoint};
+use agents::records::lock::FolderLock;
 use anyhow::Context;
 use clap::Args;
-use envs::{EnvKind, EnvOptions};
-use serde::{Deserialize, Serialize};
+use envs::EnvKind;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-
-/// One finished (learner, seed) cell, saved as soon as it is done.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct Cell {
-    /// Empty in cells written before the env was recorded (their checkpoint names it).
-    #[serde(default)]
-    pub env: String,
-    pub algo: String,
-    pub seed: u64,
-    pub preset: String,
-    /// Mean return over the evaluation episodes, on the learner's own rollouts.
-    pub online_return: f64,
-    /// Mean task metric over the evaluation episodes.
-    #[serde(default)]
-    pub metric: f64,
-    /// The return of every evaluation episode, in the order of the evaluation seeds (cells
-    /// written before it was recorded get it when a bench collects them).
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub episode_returns: Vec<f64>,
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub best_arm_online: Vec<f64>,
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub best_arm_expert: Vec<f64>,
-    #[serde(default)]
-    pub curve: Vec<CurvePoint>,
-    pub wall_s: f64,
-    pub commit: String,
-    /// What the cell was trained with (a bench reuses only cells of its own).
-    #[serde(default)]
-    pub budget: Option<Budget>,
-    #[serde(default)]
-    pub env_options: EnvOptions,
-    /// The expert's folder given with `--expert` (none: the shipped expert).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub expert: Option<PathBuf>,
-    /// The env steps and expert labels its training took, counted outside the learner
-    /// (none in cells written before they were counted).
-    #[serde(default, flatten, skip_serializing_if = "Option::is_none")]
-    pub interaction: Option<learners::Interaction>,
-}
 
 /// A plan and the expert its learners imitate: what every cell of one bench shares.
 pub struct Setup<'a> {
@@ -131,20 +91,20 @@ fn run_cell(setup: &Setup, id: CellId, dir: &Path) -> anyhow::Result<Cell> {
 fn score(plan: &Plan, imitator: &learners::Imitator, cell: &mut Cell) -> anyhow::Result<()> {
     let b = &plan.budget;
     if plan.kind == EnvKind::Bandit {
-        let curves = best_arm_curves(|n| imitator.actor(n), b.eval_episodes as u64, EVAL_SEED_BASE)?;
+        let curves = best_arm_curves(|n| imitator.actor(n), b.eval_episodes as u64, b.eval_set.seed(0))?;
         cell.online_return = curves.online_return;
         cell.metric = curves.online.iter().sum::<f64>() / curves.online.len().max(1) as f64;
         cell.episode_returns = curves.online_returns;
         cell.best_arm_online = curves.online;
         cell.best_arm_expert = curves.expert;
     } else {
-        let seeds = eval_seeds(b.eval_episodes);
+        let seeds = b.eval_seeds();
         let r = evaluate(
             imitator.actor(seeds.len())?.as_mut(),
             plan.kind,
             &plan.env(),
             &seeds,
-            EVAL_SEED_BASE,
+            b.eval_set.seed(0),
         )?;
         let n = r.results.len().max(1) as f64;
         cell.online_return = r.results.iter().map(|e| e.ret).sum::<f64>() / n;
@@ -227,39 +187,6 @@ where
         .unwrap_or_else(|p| p.into_inner())
         .into_iter()
         .collect()
-}
-
-const TASK_FILE: &str = "task.json";
-
-/// `cells/<name>/task.json`: written by a cell run with `--log` when it starts, marked
-/// failed when it fails, removed when it finishes; a killed task leaves it as started.
-/// It is how `collect` names the log of a cell that did not finish.
-#[derive(Debug, Serialize, Deserialize)]
-pub struct TaskRecord {
-    pub log: PathBuf,
-    /// The Slurm job and array task, when run by Slurm.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub slurm_task: Option<String>,
-    pub failed: bool,
-}
-
-impl TaskRecord {
-    pub fn read(cell_dir: &Path) -> Option<TaskRecord> {
-        load_json(&cell_dir.join(TASK_FILE)).ok()
-    }
-
-    fn write(&self, cell_dir: &Path) -> anyhow::Result<()> {
-        Ok(save_json(&cell_dir.join(TASK_FILE), self)?)
-    }
-
-    /// What became of a task that is not running now.
-    pub fn state(&self) -> &'static str {
-        if self.failed {
-            "failed"
-        } else {
-            "started, and ended without finishing (killed?)"
-        }
-    }
 }
 
 #[derive(Args, Debug)]

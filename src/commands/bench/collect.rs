@@ -2,101 +2,28 @@
 //! the figure, the recording and the belief ablation; `deconfound collect` does it for a
 //! plan whose cells ran elsewhere, and refuses while cells are missing.
 
-use super::cells::{with_episode_returns, Cell, Setup};
+use super::cells::{with_episode_returns, Setup};
 use super::plan::Plan;
+use super::record::Cell;
 use super::report::{markdown, panels, record};
+use super::summary::{AlgoSummary, Decomposition, Gap, Summary};
 use super::{print_json, take_bench_folder, COMMIT};
-use agents::acting::eval::{eval_seeds, mean_sem, EVAL_SEED_BASE};
+use agents::acting::eval::mean_sem;
 use agents::algorithms::deconfounded::ProbeByStep;
 use agents::bandit::truth::best_arm_curves;
-use agents::orchestration::checkpoint::{save_json, write_atomic};
-use agents::orchestration::learners::{self, Algo, Budget};
+use agents::orchestration::learners::{self, Algo};
 use agents::orchestration::protocol::{references, References};
-use agents::orchestration::stats::{gap_stats, probability_of_improvement, score_stats, GapStats};
-use anyhow::bail;
+use agents::orchestration::stats::{
+    few_seeds_caution, gap_stats, probability_of_improvement, score_stats, seed_spread,
+};
+use agents::records::checkpoint::{save_json, write_atomic};
+use anyhow::{bail, Context};
 use clap::Args;
-use envs::{EnvKind, EnvOptions};
+use envs::EnvKind;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-
-#[derive(Serialize)]
-pub struct Gap {
-    pub online: f64,
-    pub expert: f64,
-}
-
-#[derive(Serialize)]
-pub struct AlgoSummary {
-    pub mean_return: f64,
-    /// Standard error over training seeds.
-    pub sem_return: f64,
-    pub normalized: f64,
-    /// Percentile-bootstrap 95% interval of `normalized` over seeds × evaluation episodes.
-    pub ci95: [f64; 2],
-    /// Interquartile mean of the normalised episode scores.
-    pub iqm: f64,
-    pub mean_metric: f64,
-    /// Training and evaluation time, summed over seeds.
-    pub wall_s: f64,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub best_arm_online: Option<Vec<f64>>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub best_arm_expert: Option<Vec<f64>>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub gap_to_true_conditional: Option<Gap>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub gap_to_true_interventional: Option<Gap>,
-}
-
-#[derive(Serialize)]
-pub struct Decomposition {
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub encoder_gap: Option<GapStats>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub cloning_gap: Option<GapStats>,
-    /// What learning from the demonstrations alone costs: the online deconfounded
-    /// imitator's score minus its offline variant's.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub offline_gap: Option<GapStats>,
-}
-
-#[derive(Serialize)]
-pub struct Summary {
-    pub env: String,
-    pub preset: String,
-    pub seeds: u64,
-    pub commit: &'static str,
-    pub command: String,
-    pub eval_episodes: usize,
-    pub horizon: usize,
-    pub metric_name: String,
-    pub random_return: f64,
-    pub expert_return: f64,
-    pub expert_metric: f64,
-    pub budget: Budget,
-    /// The environment's options beside the budget's horizon (empty: its defaults).
-    pub env_options: EnvOptions,
-    pub algos: BTreeMap<String, AlgoSummary>,
-    /// P(the deconfounded imitator scores above naive BC on the same evaluation episode),
-    /// over all pairs of their seeds (ties count half); when the bench has both.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub p_deconfounded_beats_naive: Option<f64>,
-    /// With `exact-belief` in the bench: what the deconfounded imitator's encoder misses
-    /// (exact-belief − deconfounded) and what cloning a policy on a belief costs (DAgger −
-    /// exact-belief), in normalised score.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub decomposition: Option<Decomposition>,
-    /// How `ci95`, `iqm` and `p_deconfounded_beats_naive` are computed.
-    pub statistics: &'static str,
-    /// Elapsed time of this invocation (a resumed bench does not redo finished cells).
-    pub wall_s: f64,
-    /// Sum of every cell's training and evaluation time, whichever run trained it.
-    pub cells_wall_s: f64,
-    /// How many cells each commit trained (a resumed bench may mix commits).
-    pub cell_commits: BTreeMap<String, usize>,
-}
 
 fn mean_curve(cells: &[&Cell], pick: impl Fn(&Cell) -> &Vec<f64>) -> Vec<f64> {
     let n = cells.len() as f64;
@@ -150,7 +77,7 @@ struct BeliefAblationCell {
 /// The belief ablation of `algo`'s cells (the online or the offline deconfounded imitator).
 fn belief_ablation(setup: &Setup, algo: Algo, cells_dir: &Path, refs: &References) -> anyhow::Result<BeliefAblation> {
     let plan = setup.plan;
-    let eval = eval_seeds(plan.budget.eval_episodes);
+    let eval = plan.budget.eval_seeds();
     let mut out = Vec::new();
     for seed in 0..plan.seeds {
         let (imitator, _) = learners::load(&cells_dir.join(format!("{algo}-seed{seed}")), Some(plan.kind))?;
@@ -194,17 +121,21 @@ fn belief_ablation(setup: &Setup, algo: Algo, cells_dir: &Path, refs: &Reference
 }
 
 /// The method of a summary's statistics, as it says in docs/learners.md.
-pub const STATISTICS: &str = "normalised score of an episode = (return - random) / (expert - random); ci95: percentile bootstrap of the mean (2000 resamples: seeds with replacement, then each drawn seed's evaluation episodes with replacement); iqm: mean of the middle half of all seed x episode scores; p_deconfounded_beats_naive: share of (deconfounded seed, naive seed, evaluation episode) triples where the deconfounded episode scores higher, ties half; decomposition gaps: difference of mean normalised scores, percentile bootstrap drawing the evaluation episodes once for both learners and each learner's seeds on their own";
+pub const STATISTICS: &str = "normalised score of an episode = (return - random) / (expert - random); ci95: mean +- t * sqrt(V), V the variance of the mean of a crossed design (every seed scored on the same evaluation episodes: seed, episode and interaction components from the two-way ANOVA mean squares, negative components set to 0), t Student's 0.975 quantile with Satterthwaite's degrees of freedom; seed_sd: standard deviation of the seeds' mean scores; worst_seed: the seed with the lowest mean; iqm: mean of the middle half of all seed x episode scores; p_deconfounded_beats_naive: share of (deconfounded seed, naive seed, evaluation episode) triples where the deconfounded episode scores higher, ties half; decomposition gaps: difference of mean normalised scores, its interval likewise from each learner's seed components and the variance over the shared episodes of the difference of the two learners' episode means";
 
 /// The summary of `cells` (every cell of the plan, finished), `start` being when this
 /// invocation began.
 fn summarise(setup: &Setup, cells: &[Cell], start: Instant) -> anyhow::Result<Summary> {
     let plan = setup.plan;
     let (kind, b) = (plan.kind, &plan.budget);
-    let refs = references(kind, &plan.env(), b.eval_episodes, setup.expert.as_ref())?;
+    let refs = references(kind, &plan.env(), b.eval_set, b.eval_episodes, setup.expert.as_ref())?;
     let truth = |a: Algo| -> anyhow::Result<(Vec<f64>, Vec<f64>)> {
         let trained = learners::train(kind, a, b, &plan.env_options, 0, setup.expert.as_ref(), &mut |_| {})?;
-        let c = best_arm_curves(|n| trained.imitator.actor(n), b.eval_episodes as u64, EVAL_SEED_BASE)?;
+        let c = best_arm_curves(
+            |n| trained.imitator.actor(n),
+            b.eval_episodes as u64,
+            b.eval_set.seed(0),
+        )?;
         Ok((c.online, c.expert))
     };
     let truths = if kind == EnvKind::Bandit {
@@ -224,13 +155,18 @@ fn summarise(setup: &Setup, cells: &[Cell], start: Instant) -> anyhow::Result<Su
     for algo in &plan.algos {
         let mine: Vec<&Cell> = cells.iter().filter(|c| c.algo == algo.name()).collect();
         let (mean_return, sem_return) = mean_sem(&mine.iter().map(|c| c.online_return).collect::<Vec<_>>());
-        let stats = score_stats(&scores_of(*algo));
+        let scores = scores_of(*algo);
+        let stats = score_stats(&scores);
+        let seed_means: Vec<(u64, f64)> = mine.iter().map(|c| (c.seed, refs.normalize(c.online_return))).collect();
+        let spread = seed_spread(&seed_means).context("a learner of the plan has no finished cell")?;
         let mut summary = AlgoSummary {
             mean_return,
             sem_return,
             normalized: refs.normalize(mean_return),
             ci95: stats.ci95,
             iqm: stats.iqm,
+            seed_sd: spread.seed_sd,
+            worst_seed: spread.worst_seed,
             mean_metric: mine.iter().map(|c| c.metric).sum::<f64>() / mine.len().max(1) as f64,
             wall_s: mine.iter().map(|c| c.wall_s).sum(),
             best_arm_online: None,
@@ -274,6 +210,7 @@ fn summarise(setup: &Setup, cells: &[Cell], start: Instant) -> anyhow::Result<Su
         commit: COMMIT,
         command: plan.command.clone(),
         eval_episodes: b.eval_episodes,
+        eval_set: b.eval_set,
         horizon: spec.horizon,
         metric_name: spec.metric_name.to_string(),
         random_return: refs.random_return,
@@ -285,6 +222,7 @@ fn summarise(setup: &Setup, cells: &[Cell], start: Instant) -> anyhow::Result<Su
         p_deconfounded_beats_naive,
         decomposition,
         statistics: STATISTICS,
+        caution: few_seeds_caution(plan.seeds),
         wall_s: start.elapsed().as_secs_f64(),
         cells_wall_s: cells.iter().map(|c| c.wall_s).sum(),
         cell_commits: cells.iter().fold(BTreeMap::new(), |mut m, c| {
@@ -301,7 +239,7 @@ pub fn write_outputs(setup: &Setup, out: &Path, mut cells: Vec<Cell>, start: Ins
     // Every output's name is checked before the first is written, so that a refusal (a
     // user's file named recording.rrd, a folder named summary.json) writes nothing.
     for name in super::plan::SUMMARY_FILES {
-        agents::orchestration::checkpoint::check_replaceable(&out.join(name))?;
+        agents::records::checkpoint::check_replaceable(&out.join(name))?;
     }
     recording::check_target(&out.join("recording.rrd"))?;
     let cells_dir = out.join("cells");

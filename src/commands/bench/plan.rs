@@ -2,11 +2,11 @@
 //! the command line and written to `plan.json`, so that a cell run alone (`deconfound
 //! cell`) and `deconfound collect` read the same budget, options and expert as the bench.
 
-use super::cells::{Cell, TaskRecord};
+use super::record::{Cell, TaskRecord};
 use super::COMMIT;
-use agents::orchestration::checkpoint::{load_json, save_json};
 use agents::orchestration::learners::{self, Algo, Budget};
-use agents::orchestration::presets::Preset;
+use agents::presets::Preset;
+use agents::records::checkpoint::{load_json, save_json};
 use anyhow::{bail, Context};
 use envs::{EnvKind, EnvOptions};
 use serde::{Deserialize, Serialize};
@@ -216,9 +216,9 @@ impl Plan {
                 out.display()
             );
         }
-        let text = agents::orchestration::checkpoint::read_json_text(&path)?;
+        let text = agents::records::checkpoint::read_json_text(&path)?;
         let bad = |e: String| anyhow::anyhow!("{}: {e}", path.display());
-        let file: PlanFile = agents::orchestration::validate::from_json_strict(&text).map_err(bad)?;
+        let file: PlanFile = agents::records::checkpoint::from_json_strict(&text).map_err(bad)?;
         let kind: EnvKind = file.env.parse().map_err(bad)?;
         if !(1..=MAX_SEEDS).contains(&file.seeds) {
             return Err(bad(format!(
@@ -362,7 +362,14 @@ impl Plan {
                 )
             });
         }
-        let outputs: Vec<&str> = SUMMARY_FILES.iter().chain(&OUTPUT_FOLDERS).copied().collect();
+        // An empty folder of a bench's own (`cells/` made just before a killed bench could
+        // write its plan) is that bench's half-made folder, not someone else's.
+        let empty_dir = |name: &&str| std::fs::read_dir(out.join(name)).is_ok_and(|mut d| d.next().is_none());
+        let outputs: Vec<&str> = SUMMARY_FILES
+            .iter()
+            .chain(OUTPUT_FOLDERS.iter().filter(|name| !empty_dir(name)))
+            .copied()
+            .collect();
         super::super::support::refuse_to_replace(
             out,
             &outputs,
@@ -392,7 +399,7 @@ impl Plan {
             .filter_map(|&i| cells.get(i))
             .map(|&id| {
                 let dir = id.dir(cells_dir);
-                let running = agents::orchestration::lock::FolderLock::is_held(&dir);
+                let running = agents::records::lock::FolderLock::is_held(&dir);
                 match (TaskRecord::read(&dir), running) {
                     (Some(task), true) => format!("{id} (running, log {})", task.log.display()),
                     (Some(task), false) => format!("{id} ({}, log {})", task.state(), task.log.display()),

@@ -1,13 +1,12 @@
 //! What a bench writes from its cells: `summary.md`'s table, `curves.png` and the rerun
 //! recording (every cell's curve, seed 0 of every learner replayed).
 
-use super::cells::Cell;
-use super::collect::Summary;
+use super::record::Cell;
+use super::summary::Summary;
 use super::COMMIT;
-use agents::acting::eval::eval_seeds;
-use agents::orchestration::curve::CurvePoint;
 use agents::orchestration::learners;
 use agents::orchestration::learners::Algo;
+use agents::records::curve::CurvePoint;
 use envs::EnvKind;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -51,7 +50,7 @@ pub(super) fn record(path: &Path, summary: &Summary, cells: &[Cell], cells_dir: 
         rec.curve_by_progress(learner, &mean_curve(&mine))?;
     }
     let options = summary.env_options.with_horizon(summary.budget.horizon);
-    let candidates = eval_seeds(summary.eval_episodes);
+    let candidates = summary.budget.eval_seeds();
     let seeds = recording::spread_seeds(kind, &options, &candidates, RECORDED_EPISODES)?;
     for cell in cells.iter().filter(|c| c.seed == 0) {
         let (run, label, color) = run_style(&cell.algo, cell.seed);
@@ -140,7 +139,7 @@ pub(crate) fn scores(curve: &[CurvePoint], eval_return: f64, eval_metric: f64) -
 /// exact-belief); the references are navy and grey, and the bandit's exact answers yellow
 /// and cyan.
 pub(super) fn color_of(name: &str) -> usize {
-    const SLOTS: [usize; Algo::ALL.len() + 2] = [18, 19, 2, 6, 1, 5, 3, 0, 4, 12, 10];
+    const SLOTS: [usize; Algo::ALL.len() + 2] = [18, 19, 2, 6, 1, 5, 3, 0, 4, 12, 10, 8];
     ["expert", "random"]
         .into_iter()
         .chain(Algo::ALL.iter().map(|a| a.name()))
@@ -238,10 +237,17 @@ pub(super) fn panels(s: &Summary, cells: &[Cell], algos: &[Algo]) -> Vec<super::
 }
 
 pub(super) fn markdown(s: &Summary) -> String {
+    let set = match s.eval_set {
+        agents::acting::eval::EvalSet::Report => "fixed seeds",
+        agents::acting::eval::EvalSet::Validation => "the validation seeds (not the reported ones)",
+    };
     let mut md = format!(
-        "# {} — {} preset, {} seeds\n\nCommand: `{}`  \nCommit: `{}`  \nEvaluation: {} episodes of {} steps on fixed seeds; random policy return {:.2}, expert return {:.2} ({} {:.3}).\n\n",
+        "# {} — {} preset, {} seeds\n\nCommand: `{}`  \nCommit: `{}`  \nEvaluation: {} episodes of {} steps on {set}; random policy return {:.2}, expert return {:.2} ({} {:.3}).\n\n",
         s.env, s.preset, s.seeds, s.command, s.commit, s.eval_episodes, s.horizon, s.random_return, s.expert_return, s.metric_name, s.expert_metric
     );
+    if let Some(caution) = &s.caution {
+        md.push_str(&format!("**Few seeds:** {caution}.\n\n"));
+    }
     let trained_by: Vec<String> = s.cell_commits.iter().map(|(c, n)| format!("`{c}` ({n})")).collect();
     md.push_str(&format!(
         "Cells trained by: {}; {:.0} s of cell time in all.\n\n",
@@ -250,20 +256,24 @@ pub(super) fn markdown(s: &Summary) -> String {
     ));
     let bandit = s.algos.values().any(|a| a.gap_to_true_conditional.is_some());
     if bandit {
-        md.push_str("| learner | return (mean ± sem) | normalised [95% CI] | IQM | best arm online, t = 99 | gap to true-conditional (online / expert) | gap to true-interventional (online / expert) | wall s |\n");
-        md.push_str("| --- | --- | --- | --- | --- | --- | --- | --- |\n");
+        md.push_str("| learner | return (mean ± sem) | normalised [95% CI] | seed sd | worst seed | IQM | best arm online, t = 99 | gap to true-conditional (online / expert) | gap to true-interventional (online / expert) | wall s |\n");
+        md.push_str("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
     } else {
         md.push_str(&format!(
-            "| learner | return (mean ± sem over seeds) | normalised [95% CI] | IQM | {} | wall s (all seeds) |\n",
+            "| learner | return (mean ± sem over seeds) | normalised [95% CI] | seed sd | worst seed | IQM | {} | wall s (all seeds) |\n",
             recording::markdown::cell(&s.metric_name)
         ));
-        md.push_str("| --- | --- | --- | --- | --- | --- |\n");
+        md.push_str("| --- | --- | --- | --- | --- | --- | --- | --- |\n");
     }
     for (name, a) in &s.algos {
         let name = recording::markdown::cell(name);
+        let spread = format!(
+            "{:.3} | {:.3} (seed {})",
+            a.seed_sd, a.worst_seed.normalized, a.worst_seed.seed
+        );
         match (&a.gap_to_true_conditional, &a.gap_to_true_interventional) {
             (Some(c), Some(i)) => md.push_str(&format!(
-                "| {name} | {:.2} ± {:.2} | {:.3} [{:.3}, {:.3}] | {:.3} | {:.3} | {:.3} / {:.3} | {:.3} / {:.3} | {:.1} |\n",
+                "| {name} | {:.2} ± {:.2} | {:.3} [{:.3}, {:.3}] | {spread} | {:.3} | {:.3} | {:.3} / {:.3} | {:.3} / {:.3} | {:.1} |\n",
                 a.mean_return,
                 a.sem_return,
                 a.normalized,
@@ -282,7 +292,7 @@ pub(super) fn markdown(s: &Summary) -> String {
                 a.wall_s
             )),
             _ => md.push_str(&format!(
-                "| {name} | {:.2} ± {:.2} | {:.3} [{:.3}, {:.3}] | {:.3} | {:.3} | {:.1} |\n",
+                "| {name} | {:.2} ± {:.2} | {:.3} [{:.3}, {:.3}] | {spread} | {:.3} | {:.3} | {:.1} |\n",
                 a.mean_return, a.sem_return, a.normalized, a.ci95[0], a.ci95[1], a.iqm, a.mean_metric, a.wall_s
             )),
         }
@@ -311,9 +321,6 @@ pub(super) fn markdown(s: &Summary) -> String {
             &d.offline_gap,
         ));
     }
-    md.push_str(&format!(
-        "\nStatistics: {}. With {} seeds the intervals rest on few training runs.\n",
-        s.statistics, s.seeds
-    ));
+    md.push_str(&format!("\nStatistics: {}.\n", s.statistics));
     md
 }

@@ -7,7 +7,7 @@
 
 use super::plan::Plan;
 use super::{expert_for, print_json, take_bench_folder};
-use agents::orchestration::checkpoint::{save_json, write_atomic};
+use agents::records::checkpoint::{save_json, write_atomic};
 use anyhow::{bail, Context};
 use clap::Args;
 use serde::Serialize;
@@ -53,6 +53,11 @@ pub struct SlurmArgs {
 }
 
 impl SlurmArgs {
+    /// `--dry-run`: print what would be submitted, write and submit nothing.
+    pub fn dry_run(&self) -> bool {
+        self.dry_run
+    }
+
     /// Refuses a flag that only `--launcher slurm` reads when `launcher` is another.
     pub fn refuse_unless(&self, launcher: Launcher) -> anyhow::Result<()> {
         match self.first_given() {
@@ -239,6 +244,42 @@ fn refuse_if_in_flight(out: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// What `--dry-run` would have written and submitted.
+#[derive(Serialize)]
+pub struct DryRun {
+    pub dry_run: bool,
+    pub out: PathBuf,
+    /// None when every cell has finished: no job array, only the collect job.
+    pub cells_script: Option<Script>,
+    pub collect_script: Script,
+    /// The sbatch commands, in order.
+    pub submit: Vec<String>,
+    /// The cells the job array would train.
+    pub cells: Vec<String>,
+}
+
+/// One sbatch script: where it would be written, and its text.
+#[derive(Serialize)]
+pub struct Script {
+    pub path: PathBuf,
+    pub text: String,
+}
+
+impl DryRun {
+    /// The scripts and the sbatch commands as shell text.
+    pub fn print(&self) {
+        match &self.cells_script {
+            Some(s) => println!("# {}\n{}", s.path.display(), s.text),
+            None => println!("# every cell has finished: no job array, only the collect job"),
+        }
+        println!("# {}\n{}", self.collect_script.path.display(), self.collect_script.text);
+        println!("# submitted with:");
+        for command in &self.submit {
+            println!("{command}");
+        }
+    }
+}
+
 #[derive(Serialize)]
 struct Submitted {
     out: PathBuf,
@@ -250,9 +291,9 @@ struct Submitted {
     cells: Vec<String>,
 }
 
-/// Writes `plan` into `out` with the two scripts and submits them (or prints them with
-/// `--dry-run`, writing nothing).
-pub fn launch(plan: &Plan, out: &Path, args: &SlurmArgs, json: bool) -> anyhow::Result<()> {
+/// Writes `plan` into `out` with the two scripts and submits them; with `--dry-run` it
+/// writes and submits nothing and returns what it would have done.
+pub fn launch(plan: &Plan, out: &Path, args: &SlurmArgs, json: bool) -> anyhow::Result<Option<DryRun>> {
     let binary = match &args.binary {
         Some(path) => std::path::absolute(path).with_context(|| format!("--binary {}", path.display()))?,
         None => std::env::current_exe().context("cannot find this binary's path; give it with --binary")?,
@@ -291,23 +332,30 @@ pub fn launch(plan: &Plan, out: &Path, args: &SlurmArgs, json: bool) -> anyhow::
     let scripts = scripts(&out, &todo, args, &binary, &cwd)?;
     let (cells_path, collect_path) = (cells_script(&out), collect_script(&out));
     if args.dry_run {
-        if todo.is_empty() {
-            println!("# every cell has finished: no job array, only the collect job");
-        } else {
-            println!("# {}\n{}", cells_path.display(), scripts.cells);
-        }
-        println!("# {}\n{}", collect_path.display(), scripts.collect);
-        println!("# submitted with:");
+        let mut submit = Vec::new();
         if !todo.is_empty() {
-            println!("sbatch --parsable {}", cells_path.display());
+            submit.push(format!("sbatch --parsable {}", cells_path.display()));
         }
         let after = if todo.is_empty() {
             ""
         } else {
             " --dependency=afterany:<the cells' job id>"
         };
-        println!("sbatch --parsable{after} {}", collect_path.display());
-        return Ok(());
+        submit.push(format!("sbatch --parsable{after} {}", collect_path.display()));
+        return Ok(Some(DryRun {
+            dry_run: true,
+            out: out.clone(),
+            cells_script: (!todo.is_empty()).then(|| Script {
+                path: cells_path.clone(),
+                text: scripts.cells.clone(),
+            }),
+            collect_script: Script {
+                path: collect_path.clone(),
+                text: scripts.collect.clone(),
+            },
+            submit,
+            cells: todo.iter().filter_map(|&i| ids.get(i)).map(|c| c.to_string()).collect(),
+        }));
     }
     plan.save(&out)?;
     if !todo.is_empty() {
@@ -336,7 +384,8 @@ pub fn launch(plan: &Plan, out: &Path, args: &SlurmArgs, json: bool) -> anyhow::
     };
     save_json(&slurm_dir(&out).join("submitted.json"), &submitted)?;
     if json {
-        return print_json(&submitted);
+        print_json(&submitted)?;
+        return Ok(None);
     }
     match &submitted.cells_job {
         Some(job) => println!(
@@ -352,7 +401,7 @@ pub fn launch(plan: &Plan, out: &Path, args: &SlurmArgs, json: bool) -> anyhow::
             slurm_dir(&out).display()
         ),
     }
-    Ok(())
+    Ok(None)
 }
 
 #[cfg(test)]

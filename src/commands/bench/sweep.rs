@@ -7,9 +7,9 @@ use super::{print_json, take_output_folder, BenchArgs, COMMIT};
 use crate::commands::options::{EnvArgs, LearnerArgs, RerunArgs};
 use crate::commands::plot::{write_png, Panel, Series};
 use crate::commands::support::command_line;
-use agents::orchestration::checkpoint::{load_json, save_json, write_atomic};
 use agents::orchestration::learners::Algo;
-use agents::orchestration::presets::Preset;
+use agents::presets::Preset;
+use agents::records::checkpoint::{load_json, save_json, write_atomic};
 use anyhow::{bail, Context};
 use clap::Args;
 use envs::{AntIndicator, EnvKind};
@@ -19,9 +19,10 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// The learners a sweep compares unless told otherwise.
-const DEFAULT_ALGOS: [Algo; 6] = [
+const DEFAULT_ALGOS: [Algo; 7] = [
     Algo::OracleBc,
     Algo::NaiveBc,
+    Algo::MarkovBc,
     Algo::Dagger,
     Algo::Deconfounded,
     Algo::DeconfoundedOffline,
@@ -37,8 +38,8 @@ pub struct SweepArgs {
     /// random sign; 0,2.5,5,10,20 on ant-goal, the indicator noise's standard deviation in m).
     #[arg(long, value_delimiter = ',', value_name = "V1,V2,...")]
     values: Option<Vec<f64>>,
-    /// Comma-separated learners (default: oracle-bc, naive-bc, dagger, deconfounded,
-    /// deconfounded-offline, exact-belief where it runs).
+    /// Comma-separated learners (default: oracle-bc, naive-bc, markov-bc, dagger,
+    /// deconfounded, deconfounded-offline, exact-belief where it runs).
     #[arg(long, value_delimiter = ',')]
     algos: Option<Vec<String>>,
     /// Training seeds per learner and strength.
@@ -50,6 +51,13 @@ pub struct SweepArgs {
     /// `indicator-noise-<value>`; a rerun reuses their finished cells.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// The bench that is the sweep's level at the env's default strength (default:
+    /// results/<env> when --out is left out). The sweep reads that level's scores from its
+    /// summary instead of training a second bench of the same setting, so one setting has
+    /// one number; run the bench first. Without it (an --out of your own), the level trains
+    /// in the sweep's folder like the others.
+    #[arg(long, value_name = "DIR")]
+    default_bench: Option<PathBuf>,
     /// ant-goal only: the indicator's encoding, as for `bench`.
     #[arg(long, value_name = "ENCODING")]
     indicator: Option<AntIndicator>,
@@ -80,6 +88,11 @@ struct PointScore {
     ci95: [f64; 2],
     iqm: f64,
     mean_metric: f64,
+    /// Absent from summaries written before they were recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    seed_sd: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    worst_seed: Option<agents::orchestration::stats::WorstSeed>,
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -87,6 +100,8 @@ struct Point {
     value: f64,
     /// The strength's bench folder, relative to the sweep's.
     bench: String,
+    /// Training seeds per learner at this strength.
+    seeds: u64,
     algos: BTreeMap<String, PointScore>,
     #[serde(skip_serializing_if = "Option::is_none")]
     p_deconfounded_beats_naive: Option<f64>,
@@ -113,9 +128,18 @@ struct SweepSummary {
     cells_wall_s: f64,
 }
 
+/// What one strength's bench would submit in a dry run.
+#[derive(Serialize)]
+struct DryRunLevel {
+    value: f64,
+    #[serde(flatten)]
+    dry_run: super::slurm::DryRun,
+}
+
 /// The part of a bench's summary.json a sweep reads.
 #[derive(Deserialize)]
 struct LevelSummary {
+    seeds: u64,
     algos: BTreeMap<String, PointScore>,
     #[serde(default)]
     p_deconfounded_beats_naive: Option<f64>,
@@ -147,6 +171,55 @@ fn knob_meaning(kind: EnvKind, indicator: Option<AntIndicator>) -> String {
 /// `indicator-noise-<value>`: a strength's bench folder.
 fn level_dir(value: f64) -> String {
     format!("indicator-noise-{value}")
+}
+
+/// `to` as seen from the folder `from` (both made absolute from the working directory).
+fn relative_path(from: &Path, to: &Path) -> String {
+    let (Ok(from), Ok(to)) = (std::path::absolute(from), std::path::absolute(to)) else {
+        return to.display().to_string();
+    };
+    let (f, t): (Vec<_>, Vec<_>) = (from.components().collect(), to.components().collect());
+    let common = f.iter().zip(&t).take_while(|(a, b)| a == b).count();
+    let mut out = PathBuf::new();
+    for _ in common..f.len() {
+        out.push("..");
+    }
+    for c in &t[common..] {
+        out.push(c);
+    }
+    out.display().to_string()
+}
+
+/// Checks that the bench in `dir` is the sweep level `level` (the env's default strength):
+/// the same env, preset, budget and environment, with a summary that has every learner of
+/// the sweep. Its scores then stand for that level.
+fn check_default_bench(dir: &Path, level: &BenchArgs, algos: &[String]) -> anyhow::Result<()> {
+    let want = level.plan()?;
+    let fix = format!(
+        "run `deconfound bench --env {} --preset {} --out {}` first, or pass --default-bench with another bench",
+        want.kind,
+        want.preset,
+        dir.display()
+    );
+    let have = super::plan::Plan::load(dir).with_context(|| format!("the default strength's bench: {fix}"))?;
+    let same = have.kind == want.kind
+        && have.preset == want.preset
+        && have.kind.resolve(&have.env()) == want.kind.resolve(&want.env())
+        && want
+            .algos
+            .iter()
+            .all(|a| have.algos.contains(a) && have.budget.of_learner(*a) == want.budget.of_learner(*a));
+    if !same {
+        bail!(
+            "{} is not this sweep's bench at the default strength (another env, preset, budget or environment, or it lacks some of {}); {fix}",
+            dir.display(),
+            algos.join(", ")
+        );
+    }
+    if !dir.join("summary.json").is_file() {
+        bail!("{} has no summary.json yet; {fix}", dir.display());
+    }
+    Ok(())
 }
 
 pub fn run(args: SweepArgs) -> anyhow::Result<()> {
@@ -216,16 +289,63 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
                 .map(|_| (value, bench))
         })
         .collect::<anyhow::Result<_>>()?;
-    let _lock = take_output_folder(&root)?;
+    let default_bench = args
+        .default_bench
+        .clone()
+        .or_else(|| args.out.is_none().then(|| Path::new("results").join(kind.name())));
+    // The level at the env's default strength, when a bench stands for it.
+    let default_level = match &default_bench {
+        Some(dir) => levels
+            .iter()
+            .find(|(_, bench)| bench.is_default_strength())
+            .map(|(value, bench)| check_default_bench(dir, bench, &algos).map(|()| *value))
+            .transpose()?,
+        None => None,
+    };
+    // A dry run writes nothing, the sweep's folder and lock included.
+    let dry_run = args.launcher == Launcher::Slurm && args.slurm.dry_run();
+    let _lock = if dry_run {
+        None
+    } else {
+        Some(take_output_folder(&root)?)
+    };
     refuse_to_shrink(&root, &values, args.subset)?;
+    let mut dry_runs = Vec::new();
     for (value, bench) in levels {
+        if Some(value) == default_level {
+            eprintln!(
+                "sweep {}: --indicator-noise {value} is the default bench in {}",
+                kind.name(),
+                default_bench
+                    .as_deref()
+                    .map_or_else(String::new, |d| d.display().to_string())
+            );
+            continue;
+        }
         eprintln!("sweep {}: --indicator-noise {value}", kind.name());
-        super::run(bench).with_context(|| format!("--indicator-noise {value}"))?;
+        if let Some(dry) = super::launch(&bench).with_context(|| format!("--indicator-noise {value}"))? {
+            dry_runs.push(DryRunLevel { value, dry_run: dry });
+        }
     }
+    if dry_run {
+        if args.json {
+            return print_json(&serde_json::json!({ "dry_run": true, "levels": dry_runs }));
+        }
+        for level in &dry_runs {
+            println!("# --indicator-noise {}", level.value);
+            level.dry_run.print();
+        }
+        return Ok(());
+    }
+    let level_folder = |v: f64| match (&default_bench, default_level) {
+        (Some(dir), Some(d)) if d == v => dir.clone(),
+        _ => root.join(level_dir(v)),
+    };
     let pending: Vec<String> = values
         .iter()
-        .map(|&v| level_dir(v))
-        .filter(|d| !root.join(d).join("summary.json").is_file())
+        .map(|&v| level_folder(v))
+        .filter(|d| !d.join("summary.json").is_file())
+        .map(|d| d.display().to_string())
         .collect();
     if !pending.is_empty() {
         eprintln!(
@@ -234,15 +354,12 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
         );
         return Ok(());
     }
-    let summary = gather(kind, &args, &values, &root, start)?;
+    let summary = gather(kind, &args, &values, &root, &level_folder, &algos, start)?;
     save_json(&root.join("summary.json"), &summary)?;
     write_atomic(&root.join("summary.md"), markdown(&summary).as_bytes())?;
     write_png(
         &root.join("sweep.png"),
-        &format!(
-            "{} — confounding sweep, {} preset, {} seeds",
-            summary.env, summary.preset, summary.seeds
-        ),
+        &format!("{} — confounding sweep, {} preset", summary.env, summary.preset),
         &[panel(&summary)],
     )?;
     eprintln!("wrote {}/summary.json, summary.md and sweep.png", root.display());
@@ -294,20 +411,25 @@ fn gather(
     args: &SweepArgs,
     values: &[f64],
     root: &Path,
+    level_folder: &dyn Fn(f64) -> PathBuf,
+    algos: &[String],
     start: Instant,
 ) -> anyhow::Result<SweepSummary> {
     let mut points = Vec::new();
     let (mut metric_name, mut statistics, mut cells_wall_s) = (String::new(), String::new(), 0.0);
     for &value in values {
-        let dir = level_dir(value);
-        let level: LevelSummary = load_json(&root.join(&dir).join("summary.json"))
-            .with_context(|| format!("the bench of --indicator-noise {value}"))?;
+        let dir = level_folder(value);
+        let mut level: LevelSummary =
+            load_json(&dir.join("summary.json")).with_context(|| format!("the bench of --indicator-noise {value}"))?;
+        // A default bench may hold more learners than the sweep compares.
+        level.algos.retain(|name, _| algos.contains(name));
         metric_name = level.metric_name;
         statistics = level.statistics;
         cells_wall_s += level.cells_wall_s;
         points.push(Point {
             value,
-            bench: dir,
+            bench: relative_path(root, &dir),
+            seeds: level.seeds,
             algos: level.algos,
             p_deconfounded_beats_naive: level.p_deconfounded_beats_naive,
         });
@@ -332,10 +454,9 @@ fn gather(
 fn markdown(s: &SweepSummary) -> String {
     let algos: Vec<&String> = s.points.first().map(|p| p.algos.keys().collect()).unwrap_or_default();
     let mut md = format!(
-        "# {} — confounding sweep, {} preset, {} seeds\n\nCommand: `{}`  \nCommit: `{}`  \nKnob: `--indicator-noise`, the {}. Each row is the bench in its folder; cells: {:.0} s in all.\n\nNormalised score [95% CI]:\n\n| indicator noise | {} | P(deconfounded > naive BC) |\n| --- |{} --- |\n",
+        "# {} — confounding sweep, {} preset\n\nCommand: `{}`  \nCommit: `{}`  \nKnob: `--indicator-noise`, the {}. Each row is the bench in its folder (the env's default strength: its default bench), with its own number of training seeds; cells: {:.0} s in all.\n\nNormalised score [95% CI]:\n\n| indicator noise | seeds | {} | P(deconfounded > naive BC) |\n| --- | --- |{} --- |\n",
         s.env,
         s.preset,
-        s.seeds,
         s.command,
         s.commit,
         s.knob_meaning,
@@ -353,16 +474,23 @@ fn markdown(s: &SweepSummary) -> String {
             .collect();
         let p_beats = p.p_deconfounded_beats_naive.map_or("—".into(), |v| format!("{v:.3}"));
         md.push_str(&format!(
-            "| [{}]({}/summary.md) | {} | {p_beats} |\n",
+            "| [{}]({}/summary.md) | {} | {} | {p_beats} |\n",
             p.value,
             p.bench,
+            p.seeds,
             cells.join(" | ")
         ));
     }
-    md.push_str(&format!(
-        "\nStatistics: {}. With {} seeds per strength the intervals rest on few training runs.\n",
-        s.statistics, s.seeds
-    ));
+    if let Some(few) = s
+        .points
+        .iter()
+        .map(|p| p.seeds)
+        .min()
+        .and_then(agents::orchestration::stats::few_seeds_caution)
+    {
+        md.push_str(&format!("\n**Few seeds:** at the level with fewest, {few}.\n"));
+    }
+    md.push_str(&format!("\nStatistics: {}.\n", s.statistics));
     md
 }
 

@@ -41,8 +41,8 @@ pub fn write_via<E: std::fmt::Display>(
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         fs::create_dir_all(dir).map_err(|e| err(dir, format!("cannot create folder: {e}")))?;
     }
-    crate::orchestration::temporary::remove_stale_of(path);
-    let tmp = crate::orchestration::temporary::path_for(path, extension);
+    crate::records::temporary::remove_stale_of(path);
+    let tmp = crate::records::temporary::path_for(path, extension);
     write(&tmp)
         .map_err(|e| e.to_string())
         .and_then(|()| fs::rename(&tmp, path).map_err(|e| e.to_string()))
@@ -96,8 +96,7 @@ pub fn load_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
 /// record is named, not ignored.
 pub fn load_json_strict<T: DeserializeOwned>(path: &Path) -> Result<T> {
     let text = read_json_text(path)?;
-    crate::orchestration::validate::from_json_strict(&text)
-        .map_err(|e| err(path, format!("corrupt or incompatible metadata: {e}")))
+    from_json_strict(&text).map_err(|e| err(path, format!("corrupt or incompatible metadata: {e}")))
 }
 
 pub fn save_tensors(path: &Path, tensors: &HashMap<String, Tensor>) -> Result<()> {
@@ -271,4 +270,33 @@ pub fn restore_vars(path: &Path, vars: &[(String, candle_core::Var)], saved: &Ha
         var.set(&t)?;
     }
     Ok(())
+}
+
+/// `T` from JSON `text`, refusing keys that `T` does not have (a typo'd key would otherwise
+/// be ignored and its default used): the first unknown key is named with its path.
+pub fn from_json_strict<T: DeserializeOwned>(text: &str) -> std::result::Result<T, String> {
+    let mut unknown: Option<String> = None;
+    let mut de = serde_json::Deserializer::from_str(text);
+    let value: T = serde_ignored::deserialize(&mut de, |path| {
+        unknown.get_or_insert_with(|| path.to_string());
+    })
+    .map_err(|e| short(&e.to_string()))?;
+    de.end().map_err(|e| short(&e.to_string()))?;
+    match unknown {
+        Some(key) => Err(format!(
+            "unknown key `{}` (a typo?); remove it or spell it as the preset's budget does",
+            short(&key)
+        )),
+        None => Ok(value),
+    }
+}
+
+/// `text` cut to a length one line of an error can carry (a 10 MB string in a file would
+/// otherwise be echoed whole).
+fn short(text: &str) -> String {
+    const MAX: usize = 200;
+    match text.char_indices().nth(MAX) {
+        Some((cut, _)) => format!("{}…", &text[..cut]),
+        None => text.to_string(),
+    }
 }

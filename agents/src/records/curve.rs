@@ -1,6 +1,6 @@
 //! Learning curves: one row per training iteration with named scalars, written as CSV.
 
-use crate::orchestration::checkpoint::write_atomic;
+use crate::records::checkpoint::write_atomic;
 use crate::Result;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;

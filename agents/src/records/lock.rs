@@ -16,7 +16,7 @@
 //!   runs inside it. Folders above that this process holds itself (a bench's own cells, a
 //!   sweep's benches) are already covered and skipped.
 
-use crate::orchestration::temporary;
+use crate::records::temporary;
 use crate::{AgentError, Result};
 use std::fs::{self, File, TryLockError};
 use std::io::{Read, Write};

@@ -1,0 +1,8 @@
+//! What every learner writes and reads, below every algorithm: checkpoints and strict JSON,
+//! learning curves, folder locks, and the one rule for what may be removed (`temporary`).
+//! It imports nothing else of this crate.
+
+pub mod checkpoint;
+pub mod curve;
+pub mod lock;
+pub mod temporary;
