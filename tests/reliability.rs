@@ -861,7 +861,9 @@ fn folders_held_by_a_running_bench_are_refused_to_cells_trains_and_other_namespa
     // The last cell: still to train while the holder runs.
     let e = one_line_error(&["cell", "--out", bench_out, "--index", "199"]);
     assert!(e.contains(&in_use), "cell: {e}");
-    let cell = bench_dir.join("cells/naive-bc-seed0");
+    // A folder of its own inside the bench's (its cells/ are refused by name, see
+    // `a_bench_never_trains_over_another_runs_files_in_a_cell_folder`).
+    let inside = bench_dir.join("notes/run");
     let e = one_line_error(&[
         "train",
         "--env",
@@ -870,9 +872,8 @@ fn folders_held_by_a_running_bench_are_refused_to_cells_trains_and_other_namespa
         "naive-bc",
         "--preset",
         "smoke",
-        "--overwrite",
         "--out",
-        cell.to_str().unwrap(),
+        inside.to_str().unwrap(),
     ]);
     assert!(
         e.contains("lies inside") && e.contains(&in_use.replace("in use by ", "")),
@@ -904,7 +905,8 @@ fn a_cell_whose_checkpoint_was_replaced_is_not_reused() {
     budget["bc"]["lr"] = 0.02.into();
     let file = dir.join("other-lr.json");
     std::fs::write(&file, budget.to_string()).unwrap();
-    let cell = dir.join("cells/naive-bc-seed0");
+    // Trained elsewhere (a train into a bench's cells/ is refused) and copied over the cell's.
+    let other = dir.join("other-lr");
     succeeds(&[
         "train",
         "--env",
@@ -913,12 +915,14 @@ fn a_cell_whose_checkpoint_was_replaced_is_not_reused() {
         "naive-bc",
         "--preset",
         "smoke",
-        "--overwrite",
         "--budget",
         file.to_str().unwrap(),
         "--out",
-        cell.to_str().unwrap(),
+        other.to_str().unwrap(),
     ]);
+    for f in ["imitator.json", "imitator.safetensors"] {
+        std::fs::copy(other.join(f), dir.join("cells/naive-bc-seed0").join(f)).unwrap();
+    }
     let e = one_line_error(&smoke_bench(out, &["--seeds", "1", "--algos", "naive-bc"]));
     assert!(e.contains("naive-bc-seed0.json") && e.contains("another budget"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
@@ -1146,12 +1150,12 @@ fn a_train_inside_a_finished_bench_keeps_a_later_bench_and_collect_out() {
     let dir = temp("inside");
     let out = dir.to_str().unwrap();
     let full = json(&smoke_bench(out, &["--seeds", "1", "--algos", "naive-bc", "--json"]));
-    // A train long enough to be caught running, into the finished bench's cell.
+    // A train long enough to be caught running, into a folder inside the finished bench's.
     let mut budget = full["budget"].clone();
     budget["bc"]["grad_steps"] = 10_000_000.into();
     let file = dir.join("slow.json");
     std::fs::write(&file, budget.to_string()).unwrap();
-    let cell = dir.join("cells/naive-bc-seed0");
+    let cell = dir.join("runs/naive-bc-seed0");
     let mut train = Command::new(env!("CARGO_BIN_EXE_deconfound"))
         .args([
             "train",
@@ -1515,5 +1519,272 @@ fn collect_refusing_a_users_recording_writes_nothing() {
         "the refused collect wrote the summary"
     );
     assert_eq!(std::fs::read(dir.join("recording.rrd")).unwrap(), b"mine");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A bandit naive-BC train that runs for some seconds: the smoke budget with many more
+/// gradient steps, written to `dir/budget.json`.
+fn slow_train_budget(dir: &Path) -> PathBuf {
+    let probe = dir.join("probe");
+    succeeds(&[
+        "train",
+        "--env",
+        "bandit",
+        "--algo",
+        "naive-bc",
+        "--preset",
+        "smoke",
+        "--out",
+        probe.to_str().unwrap(),
+    ]);
+    let meta: Value = serde_json::from_str(&std::fs::read_to_string(probe.join("imitator.json")).unwrap()).unwrap();
+    let mut budget = meta["budget"].clone();
+    budget["bc"]["grad_steps"] = Value::from(3000);
+    let path = dir.join("budget.json");
+    std::fs::write(&path, serde_json::to_string(&budget).unwrap()).unwrap();
+    path
+}
+
+/// Starts a slow train into `out` with `extra` flags; killed when dropped.
+fn start_slow_train(budget: &Path, out: &Path, extra: &[&str]) -> common::Running {
+    Command::new(env!("CARGO_BIN_EXE_deconfound"))
+        .args(["train", "--env", "bandit", "--algo", "naive-bc", "--budget"])
+        .arg(budget)
+        .arg("--out")
+        .arg(out)
+        .args(extra)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .map(common::Running)
+        .unwrap()
+}
+
+#[test]
+fn two_runs_never_write_one_recording_at_once() {
+    let dir = temp("one-stream");
+    std::fs::create_dir_all(&dir).unwrap();
+    let live = dir.join("live.rrd");
+    // Another run streams into live.rrd (its lock, as that run's process holds it).
+    let other = agents::records::lock::FileLock::exclusive(&live).unwrap();
+    let save = format!("save:{}", live.display());
+    let e = one_line_error(&[
+        "train",
+        "--env",
+        "bandit",
+        "--algo",
+        "naive-bc",
+        "--preset",
+        "smoke",
+        "--out",
+        dir.join("t").to_str().unwrap(),
+        "--rerun",
+        &save,
+    ]);
+    assert!(e.contains("is being written by"), "{e}");
+    let e = one_line_error(&[
+        "rollout",
+        "--env",
+        "bandit",
+        "--policy",
+        "random",
+        "--episodes",
+        "1",
+        "--record",
+        live.to_str().unwrap(),
+    ]);
+    assert!(e.contains("is being written by"), "{e}");
+    assert!(!live.exists(), "a refused run wrote the recording");
+    drop(other);
+    // Free again: one stream, then a rollout's recording after it, each whole.
+    succeeds(&[
+        "train",
+        "--env",
+        "bandit",
+        "--algo",
+        "naive-bc",
+        "--preset",
+        "smoke",
+        "--out",
+        dir.join("t").to_str().unwrap(),
+        "--rerun",
+        &save,
+    ]);
+    assert!(!dir.join(".live.rrd.lock").exists(), "the stream's lock goes with it");
+    common::rrd_verify(&live);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_file_made_while_a_run_goes_on_is_kept() {
+    let dir = temp("made-meanwhile");
+    std::fs::create_dir_all(&dir).unwrap();
+    let budget = slow_train_budget(&dir);
+    // A user's eval.json made inside a running train's folder.
+    let out = dir.join("run");
+    let mut train = start_slow_train(&budget, &out, &[]);
+    wait_for_lock(&out, &mut train.0);
+    std::fs::write(out.join("eval.json"), b"the user's").unwrap();
+    let status = train.0.wait().unwrap();
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(train.0.stderr.as_mut().unwrap(), &mut stderr).unwrap();
+    assert!(!status.success(), "{stderr}");
+    assert!(stderr.contains("appeared while this run"), "{stderr}");
+    assert_eq!(std::fs::read(out.join("eval.json")).unwrap(), b"the user's");
+    // A text file put in place of a streamed recording: the stream stops with one warning.
+    let live = dir.join("live4.rrd");
+    let save = format!("save:{}", live.display());
+    let mut train = start_slow_train(&budget, &dir.join("run2"), &["--rerun", &save]);
+    let start = std::time::Instant::now();
+    while !live.exists() {
+        assert!(start.elapsed().as_secs() < 60, "the stream never began");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    std::fs::remove_file(&live).unwrap();
+    std::fs::write(&live, b"my notes").unwrap();
+    let status = train.0.wait().unwrap();
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(train.0.stderr.as_mut().unwrap(), &mut stderr).unwrap();
+    assert!(status.success(), "{stderr}");
+    assert!(stderr.contains("was replaced by another process"), "{stderr}");
+    assert_eq!(std::fs::read(&live).unwrap(), b"my notes");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_bench_never_trains_over_another_runs_files_in_a_cell_folder() {
+    let dir = temp("cell-foreign");
+    let bench = dir.join("bench");
+    let b = bench.to_str().unwrap();
+    succeeds(&smoke_bench(b, &["--seeds", "2", "--algos", "naive-bc"]));
+    // A train into a bench's cells/ is refused, as a Slurm cell holds the bench only shared.
+    let e = one_line_error(&[
+        "train",
+        "--env",
+        "bandit",
+        "--algo",
+        "gail",
+        "--preset",
+        "smoke",
+        "--out",
+        &format!("{b}/cells/naive-bc-seed1"),
+    ]);
+    assert!(e.contains("lies inside the bench folder"), "{e}");
+    // What a kill before the cell's record, then a gail train's files, would leave.
+    let gail = dir.join("gail");
+    succeeds(&[
+        "train",
+        "--env",
+        "bandit",
+        "--algo",
+        "gail",
+        "--preset",
+        "smoke",
+        "--out",
+        gail.to_str().unwrap(),
+    ]);
+    let cell = bench.join("cells/naive-bc-seed1");
+    std::fs::remove_file(bench.join("cells/naive-bc-seed1.json")).unwrap();
+    std::fs::remove_dir_all(&cell).unwrap();
+    std::fs::create_dir_all(&cell).unwrap();
+    for f in ["imitator.json", "imitator.safetensors", "curve.csv", "eval.json"] {
+        std::fs::copy(gail.join(f), cell.join(f)).unwrap();
+    }
+    let e = one_line_error(&smoke_bench(b, &["--seeds", "2", "--algos", "naive-bc"]));
+    assert!(
+        e.contains("does not write") && e.contains("curve.csv, eval.json"),
+        "{e}"
+    );
+    // Its weights alone, of another learner: refused too, named by what they are.
+    for f in ["curve.csv", "eval.json"] {
+        std::fs::remove_file(cell.join(f)).unwrap();
+    }
+    let e = one_line_error(&smoke_bench(b, &["--seeds", "2", "--algos", "naive-bc"]));
+    assert!(e.contains("imitator.json of gail seed 0"), "{e}");
+    assert_eq!(
+        std::fs::read(cell.join("imitator.safetensors")).unwrap(),
+        std::fs::read(gail.join("imitator.safetensors")).unwrap()
+    );
+    // Emptied, it trains; then its own checkpoint, saved before a kill took its record,
+    // is trained again.
+    std::fs::remove_dir_all(&cell).unwrap();
+    succeeds(&smoke_bench(b, &["--seeds", "2", "--algos", "naive-bc"]));
+    std::fs::remove_file(bench.join("cells/naive-bc-seed1.json")).unwrap();
+    succeeds(&smoke_bench(b, &["--seeds", "2", "--algos", "naive-bc"]));
+    assert!(bench.join("cells/naive-bc-seed1.json").is_file());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn folders_and_files_of_the_wrong_kind_are_named_as_such() {
+    let dir = temp("wrong-kind");
+    std::fs::create_dir_all(&dir).unwrap();
+    // A file given as an output folder.
+    let file = dir.join("notes");
+    std::fs::write(&file, b"mine").unwrap();
+    let e = one_line_error(&[
+        "train",
+        "--env",
+        "bandit",
+        "--algo",
+        "naive-bc",
+        "--preset",
+        "smoke",
+        "--out",
+        file.to_str().unwrap(),
+    ]);
+    assert!(e.contains("is a file, not a folder"), "{e}");
+    assert_eq!(std::fs::read(&file).unwrap(), b"mine");
+    // A bench's folder given as a policy, and as a sweep's folder.
+    let bench = dir.join("bench");
+    succeeds(&smoke_bench(
+        bench.to_str().unwrap(),
+        &["--seeds", "1", "--algos", "naive-bc"],
+    ));
+    let e = one_line_error(&[
+        "rollout",
+        "--env",
+        "bandit",
+        "--episodes",
+        "1",
+        "--policy",
+        bench.to_str().unwrap(),
+    ]);
+    assert!(e.contains("is a bench's folder") && e.contains("cells/"), "{e}");
+    let e = one_line_error(&[
+        "sweep",
+        "--env",
+        "halfcheetah-speed",
+        "--preset",
+        "smoke",
+        "--seeds",
+        "1",
+        "--algos",
+        "naive-bc",
+        "--values",
+        "0",
+        "--out",
+        bench.to_str().unwrap(),
+    ]);
+    assert!(e.contains("is a bench's folder") && e.contains("not a sweep's"), "{e}");
+    // An expert of another file format.
+    let expert = dir.join("expert");
+    std::fs::create_dir_all(&expert).unwrap();
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("experts/halfcheetah-speed");
+    let meta = std::fs::read_to_string(shipped.join("expert.json")).unwrap();
+    let later = meta.replacen("\"format\": 1", "\"format\": 2", 1);
+    assert_ne!(meta, later);
+    std::fs::write(expert.join("expert.json"), later).unwrap();
+    std::fs::copy(shipped.join("expert.safetensors"), expert.join("expert.safetensors")).unwrap();
+    let e = one_line_error(&[
+        "rollout",
+        "--env",
+        "halfcheetah-speed",
+        "--episodes",
+        "1",
+        "--policy",
+        expert.to_str().unwrap(),
+    ]);
+    assert!(e.contains("expert format 2"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -165,6 +165,12 @@ impl Expert {
             path: json.display().to_string(),
             detail,
         };
+        if meta.format != FORMAT {
+            return Err(bad(format!(
+                "is expert format {}, and this deconfound reads format {FORMAT}; train it again with this version",
+                meta.format
+            )));
+        }
         if meta.env != kind.name() {
             return Err(bad(format!("this expert is for `{}`, not `{kind}`", meta.env)));
         }

@@ -11,6 +11,7 @@
 
 use crate::{layout, Recording, Result, Target};
 use agents::records::curve::CurvePoint;
+use agents::records::lock::FileLock;
 use envs::EnvKind;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -94,7 +95,6 @@ impl Recording {
         };
         let (stream, target) = match sink {
             Sink::Save(path) => {
-                agents::records::checkpoint::check_replaceable(path)?;
                 // Never replaced: a recording there is kept and followed; anything else is refused.
                 let messages = match std::fs::symlink_metadata(path) {
                     Ok(_) => crate::read_messages(path)?,
@@ -225,9 +225,27 @@ impl LiveLog {
     }
 
     /// Starts streaming a recording of `kind`, named `name`, with `properties` (as
-    /// [`Recording::properties`]), to `sink`. A sink that cannot be opened is a warning;
-    /// the log then drops what it is given.
-    pub fn start(sink: Sink, kind: EnvKind, name: &str, properties: Vec<(&'static str, String)>) -> LiveLog {
+    /// [`Recording::properties`]), to `sink`. A `save:` file that another run writes, or
+    /// that is no file to replace, is refused here, before any work; any other sink that
+    /// cannot be opened is a warning, and the log then drops what it is given.
+    pub fn start(sink: Sink, kind: EnvKind, name: &str, properties: Vec<(&'static str, String)>) -> Result<LiveLog> {
+        // One run streams into a file at a time; what is there now is what it may replace.
+        let lock = match &sink {
+            Sink::Save(path) => {
+                agents::records::checkpoint::check_replaceable(path)?;
+                // A path under a file can never be written: the sink's failure, one warning.
+                let nearest = path
+                    .ancestors()
+                    .skip(1)
+                    .find(|a| a.as_os_str().is_empty() || a.exists());
+                if nearest.is_some_and(|a| !a.as_os_str().is_empty() && !a.is_dir()) {
+                    warn(format!("{}: lies under a file, not a folder", path.display()));
+                    return Ok(LiveLog::off());
+                }
+                Some(FileLock::exclusive(path)?)
+            }
+            _ => None,
+        };
         let (queue, inbox) = mpsc::channel();
         let (done, finished) = mpsc::channel();
         let (name, described) = (name.to_string(), sink.to_string());
@@ -236,6 +254,8 @@ impl LiveLog {
             if let Err(e) = stream(&sink, kind, &name, &properties, &inbox, &mut recording) {
                 warn(e);
             }
+            // The file is whole: another run may write it now.
+            drop(lock);
             let _ = done.send(());
             // Dropping a viewer's stream may wait on the viewer: nothing waits on this thread now.
             drop(recording);
@@ -243,11 +263,11 @@ impl LiveLog {
         if let Err(e) = thread {
             warn(format!("{described}: cannot start its thread: {e}"));
         }
-        LiveLog {
+        Ok(LiveLog {
             queue: Some(queue),
             finished: Some(Mutex::new(finished)),
             sink: described,
-        }
+        })
     }
 
     fn send(&self, message: Message) {
@@ -417,7 +437,8 @@ mod tests {
                 EnvKind::Bandit,
                 "test",
                 vec![("env", "bandit".into())],
-            );
+            )
+            .unwrap();
             log.begin("a/seed0", "a seed 0", [10, 20, 30]);
             for p in points(from) {
                 log.point("a/seed0", &p);

@@ -154,12 +154,17 @@ fn run_here(plan: &Plan, out: &Path, rerun: &super::options::RerunArgs, json: bo
         plan.kind,
         &format!("deconfound bench {} {}", plan.kind, plan.preset),
         Some(plan.preset.name()),
-    );
+    )?;
     let start = Instant::now();
     // Finished cells are read (and checked) before any work starts, so a corrupt or
     // foreign output folder fails at once with one line.
     plan.check_nothing_left_out(&cells_dir)?;
     let (done, todo) = plan.progress(&cells_dir)?;
+    // Before any work: an unfinished cell's folder that holds another run's files.
+    let ids = plan.cells();
+    for id in todo.iter().filter_map(|&i| ids.get(i)) {
+        cells::check_unfinished(plan, *id, &id.dir(&cells_dir))?;
+    }
     // The plan first, then its folders: a bench killed in between leaves a folder that
     // its rerun recognises as its own.
     plan.save(out)?;
@@ -182,7 +187,6 @@ fn run_here(plan: &Plan, out: &Path, rerun: &super::options::RerunArgs, json: bo
             names.join(", ")
         );
     }
-    let ids = plan.cells();
     let todo: Vec<_> = todo.iter().filter_map(|&i| ids.get(i).copied()).collect();
     let bar = progress_bar(todo.len() as u64, "{elapsed_precise} [{bar:30}] {pos}/{len} cells");
     let horizon = plan.kind.spec(&plan.env())?.horizon;

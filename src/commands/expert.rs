@@ -100,7 +100,12 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     )?;
     // A run resumes from its checkpoint; without one, the folder must not hold an expert
     // or a curve that the new run would replace.
-    if !out.join("checkpoint.safetensors").exists() {
+    if out.join("checkpoint.safetensors").exists() {
+        eprintln!(
+            "{} holds a checkpoint: resuming its run (the checkpoint is checked against this command first)",
+            out.display()
+        );
+    } else {
         super::support::refuse_to_replace(
             &out,
             &["expert.safetensors", "expert.json", "curve.csv"],
@@ -121,7 +126,7 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     // A resumed run streams a recording of its own, from the checkpoint's iteration on.
     let live = a
         .rerun
-        .start(a.env, &format!("deconfound expert {} seed {}", a.env, a.seed), None);
+        .start(a.env, &format!("deconfound expert {} seed {}", a.env, a.seed), None)?;
     let (run, label, color) = super::bench::run_style("expert", a.seed);
     live.begin(&run, &label, color);
     let bar = progress_bar(

@@ -132,10 +132,16 @@ impl RerunArgs {
     }
 
     /// The live recording of a run of `kind` named `name` (with `preset` among its
-    /// properties); without `--rerun`, one that drops what it is given.
-    pub fn start(&self, kind: envs::EnvKind, name: &str, preset: Option<&str>) -> recording::live::LiveLog {
+    /// properties); without `--rerun`, one that drops what it is given. A `save:` file
+    /// another run streams into is refused.
+    pub fn start(
+        &self,
+        kind: envs::EnvKind,
+        name: &str,
+        preset: Option<&str>,
+    ) -> anyhow::Result<recording::live::LiveLog> {
         let Some(sink) = &self.rerun else {
-            return recording::live::LiveLog::off();
+            return Ok(recording::live::LiveLog::off());
         };
         let mut properties = vec![("env", kind.name().to_string())];
         properties.extend(preset.map(|p| ("preset", p.to_string())));
@@ -143,6 +149,6 @@ impl RerunArgs {
             ("commit", super::COMMIT.to_string()),
             ("command", super::support::command_line()),
         ]);
-        recording::live::LiveLog::start(sink.clone(), kind, name, properties)
+        Ok(recording::live::LiveLog::start(sink.clone(), kind, name, properties)?)
     }
 }

@@ -115,10 +115,10 @@ struct StreamingCost {
 /// Points of the logging measurement.
 const LOGGED_POINTS: usize = 2000;
 
-fn logging_cost(kind: EnvKind, file: &std::path::Path) -> f64 {
+fn logging_cost(kind: EnvKind, file: &std::path::Path) -> anyhow::Result<f64> {
     use recording::live::{LiveLog, Sink};
     let start = std::time::Instant::now();
-    let live = LiveLog::start(Sink::Save(file.to_path_buf()), kind, "perf", Vec::new());
+    let live = LiveLog::start(Sink::Save(file.to_path_buf()), kind, "perf", Vec::new())?;
     for i in 0..LOGGED_POINTS {
         let stats = agents::algorithms::ppo::IterationStats {
             iteration: i as u64,
@@ -129,7 +129,7 @@ fn logging_cost(kind: EnvKind, file: &std::path::Path) -> f64 {
         live.point("expert/seed0", &stats.point(0));
     }
     drop(live);
-    start.elapsed().as_secs_f64() / LOGGED_POINTS as f64
+    Ok(start.elapsed().as_secs_f64() / LOGGED_POINTS as f64)
 }
 
 /// One training run of the PPO loop.
@@ -155,7 +155,7 @@ fn ppo_run(
     let mut trainer = agents::algorithms::ppo::PpoTrainer::new(kind, &envs::EnvOptions::default(), config, 0)?;
     let start = std::time::Instant::now();
     let live = match file {
-        Some(f) => LiveLog::start(Sink::Save(f.to_path_buf()), kind, "perf", Vec::new()),
+        Some(f) => LiveLog::start(Sink::Save(f.to_path_buf()), kind, "perf", Vec::new())?,
         None => LiveLog::off(),
     };
     let more = |t: &agents::algorithms::ppo::PpoTrainer| match iterations {
@@ -196,7 +196,7 @@ fn measure_streaming(kind: EnvKind, budget: Duration) -> anyhow::Result<Streamin
     }
     recording::read_back(&file)?;
     let _ = std::fs::remove_file(&file);
-    let logging_s_per_point = logging_cost(kind, &file);
+    let logging_s_per_point = logging_cost(kind, &file)?;
     recording::read_back(&file)?;
     let _ = std::fs::remove_dir_all(&dir);
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;

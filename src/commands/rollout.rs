@@ -175,11 +175,24 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
             u64::MAX
         );
     }
-    if let Some(path) = &args.record {
-        if recording::check_target(path)? {
-            eprintln!("{} holds a recording; the new one replaces it", path.display());
-        }
+    if Path::new(&args.policy).join("plan.json").is_file() {
+        anyhow::bail!(
+            "--policy {0} is a bench's folder; name one of its imitators, {0}/cells/<learner>-seed<S>",
+            args.policy
+        );
     }
+    // Held until the recording is written: no other run writes the file meanwhile.
+    let _recording_lock = match &args.record {
+        Some(path) => {
+            let replaces = recording::check_target(path)?;
+            let lock = agents::records::lock::FileLock::exclusive(path)?;
+            if replaces {
+                eprintln!("{} holds a recording; the new one replaces it", path.display());
+            }
+            Some(lock)
+        }
+        None => None,
+    };
     let imitator_dir = Path::new(&args.policy);
     let imitator = if imitator_dir.join("imitator.json").exists() {
         Some(agents::orchestration::learners::load(imitator_dir, Some(args.env))?)

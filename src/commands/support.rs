@@ -31,6 +31,7 @@ pub fn expert_for(
 /// at once) and locks it against any other run (see `agents::records::lock`).
 pub fn take_output_folder(dir: &std::path::Path) -> anyhow::Result<agents::records::lock::FolderLock> {
     use anyhow::Context;
+    refuse_inside_a_bench(dir)?;
     // Locked first: a run refused because the folder lies inside a held one creates nothing.
     let lock = agents::records::lock::FolderLock::exclusive(dir)?;
     let probe = agents::records::temporary::path_for(&dir.join("write-probe"), None);
@@ -40,28 +41,26 @@ pub fn take_output_folder(dir: &std::path::Path) -> anyhow::Result<agents::recor
     Ok(lock)
 }
 
-/// `path` resolved through every link of its longest existing ancestor, and its `.` and
-/// `..` after that resolved by name (`path` itself, and folders a command will create,
-/// need not exist): two names of one file compare equal, `b/../x` and `x` included.
-pub fn real_path(path: &std::path::Path) -> Option<std::path::PathBuf> {
-    use std::path::{Component, PathBuf};
-    let absolute = std::path::absolute(path).ok()?;
-    let components: Vec<Component> = absolute.components().collect();
-    // The longest prefix that exists, through its links.
-    let (mut real, rest) = (0..=components.len()).rev().find_map(|n| {
-        let prefix: PathBuf = components[..n].iter().collect();
-        std::fs::canonicalize(&prefix).ok().map(|real| (real, &components[n..]))
-    })?;
-    for c in rest {
-        match c {
-            Component::ParentDir => {
-                real.pop();
-            }
-            Component::Normal(name) => real.push(name),
-            _ => {}
+pub use agents::records::replace::real_path;
+
+/// Refuses an output folder inside a bench's `cells/` or `curves/`, which the bench (or its
+/// Slurm cells, which hold the bench's folder only shared) writes alone.
+fn refuse_inside_a_bench(dir: &std::path::Path) -> anyhow::Result<()> {
+    let Some(real) = real_path(dir) else { return Ok(()) };
+    for inner in real.ancestors().skip(1) {
+        let (Some(name), Some(bench)) = (inner.file_name(), inner.parent()) else {
+            continue;
+        };
+        if (name == "cells" || name == "curves") && bench.join("plan.json").is_file() {
+            anyhow::bail!(
+                "{} lies inside the bench folder {}, whose {} the bench writes alone; choose an output folder outside it",
+                dir.display(),
+                bench.display(),
+                name.to_string_lossy()
+            );
         }
     }
-    Some(real)
+    Ok(())
 }
 
 /// Refuses to write into `dir` when it holds any of `outputs`, which this command would

@@ -100,14 +100,14 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     for name in OUTPUTS {
         agents::records::checkpoint::check_replaceable(&out.join(name))?;
     }
-    eprintln!(
-        "training {algo} on {} ({} preset, seed {}) ...",
-        args.env, args.preset, args.seed
-    );
     let live = args.rerun.start(
         args.env,
         &format!("deconfound train {} {algo} seed {}", args.env, args.seed),
         Some(args.preset.name()),
+    )?;
+    eprintln!(
+        "training {algo} on {} ({} preset, seed {}) ...",
+        args.env, args.preset, args.seed
     );
     let (run, label, color) = super::bench::run_style(algo.name(), args.seed);
     live.begin(&run, &label, color);

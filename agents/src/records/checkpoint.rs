@@ -31,7 +31,8 @@ pub fn check_replaceable(path: &Path) -> Result<()> {
 /// The one way every file is written: `write` fills a temporary file in the same folder
 /// (`temporary::path_for`, ending in `.<extension>` when given), which is then renamed to
 /// `path`; on any failure the temporary file is removed and `path` is left as it was. The
-/// temporary files of `path` that a killed earlier write left go first.
+/// temporary files of `path` that a killed earlier write left go first. A file this run
+/// may not replace (`replace`: one that someone else made there while it ran) is kept.
 pub fn write_via<E: std::fmt::Display>(
     path: &Path,
     extension: Option<&str>,
@@ -43,13 +44,21 @@ pub fn write_via<E: std::fmt::Display>(
     }
     crate::records::temporary::remove_stale_of(path);
     let tmp = crate::records::temporary::path_for(path, extension);
-    write(&tmp)
-        .map_err(|e| e.to_string())
-        .and_then(|()| fs::rename(&tmp, path).map_err(|e| e.to_string()))
-        .map_err(|e| {
-            let _ = fs::remove_file(&tmp);
-            err(path, format!("cannot write: {e}"))
-        })
+    if let Err(e) = write(&tmp) {
+        let _ = fs::remove_file(&tmp);
+        return Err(err(path, format!("cannot write: {e}")));
+    }
+    // Checked last, right before the rename: a file someone else put there meanwhile stays.
+    if let Err(e) = crate::records::replace::check(path) {
+        let _ = fs::remove_file(&tmp);
+        return Err(e);
+    }
+    fs::rename(&tmp, path).map_err(|e| {
+        let _ = fs::remove_file(&tmp);
+        err(path, format!("cannot write: {e}"))
+    })?;
+    crate::records::replace::wrote(path);
+    Ok(())
 }
 
 /// Writes `bytes` to `path` atomically ([`write_via`]).

@@ -14,7 +14,10 @@
 //! - any lock also takes, shared, every folder above it that holds a lock file, so a `train`
 //!   or `cell` into a folder inside a running bench is refused, and a bench waits for the
 //!   runs inside it. Folders above that this process holds itself (a bench's own cells, a
-//!   sweep's benches) are already covered and skipped.
+//!   sweep's benches) are already covered and skipped;
+//! - a run that writes one file outside the folders it holds (a live recording, a
+//!   rollout's) holds `.<name>.lock` beside it exclusively (`FileLock`), and the folders
+//!   above it shared.
 
 use crate::records::temporary;
 use crate::{AgentError, Result};
@@ -116,6 +119,16 @@ fn lock_file(path: &Path, mode: Mode, create: bool) -> Result<Locked> {
             Ok(f) => f,
             // Gone meanwhile (its holder ended): nothing above to take, or create it again.
             Err(e) if e.kind() == std::io::ErrorKind::NotFound && !create => return Ok(Locked::Gone),
+            Err(e) if e.kind() == std::io::ErrorKind::PermissionDenied => {
+                let whose = match fs::symlink_metadata(path) {
+                    Ok(m) => format!("the lock file belongs to user {} and this run cannot open it", m.uid()),
+                    Err(_) => "this run may not create files in the folder".to_string(),
+                };
+                return Err(err(
+                    path,
+                    format!("cannot open the lock: {whose}; choose an output folder of your own"),
+                ));
+            }
             Err(e) => {
                 return Err(err(
                     path,
@@ -150,9 +163,11 @@ fn lock_file(path: &Path, mode: Mode, create: bool) -> Result<Locked> {
 impl FolderLock {
     /// Takes `dir` (created if missing) for this process alone, or says who holds it.
     /// Temporary files that no one can be writing any more go (see `temporary`).
+    /// What is in the folder now is what this run may replace (`replace`).
     pub fn exclusive(dir: &Path) -> Result<FolderLock> {
         let lock = Self::take(dir, Mode::Exclusive)?;
         temporary::remove_all_but_mine(&lock.dir);
+        crate::records::replace::claim_folder(&lock.dir);
         Ok(lock)
     }
 
@@ -187,6 +202,9 @@ impl FolderLock {
             Some(from) => Self::take_above(dir, from)?,
             None => Vec::new(),
         };
+        if fs::metadata(dir).is_ok_and(|m| !m.is_dir()) {
+            return Err(err(dir, "is a file, not a folder; choose a folder for the output"));
+        }
         fs::create_dir_all(dir).map_err(|e| err(dir, format!("cannot create the output folder: {e}")))?;
         let canonical = fs::canonicalize(dir).map_err(|e| err(dir, format!("cannot resolve the folder: {e}")))?;
         let path = canonical.join(LOCK_FILE);
@@ -254,6 +272,75 @@ impl FolderLock {
         let path = dir.join(LOCK_FILE);
         fs::symlink_metadata(&path).is_ok_and(|m| m.file_type().is_file())
             && File::open(&path).is_ok_and(|f| matches!(f.try_lock_shared(), Err(TryLockError::WouldBlock)))
+    }
+}
+
+/// Held while a process writes one file outside the folders it holds (a recording it
+/// streams or writes): `.<name>.lock` beside it, locked exclusively, with the folders above
+/// held shared as a folder lock holds them. Two runs never write one file, and a file
+/// inside a folder another run is writing is refused. The lock file goes when the lock
+/// does (a holder killed leaves it, holding nothing). What is at the path when the lock is
+/// taken is what this run may replace (`replace`).
+#[derive(Debug)]
+pub struct FileLock {
+    file: File,
+    path: PathBuf,
+    _above: Vec<File>,
+}
+
+impl FileLock {
+    pub fn exclusive(target: &Path) -> Result<FileLock> {
+        let Some(name) = target.file_name() else {
+            return Err(err(target, "names no file; give a file name"));
+        };
+        let dir = target
+            .parent()
+            .filter(|d| !d.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
+        let existing = dir
+            .ancestors()
+            .find(|a| !a.as_os_str().is_empty() && a.exists())
+            .unwrap_or(Path::new("."));
+        let real = fs::canonicalize(existing).map_err(|e| err(target, format!("cannot resolve its folder: {e}")))?;
+        let above = FolderLock::take_above(target, &real)?;
+        fs::create_dir_all(dir).map_err(|e| err(dir, format!("cannot create the folder: {e}")))?;
+        let canonical = fs::canonicalize(dir).map_err(|e| err(target, format!("cannot resolve its folder: {e}")))?;
+        // `.<name>.lock` where that fits a file name; a long name's hash otherwise.
+        let readable = format!(".{}.lock", name.to_string_lossy());
+        let path = canonical.join(if readable.len() <= 255 {
+            readable
+        } else {
+            format!(".deconfound-lock-{:016x}", temporary::fnv1a(name.as_encoded_bytes()))
+        });
+        let Locked::Taken(mut file) = lock_file(&path, Mode::Exclusive, true)? else {
+            return Err(err(
+                target,
+                format!(
+                    "is being written by {} (another run streaming or recording into it); wait for it to end or choose another file",
+                    holder(&path)
+                ),
+            ));
+        };
+        let me = format!("{} {}\n", std::process::id(), temporary::host_name());
+        file.set_len(0)
+            .and_then(|()| file.write_all(me.as_bytes()))
+            .map_err(|e| err(&path, format!("cannot write the lock: {e}")))?;
+        crate::records::replace::claim(&canonical.join(name));
+        Ok(FileLock {
+            file,
+            path,
+            _above: above,
+        })
+    }
+}
+
+impl Drop for FileLock {
+    /// Removed while still locked: a run that opened it meanwhile finds it gone (`still_at`)
+    /// and makes a new one.
+    fn drop(&mut self) {
+        if still_at(&self.file, &self.path) {
+            let _ = fs::remove_file(&self.path);
+        }
     }
 }
 
@@ -345,6 +432,32 @@ mod tests {
         let deep = dir.join("cells").join("deep");
         assert!(FolderLock::exclusive(&deep).is_err());
         assert!(!dir.join("cells").exists());
+        drop(other);
+        let _ = fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_file_lock_keeps_one_writer_and_goes_with_its_lock() {
+        let dir = temp("file");
+        let target = dir.join("live.rrd");
+        let lock = FileLock::exclusive(&target).unwrap();
+        let e = FileLock::exclusive(&dir.join(".").join("live.rrd"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("is being written by") && e.contains(&std::process::id().to_string()),
+            "{e}"
+        );
+        // Another file beside it is free.
+        drop(FileLock::exclusive(&dir.join("other.rrd")).unwrap());
+        drop(lock);
+        assert!(!dir.join(".live.rrd.lock").exists());
+        drop(FileLock::exclusive(&target).unwrap());
+        // A file inside a folder another holder writes is refused.
+        let other = fs::File::create(dir.join(LOCK_FILE)).unwrap();
+        other.try_lock().unwrap();
+        let e = FileLock::exclusive(&target).unwrap_err().to_string();
+        assert!(e.contains("lies inside"), "{e}");
         drop(other);
         let _ = fs::remove_dir_all(&dir);
     }

@@ -18,7 +18,7 @@ const PREFIX: &str = ".deconfound-tmp-";
 
 /// FNV-1a: a stable hash (std's hasher may change between releases, and the names must
 /// mean the same to every build on a shared folder).
-fn fnv1a(bytes: &[u8]) -> u64 {
+pub(crate) fn fnv1a(bytes: &[u8]) -> u64 {
     bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
         (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
     })
@@ -95,6 +95,11 @@ fn parse(name: &str) -> Option<Temporary> {
         origin: u32::from_str_radix(origin, 16).ok()?,
         pid: pid.parse().ok()?,
     })
+}
+
+/// Whether `name` is a temporary file's name (of any writer).
+pub fn is_temporary(name: &str) -> bool {
+    parse(name).is_some()
 }
 
 /// Whether `pid`, of this process's origin, is a running process.

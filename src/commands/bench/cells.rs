@@ -146,10 +146,58 @@ pub fn with_episode_returns(plan: &Plan, cells_dir: &Path, mut cell: Cell) -> an
 /// as `curves/<name>.csv`, and last `cells/<name>.json`, the mark of a finished cell.
 pub fn train_cell(setup: &Setup, id: CellId, out: &Path) -> anyhow::Result<Cell> {
     let cells_dir = out.join("cells");
+    check_unfinished(setup.plan, id, &id.dir(&cells_dir))?;
     let cell = run_cell(setup, id, &id.dir(&cells_dir)).with_context(|| format!("{} seed {}", id.algo, id.seed))?;
     write_csv(&out.join("curves").join(format!("{}.csv", id.name())), &cell.curve)?;
     save_json(&id.file(&cells_dir), &cell)?;
     Ok(cell)
+}
+
+/// What an unfinished cell's folder may hold: its lock, its Slurm task's record, temporary
+/// files, and the checkpoint an earlier try of the same cell saved before it was killed.
+const CELL_FILES: [&str; 4] = [
+    agents::records::lock::LOCK_FILE,
+    TASK_FILE,
+    "imitator.json",
+    "imitator.safetensors",
+];
+
+/// Refuses to train cell `id` into `dir` when the folder holds anything this cell did not
+/// write (a `train` run into it, say): training would replace some of its files and leave
+/// the others beside the cell's, mixed.
+pub fn check_unfinished(plan: &Plan, id: CellId, dir: &Path) -> anyhow::Result<()> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(());
+    };
+    let mut foreign: Vec<String> = entries
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| !CELL_FILES.contains(&n.as_str()) && !agents::records::temporary::is_temporary(n))
+        .collect();
+    let meta = dir.join("imitator.json");
+    if foreign.is_empty() && meta.exists() {
+        // The cell's own checkpoint names its learner, seed and env.
+        let text = agents::records::checkpoint::read_json_text(&meta)?;
+        let value: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
+        let same = value["algo"] == id.algo.name() && value["seed"] == id.seed && value["env"] == plan.kind.name();
+        if !same {
+            foreign.push(format!(
+                "imitator.json of {} seed {} on {}",
+                value["algo"].as_str().unwrap_or("another learner"),
+                value["seed"],
+                value["env"].as_str().unwrap_or("another env")
+            ));
+        }
+    }
+    if !foreign.is_empty() {
+        foreign.sort();
+        anyhow::bail!(
+            "{} holds what this bench's cell does not write ({}: another run's output?); move it out of the bench's folder and rerun",
+            dir.display(),
+            foreign.join(", ")
+        );
+    }
+    Ok(())
 }
 
 /// Runs `job` on every item of `jobs` on rayon's workers, the most costly first (by

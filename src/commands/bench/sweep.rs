@@ -373,6 +373,12 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
 /// has, unless it is a subset.
 fn refuse_to_shrink(root: &Path, values: &[f64], subset: bool) -> anyhow::Result<()> {
     let path = root.join("summary.json");
+    if root.join("plan.json").is_file() {
+        bail!(
+            "{} is a bench's folder (it holds plan.json), not a sweep's; choose another --out",
+            root.display()
+        );
+    }
     if !path.exists() {
         // Without a sweep's summary, files of its names are someone else's.
         return super::super::support::refuse_to_replace(
