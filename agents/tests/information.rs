@@ -170,20 +170,8 @@ fn never_reads_theta(encoder: EncoderKind) {
             .collect()
     };
     assert_eq!(strip(&curve_told), strip(&curve_blind));
-    // Acting: the actor is handed every episode's θ (for oracles) and must ignore it.
-    let obs: Vec<Vec<f64>> = demos.iter().take(3).map(|e| e.obs[5].clone()).collect();
-    let rows: Vec<&[f64]> = obs.iter().map(Vec::as_slice).collect();
-    let truth: Vec<Vec<f64>> = demos.iter().take(3).map(|e| e.latent.clone()).collect();
-    let nan = vec![vec![f64::NAN; 2]; 3];
-    let a = DeconfoundedActor::batched(&told, 3)
-        .unwrap()
-        .distributions(&rows, &truth)
-        .unwrap();
-    let b2 = DeconfoundedActor::batched(&told, 3)
-        .unwrap()
-        .distributions(&rows, &nan)
-        .unwrap();
-    assert_eq!(a, b2);
+    // Acting: the actor takes no θ.
+    assert!(DeconfoundedActor::batched(&told, 3).unwrap().reads_latent().is_none());
     assert!(matches!(told.head(), ActionHead::Gaussian(8)));
 }
 
@@ -210,16 +198,65 @@ fn the_exact_belief_imitator_never_reads_theta() {
         weights(&blind),
         "θ in the demonstrations changed the training"
     );
-    // Acting: handed every episode's θ, or NaN in its place, it acts the same.
-    let obs: Vec<Vec<f64>> = demos.iter().take(3).map(|e| e.obs[5].clone()).collect();
-    let rows: Vec<&[f64]> = obs.iter().map(Vec::as_slice).collect();
-    let truth: Vec<Vec<f64>> = demos.iter().take(3).map(|e| e.latent.clone()).collect();
-    let nan = vec![vec![f64::NAN; 2]; 3];
-    let a = ExactBeliefActor::batched(&told, 3)
-        .distributions(&rows, &truth)
-        .unwrap();
-    let b2 = ExactBeliefActor::batched(&told, 3).distributions(&rows, &nan).unwrap();
-    assert_eq!(a, b2);
+    // Acting: the actor takes no θ.
+    assert!(ExactBeliefActor::batched(&told, 3).reads_latent().is_none());
+}
+
+/// What a learner is handed, by construction: θ reaches oracle BC alone. Every registered
+/// learner on every env it runs on is trained from demonstrations with their θ and again
+/// with NaN in its place: all but oracle BC come out bit for bit the same, and all but
+/// oracle BC's actor refuse to be told θ while acting.
+#[test]
+fn theta_reaches_no_learner_but_oracle_bc() {
+    agents::configure_threads(0);
+    let dir = std::env::temp_dir().join(format!("deconfound-theta-{}", std::process::id()));
+    for kind in [EnvKind::Bandit, EnvKind::HalfCheetahSpeed, EnvKind::AntGoal] {
+        let b = budget(kind, Preset::Smoke);
+        let env = EnvOptions::default();
+        let expert: Box<dyn ExpertPolicy> = match kind {
+            EnvKind::Bandit => Box::new(agents::bandit::truth::BanditExpert(envs::BanditParams::default())),
+            _ => Box::new(Walker(kind.spec(&env).unwrap().action_dim)),
+        };
+        let demos = agents::orchestration::learners::demos_for(kind, &b, &env, expert.as_ref(), 0).unwrap();
+        let nan = poisoned(&demos);
+        for algo in Algo::for_env(kind) {
+            let weights = |given: &[Episode], name: &str| -> agents::Result<Vec<u8>> {
+                let cache = DemoCache::given(0, given.to_vec());
+                let trained = train_sharing(kind, algo, &b, &env, 0, expert.as_ref(), &cache, &mut |_| {})?;
+                assert_eq!(
+                    trained.imitator.actor(2)?.reads_latent().is_some(),
+                    algo.reads_latent(),
+                    "{algo} on {kind}: only a learner that may read θ is told it while acting"
+                );
+                let out = dir.join(format!("{kind}-{algo}-{name}"));
+                let meta = agents::orchestration::learners::ImitatorMeta::new(
+                    kind,
+                    algo,
+                    Preset::Smoke,
+                    0,
+                    "test",
+                    0.0,
+                    &b,
+                    &env,
+                )?;
+                agents::orchestration::learners::save(&out, &trained.imitator, &meta)?;
+                Ok(std::fs::read(out.join("imitator.safetensors")).unwrap_or_default())
+            };
+            let told = weights(&demos, "told").unwrap();
+            match weights(&nan, "nan") {
+                Ok(blind) if !algo.reads_latent() => {
+                    assert_eq!(
+                        told, blind,
+                        "{algo} on {kind}: θ in the demonstrations changed its training"
+                    )
+                }
+                // Oracle BC reads θ: NaN in its place is refused or changes its weights.
+                Ok(blind) => assert_ne!(told, blind, "{algo} on {kind}"),
+                Err(e) => assert!(algo.reads_latent(), "{algo} on {kind}: {e}"),
+            }
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

@@ -174,9 +174,7 @@ impl Recording {
         use rand::SeedableRng;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seeds.first().copied().unwrap_or(0));
         self.episodes(run, kind, options, seeds, |obs, envs| {
-            let rows: Vec<&[f64]> = obs.iter().map(|o| o.imitator.as_slice()).collect();
-            let latents: Vec<Vec<f64>> = envs.envs().iter().map(|e| e.latent()).collect();
-            let dists = policy.distributions(&rows, &latents)?;
+            let dists = agents::acting::policy::step(policy, obs, envs)?;
             let actions = dists
                 .iter()
                 .map(|d| agents::acting::head::sample_action(policy.head(), d, None, &mut rng))

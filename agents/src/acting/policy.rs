@@ -4,16 +4,15 @@
 use crate::acting::eval::{rollout_lockstep, Rollouts};
 use crate::acting::head::{sample_action, ActionHead};
 use crate::Result;
-use envs::{EnvKind, EnvOptions, Observation, OwnedAction};
+use envs::{EnvKind, EnvOptions, Observation, OwnedAction, VecEnv};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 /// A policy acting in `B` episodes at once; it keeps each episode's history itself.
 pub trait BatchPolicy {
     /// π(· | history, current observation) of every episode: probabilities (categorical
-    /// heads) or means (Gaussian heads). `imitator` are the imitator observations; `latents`
-    /// the episodes' θ, read only by oracle policies.
-    fn distributions(&mut self, imitator: &[&[f64]], latents: &[Vec<f64>]) -> Result<Vec<Vec<f32>>>;
+    /// heads) or means (Gaussian heads), from the imitator observations alone.
+    fn distributions(&mut self, imitator: &[&[f64]]) -> Result<Vec<Vec<f32>>>;
     /// Tells the policy which actions were taken after the last `distributions` call.
     fn taken(&mut self, actions: &[OwnedAction]);
     fn head(&self) -> ActionHead;
@@ -25,6 +24,29 @@ pub trait BatchPolicy {
     fn beliefs(&self) -> Option<Vec<Vec<f32>>> {
         None
     }
+    /// The one way θ reaches a policy: only a policy allowed to read it (oracle BC, the
+    /// reference that sees what the expert sees) answers here, and [`step`] hands it every
+    /// episode's θ before each `distributions`. Every other policy never receives θ.
+    fn reads_latent(&mut self) -> Option<&mut dyn ReadsLatent> {
+        None
+    }
+}
+
+/// A policy that is told θ (see [`BatchPolicy::reads_latent`]).
+pub trait ReadsLatent {
+    /// Every episode's θ, for the next `distributions`.
+    fn see(&mut self, latents: Vec<Vec<f64>>);
+}
+
+/// The action distributions of `policy` in the lockstep episodes of `envs`, whose current
+/// observations are `obs`: the imitator observations for every policy, θ only for one
+/// that may read it. Every rollout of a policy acts through this.
+pub fn step(policy: &mut dyn BatchPolicy, obs: &[Observation], envs: &VecEnv) -> Result<Vec<Vec<f32>>> {
+    if let Some(reader) = policy.reads_latent() {
+        reader.see(envs.envs().iter().map(|e| e.latent()).collect());
+    }
+    let rows: Vec<&[f64]> = obs.iter().map(|o| o.imitator.as_slice()).collect();
+    policy.distributions(&rows)
 }
 
 /// The expert, seeing the expert observation (θ included).
@@ -59,9 +81,7 @@ pub fn act_lockstep(
     let head = policy.head();
     let std = if explore { policy.action_std()? } else { None };
     rollout_lockstep(kind, options, seeds, |obs, envs| {
-        let rows: Vec<&[f64]> = obs.iter().map(|o| o.imitator.as_slice()).collect();
-        let latents: Vec<Vec<f64>> = envs.envs().iter().map(|e| e.latent()).collect();
-        let dists = policy.distributions(&rows, &latents)?;
+        let dists = step(policy, obs, envs)?;
         let actions = dists
             .iter()
             .map(|d| sample_action(head, d, std.as_deref(), rng))

@@ -299,7 +299,7 @@ impl<'a> RecurrentActor<'a> {
 }
 
 impl crate::acting::policy::BatchPolicy for RecurrentActor<'_> {
-    fn distributions(&mut self, imitator: &[&[f64]], _latents: &[Vec<f64>]) -> Result<Vec<Vec<f32>>> {
+    fn distributions(&mut self, imitator: &[&[f64]]) -> Result<Vec<Vec<f32>>> {
         RecurrentActor::distributions(self, imitator)
     }
     fn taken(&mut self, actions: &[OwnedAction]) {

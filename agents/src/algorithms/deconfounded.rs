@@ -1090,7 +1090,7 @@ impl<'a> DeconfoundedActor<'a> {
 }
 
 impl crate::acting::policy::BatchPolicy for DeconfoundedActor<'_> {
-    fn distributions(&mut self, imitator: &[&[f64]], _latents: &[Vec<f64>]) -> Result<Vec<Vec<f32>>> {
+    fn distributions(&mut self, imitator: &[&[f64]]) -> Result<Vec<Vec<f32>>> {
         let (beliefs, dists) = self.beliefs_and_distributions(imitator)?;
         self.beliefs = Some(beliefs);
         Ok(dists)

@@ -153,7 +153,7 @@ impl<'a> ExactBeliefActor<'a> {
 }
 
 impl crate::acting::policy::BatchPolicy for ExactBeliefActor<'_> {
-    fn distributions(&mut self, imitator: &[&[f64]], _latents: &[Vec<f64>]) -> Result<Vec<Vec<f32>>> {
+    fn distributions(&mut self, imitator: &[&[f64]]) -> Result<Vec<Vec<f32>>> {
         let im = self.imitator;
         let mut x = Vec::with_capacity(imitator.len() * im.policy.width());
         let mut shown = Vec::with_capacity(imitator.len());

@@ -63,7 +63,7 @@ pub struct MarkovActor<'a> {
 }
 
 impl BatchPolicy for MarkovActor<'_> {
-    fn distributions(&mut self, imitator: &[&[f64]], _latents: &[Vec<f64>]) -> Result<Vec<Vec<f32>>> {
+    fn distributions(&mut self, imitator: &[&[f64]]) -> Result<Vec<Vec<f32>>> {
         let steps: Vec<(&[f64], &[f64])> = imitator.iter().map(|o| (*o, &[][..])).collect();
         self.policy.mlp.distributions(&steps)
     }

@@ -161,15 +161,44 @@ impl OracleBc {
     }
 }
 
-/// Oracle BC acting in lockstep episodes: it reads each episode's θ.
+/// Oracle BC acting in lockstep episodes: the one policy told each episode's θ.
 pub struct OracleActor<'a> {
-    pub policy: &'a OracleBc,
+    policy: &'a OracleBc,
+    /// θ of every episode, as the rollout told it last.
+    latents: Vec<Vec<f64>>,
+}
+
+impl<'a> OracleActor<'a> {
+    pub fn new(policy: &'a OracleBc) -> Self {
+        OracleActor {
+            policy,
+            latents: Vec::new(),
+        }
+    }
+}
+
+impl crate::acting::policy::ReadsLatent for OracleActor<'_> {
+    fn see(&mut self, latents: Vec<Vec<f64>>) {
+        self.latents = latents;
+    }
 }
 
 impl crate::acting::policy::BatchPolicy for OracleActor<'_> {
-    fn distributions(&mut self, imitator: &[&[f64]], latents: &[Vec<f64>]) -> Result<Vec<Vec<f32>>> {
-        let steps: Vec<(&[f64], &[f64])> = imitator.iter().zip(latents).map(|(o, l)| (*o, l.as_slice())).collect();
+    fn distributions(&mut self, imitator: &[&[f64]]) -> Result<Vec<Vec<f32>>> {
+        if self.latents.len() != imitator.len() {
+            return Err(AgentError::Config(
+                "oracle BC acts only where it is told every episode's θ".into(),
+            ));
+        }
+        let steps: Vec<(&[f64], &[f64])> = imitator
+            .iter()
+            .zip(&self.latents)
+            .map(|(o, l)| (*o, l.as_slice()))
+            .collect();
         self.policy.distributions(&steps)
+    }
+    fn reads_latent(&mut self) -> Option<&mut dyn crate::acting::policy::ReadsLatent> {
+        Some(self)
     }
     fn taken(&mut self, _actions: &[OwnedAction]) {}
     fn head(&self) -> ActionHead {

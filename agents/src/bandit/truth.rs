@@ -116,7 +116,7 @@ impl ExactActor {
 }
 
 impl BatchPolicy for ExactActor {
-    fn distributions(&mut self, imitator: &[&[f64]], _latents: &[Vec<f64>]) -> crate::Result<Vec<Vec<f32>>> {
+    fn distributions(&mut self, imitator: &[&[f64]]) -> crate::Result<Vec<Vec<f32>>> {
         if let Some(actions) = self.pending.take() {
             for ((b, a), o) in self.imitators.iter_mut().zip(actions).zip(imitator) {
                 b.observe(a, o[0] == 1.0);
@@ -188,10 +188,10 @@ where
         let mut policy = policy_for(seeds.len())?;
         let mut curve = vec![0.0; params.horizon];
         let rollouts = rollout_lockstep(EnvKind::Bandit, &options, &seeds, |obs, envs| {
-            let rows: Vec<&[f64]> = obs.iter().map(|o| o.imitator.as_slice()).collect();
+            // θ scores the curve here; the policy gets it only if it may read it.
             let latents: Vec<Vec<f64>> = envs.envs().iter().map(|e| e.latent()).collect();
             let t = envs.envs().first().map_or(0, |e| e.t());
-            let dists = policy.distributions(&rows, &latents)?;
+            let dists = crate::acting::policy::step(policy.as_mut(), obs, envs)?;
             for (d, l) in dists.iter().zip(&latents) {
                 let theta = l.iter().position(|&x| x == 1.0).unwrap_or(0);
                 curve[t] += f64::from(d[theta]) / n;

@@ -109,6 +109,13 @@ impl Algo {
         Algo::ALL.into_iter().filter(|a| a.applies_to(kind)).collect()
     }
 
+    /// Whether the learner may read θ: oracle BC alone, the reference that sees what the
+    /// expert sees. Every other learner is never handed θ, in its demonstrations
+    /// ([`train_sharing`]) or while it acts ([`BatchPolicy::reads_latent`]).
+    pub fn reads_latent(self) -> bool {
+        self == Algo::OracleBc
+    }
+
     /// Parses a learner name and checks that it runs on `kind`.
     pub fn parse_for(name: &str, kind: EnvKind) -> std::result::Result<Algo, String> {
         let algo: Algo = name.parse()?;
@@ -344,7 +351,7 @@ impl Imitator {
         Ok(match self {
             Imitator::Exact(evidence) => Box::new(ExactActor::new(*evidence, &BanditParams::default(), batch)),
             Imitator::Recurrent(p) => Box::new(RecurrentActor::batched(p, batch)?),
-            Imitator::Oracle(p) => Box::new(OracleActor { policy: p }),
+            Imitator::Oracle(p) => Box::new(OracleActor::new(p)),
             Imitator::Markov(p) => Box::new(MarkovActor { policy: p }),
             Imitator::Deconfounded(d) => Box::new(DeconfoundedActor::batched(d, batch)?),
             Imitator::DeconfoundedOffline(o) => Box::new(DeconfoundedActor::batched(&o.imitator, batch)?),
@@ -521,10 +528,25 @@ pub fn train_sharing(
         });
     }
     let demos = demos.get(kind, budget, env, expert, seed)?;
-    let obs_rows: Vec<Vec<f64>> = demos.iter().flat_map(|e| e.obs.iter().cloned()).collect();
+    // θ reaches only a learner that may read it; the others learn from demonstrations
+    // without it (the harness keeps it, for the belief check).
+    let seen: std::borrow::Cow<[Episode]> = if algo.reads_latent() {
+        std::borrow::Cow::Borrowed(&demos)
+    } else {
+        std::borrow::Cow::Owned(
+            demos
+                .iter()
+                .map(|e| Episode {
+                    latent: Vec::new(),
+                    ..e.clone()
+                })
+                .collect(),
+        )
+    };
+    let obs_rows: Vec<Vec<f64>> = seen.iter().flat_map(|e| e.obs.iter().cloned()).collect();
     let norm = fitted(&shapes, &obs_rows);
     if let Imitator::Oracle(p) = &mut imitator {
-        p.fit_normalizer(&demos, &norm);
+        p.fit_normalizer(&seen, &norm);
     } else {
         imitator.set_normalizer(norm);
     }
@@ -542,7 +564,7 @@ pub fn train_sharing(
     let curve = match &imitator {
         Imitator::Exact(_) => Vec::new(),
         Imitator::Recurrent(p) if algo == Algo::NaiveBc => {
-            let losses = naive_bc::train(p, &demos, &budget.bc, train_seed, on_point)?;
+            let losses = naive_bc::train(p, &seen, &budget.bc, train_seed, on_point)?;
             chunked(&losses, LOSS_CURVE_POINTS, "loss")
         }
         Imitator::Recurrent(p) => dagger::train(
@@ -555,20 +577,21 @@ pub fn train_sharing(
             on_point,
         )?,
         Imitator::Oracle(p) => chunked(
-            &p.train(&demos, &budget.bc, train_seed, on_point)?,
+            &p.train(&seen, &budget.bc, train_seed, on_point)?,
             LOSS_CURVE_POINTS,
             "loss",
         ),
         Imitator::Markov(p) => chunked(
-            &p.train(&demos, &budget.bc, train_seed, on_point)?,
+            &p.train(&seen, &budget.bc, train_seed, on_point)?,
             LOSS_CURVE_POINTS,
             "loss",
         ),
-        Imitator::Deconfounded(d) => d.train(&demos, kind, &options, train_seed, on_point)?,
-        Imitator::DeconfoundedOffline(o) => o.train(&demos, train_seed, on_point)?,
-        Imitator::ExactBelief(e) => e.train(&demos, train_seed, on_point)?,
-        Imitator::Gail(g) => g.train(&demos, kind, &options, train_seed, on_point)?,
+        Imitator::Deconfounded(d) => d.train(&seen, kind, &options, train_seed, on_point)?,
+        Imitator::DeconfoundedOffline(o) => o.train(&seen, train_seed, on_point)?,
+        Imitator::ExactBelief(e) => e.train(&seen, train_seed, on_point)?,
+        Imitator::Gail(g) => g.train(&seen, kind, &options, train_seed, on_point)?,
     };
+    drop(seen);
     if let Some(bad) = curve.iter().flat_map(|p| p.values.iter()).find(|(_, v)| !v.is_finite()) {
         return Err(AgentError::Diverged(format!("{} became {}", bad.0, bad.1)));
     }
@@ -619,6 +642,18 @@ pub struct DemoCache {
 type SeedDemos = std::sync::Mutex<Option<Arc<Vec<Episode>>>>;
 
 impl DemoCache {
+    /// A cache that already holds `demos` as seed `seed`'s demonstrations (episodes from
+    /// elsewhere: a dataset, or a test's).
+    pub fn given(seed: u64, demos: Vec<Episode>) -> DemoCache {
+        let cache = DemoCache::default();
+        cache
+            .by_seed
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .insert(seed, Arc::new(std::sync::Mutex::new(Some(Arc::new(demos)))));
+        cache
+    }
+
     /// [`demos_for`] of `seed`, collected at the first call and copied from then on.
     pub fn get(
         &self,
