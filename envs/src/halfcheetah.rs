@@ -119,6 +119,23 @@ impl HalfCheetahSpeed {
         self.target = target;
     }
 
+    /// The forward displacement Δx of one step taken with `action` from the state whose
+    /// qpos without x is `qpos_tail` and whose qvel is `qvel`: what an imitator observes of
+    /// a step. x does not enter the dynamics (the floor is a plane), so the step is
+    /// simulated again from x = 0. This env's episode, θ and indicator are left alone; its
+    /// physical state is not.
+    pub fn replay_displacement(&mut self, qpos_tail: &[f64], qvel: &[f64], action: &[f64]) -> Result<f64, EnvError> {
+        let qpos: Vec<f64> = std::iter::once(0.0).chain(qpos_tail.iter().copied()).collect();
+        self.sim.set_state(&qpos, qvel)?;
+        self.sim.step(Action::Continuous(action), 0)?;
+        Ok(self.sim.data.qpos()[0])
+    }
+
+    /// The length of one step in seconds (the physics step times the frame skip).
+    pub fn step_seconds(&self) -> f64 {
+        self.sim.dt()
+    }
+
     /// Sets the physical state exactly (analysis and tests).
     pub fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<(), EnvError> {
         self.sim.set_state(qpos, qvel)

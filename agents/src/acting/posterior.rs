@@ -7,29 +7,30 @@
 //! - **halfcheetah-speed**: θ ~ U(0, 3); the indicator is sign(v − θ) with probability
 //!   1 − p/2 and the other sign with p/2 (replaced by a random sign with probability p).
 //!   The posterior is kept on a grid of [`SPEED_GRID`] cells. The env compares θ with the
-//!   step's mean speed Δx/Δt, and x is not observed: the imitator's estimate of it is the
-//!   mean of the forward velocity qvel₀ at the step's two ends. Where that estimate falls on
-//!   the other side of θ than the true speed, the indicator would be impossible at p = 0,
-//!   so the likelihood allows a wrong sign with at least [`MIN_FLIP`].
+//!   step's mean speed Δx/Δt. x is not observed, but it does not enter the dynamics: the
+//!   step is simulated again from the observed qpos without x, qvel and the action taken,
+//!   from x = 0, which gives the step's Δx (to MuJoCo's solver tolerance, whose warm start
+//!   the imitator does not see). The likelihood keeps a wrong sign at least [`MIN_FLIP`]
+//!   likely, so that a speed within that tolerance of a cell never rules the cell out.
 //! - **ant-goal** (`cartesian`): every indicator plus the torso's xy is goal + N(0, σ² I),
 //!   the goal uniform on the disk of radius R. The posterior is N(ȳ, σ²/n · I) truncated to
 //!   the disk; its mean and spread come from a midpoint quadrature over ±6 standard
 //!   deviations (or the Gaussian's own where the disk does not cut it). The `polar`
 
 use crate::{AgentError, Result};
-use envs::{AntIndicator, EnvKind, EnvOptions};
+use envs::{AntIndicator, EnvKind, EnvOptions, OwnedAction};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 /// Cells of the halfcheetah-speed grid over θ's range (0.005 m/s each on [0, 3]).
 pub const SPEED_GRID: usize = 600;
 /// The least probability of a wrong indicator sign (see the module's docs).
-pub const MIN_FLIP: f64 = 0.02;
+pub const MIN_FLIP: f64 = 1e-6;
 /// Quadrature points per axis of the ant-goal posterior.
 const GOAL_GRID: usize = 64;
 
 /// Where the evidence sits in the imitator's observation.
-const CHEETAH_VX: usize = 8; // qpos[1..] (8), then qvel[0]
+const CHEETAH_QVEL: usize = 8; // qpos[1..] (8), then qvel (9)
 const CHEETAH_INDICATOR: usize = 17;
 const ANT_INDICATOR: usize = 113; // after qpos (15), qvel (14), contacts (84)
 
@@ -82,7 +83,8 @@ impl Posterior {
                     .map(|j| lo + (hi - lo) * (j as f64 + 0.5) / SPEED_GRID as f64)
                     .collect(),
                 log_w: vec![0.0; SPEED_GRID],
-                last_vx: None,
+                last_state: None,
+                replay: Replay::default(),
                 model: self.clone(),
             },
             Posterior::Goal { .. } => Belief::Goal {
@@ -111,8 +113,9 @@ pub enum Belief {
         /// Cell midpoints and their unnormalised log weights.
         cells: Vec<f64>,
         log_w: Vec<f64>,
-        /// qvel₀ in the previous observation (none before the reset's).
-        last_vx: Option<f64>,
+        /// qpos without x, then qvel, in the previous observation (none before the reset's).
+        last_state: Option<Vec<f64>>,
+        replay: Replay,
         model: Posterior,
     },
     Goal {
@@ -122,6 +125,39 @@ pub enum Belief {
         reset_seen: bool,
         model: Posterior,
     },
+}
+
+/// A HalfCheetah that simulates an observed step again, for its Δx (built at first use; a
+/// copy of a belief builds its own).
+#[derive(Default)]
+pub struct Replay(Option<Box<envs::HalfCheetahSpeed>>);
+
+impl Clone for Replay {
+    fn clone(&self) -> Self {
+        Replay(None)
+    }
+}
+
+impl std::fmt::Debug for Replay {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Replay")
+    }
+}
+
+impl Replay {
+    /// The mean speed Δx/Δt of the step taken with `action` from `state` (qpos without x,
+    /// then qvel); `None` where it cannot be simulated (a state that diverges here).
+    fn speed(&mut self, state: &[f64], action: &[f64]) -> Option<f64> {
+        if self.0.is_none() {
+            self.0 = envs::HalfCheetahSpeed::new(envs::HalfCheetahParams::default())
+                .ok()
+                .map(Box::new);
+        }
+        let env = self.0.as_mut()?;
+        let (qpos, qvel) = state.split_at(CHEETAH_QVEL);
+        let dx = env.replay_displacement(qpos, qvel, action).ok()?;
+        Some(dx / env.step_seconds())
+    }
 }
 
 /// A distribution over θ as weighted points (for means, spreads and samples), the points'
@@ -167,25 +203,29 @@ impl Weighted {
 }
 
 impl Belief {
-    /// Takes in the imitator observation after a reset (no evidence) or a step.
-    pub fn observe(&mut self, obs: &[f64]) {
+    /// Takes in the imitator observation after a reset (`taken` is `None`: no evidence) or
+    /// after a step with the action `taken`.
+    pub fn observe(&mut self, obs: &[f64], taken: Option<&OwnedAction>) {
         match self {
             Belief::Speed {
                 cells,
                 log_w,
-                last_vx,
+                last_state,
+                replay,
                 model,
             } => {
-                let vx = obs[CHEETAH_VX];
-                if let (Some(before), Posterior::Speed { flip, .. }) = (*last_vx, &*model) {
-                    let speed = 0.5 * (before + vx);
+                let step = match (last_state.as_deref(), taken) {
+                    (Some(state), Some(OwnedAction::Continuous(a))) => replay.speed(state, a),
+                    _ => None,
+                };
+                if let (Some(speed), Posterior::Speed { flip, .. }) = (step, &*model) {
                     let faster = obs[CHEETAH_INDICATOR] > 0.0;
                     let (right, wrong) = ((1.0 - flip).ln(), flip.ln());
                     for (c, w) in cells.iter().zip(log_w.iter_mut()) {
                         *w += if (speed > *c) == faster { right } else { wrong };
                     }
                 }
-                *last_vx = Some(vx);
+                *last_state = Some(obs[..CHEETAH_INDICATOR].to_vec());
             }
             Belief::Goal { sum, n, reset_seen, .. } => {
                 if *reset_seen {
@@ -362,12 +402,12 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         for (goal, steps) in [([2.0, -1.0], 1), ([9.0, 3.0], 3), ([-6.0, 7.5], 40), ([0.5, 0.5], 200)] {
             let mut belief = model.start();
-            belief.observe(&ant_obs([0.0, 0.0], [1.0, 1.0]));
+            belief.observe(&ant_obs([0.0, 0.0], [1.0, 1.0]), None);
             let mut ys = Vec::new();
             for _ in 0..steps {
                 let xy = [rng.random::<f64>() * 4.0 - 2.0, rng.random::<f64>() * 4.0 - 2.0];
                 let y = [goal[0] + noise.sample(&mut rng), goal[1] + noise.sample(&mut rng)];
-                belief.observe(&ant_obs(xy, [y[0] - xy[0], y[1] - xy[1]]));
+                belief.observe(&ant_obs(xy, [y[0] - xy[0], y[1] - xy[1]]), None);
                 ys.push(y);
             }
             let (mean, sd) = belief.mean_std();
@@ -395,59 +435,79 @@ mod tests {
         // No evidence: the prior; no noise: the goal itself.
         assert_eq!(model.start().mean_std(), (vec![0.0; 2], vec![radius / 2.0; 2]));
         let mut exact = Posterior::Goal { radius, std: 0.0 }.start();
-        exact.observe(&ant_obs([0.0; 2], [1.0, 1.0]));
-        exact.observe(&ant_obs([1.0, 2.0], [2.0, -5.0]));
+        exact.observe(&ant_obs([0.0; 2], [1.0, 1.0]), None);
+        exact.observe(&ant_obs([1.0, 2.0], [2.0, -5.0]), None);
         assert_eq!(exact.mean_std().0, vec![3.0, -3.0]);
     }
 
-    /// A halfcheetah-speed observation with forward velocity `vx` and indicator `ind`.
-    fn cheetah_obs(vx: f64, ind: f64) -> Vec<f64> {
-        let mut o = vec![0.0; CHEETAH_INDICATOR + 1];
-        o[CHEETAH_VX] = vx;
-        o[CHEETAH_INDICATOR] = ind;
-        o
+    /// `steps` steps of halfcheetah-speed with indicator noise `p` from seed `seed`, acting
+    /// with `act` (given the current imitator observation): every imitator observation
+    /// (the reset's first), the actions, the env's own speeds and θ.
+    fn cheetah_episode(
+        p: f64,
+        seed: u64,
+        steps: usize,
+        theta: Option<f64>,
+        mut act: impl FnMut(&[f64]) -> Vec<f64>,
+    ) -> (Vec<Vec<f64>>, Vec<OwnedAction>, Vec<f64>, f64) {
+        use envs::{Action, Env};
+        let mut env = envs::HalfCheetahSpeed::new(envs::HalfCheetahParams {
+            indicator_noise: p,
+            ..Default::default()
+        })
+        .unwrap();
+        let mut obs = vec![env.reset(seed).unwrap().imitator];
+        if let Some(theta) = theta {
+            env.set_target_speed(theta);
+        }
+        let (mut actions, mut speeds) = (Vec::new(), Vec::new());
+        for _ in 0..steps {
+            let a = act(obs.last().unwrap());
+            obs.push(env.step(Action::Continuous(&a)).unwrap().obs.imitator);
+            speeds.push(env.speed());
+            actions.push(OwnedAction::Continuous(a));
+        }
+        let theta = env.latent()[0];
+        (obs, actions, speeds, theta)
+    }
+
+    /// The belief after every observation of an episode, each with the action before it.
+    fn believe(model: &Posterior, obs: &[Vec<f64>], actions: &[OwnedAction]) -> Belief {
+        let mut belief = model.start();
+        for (t, o) in obs.iter().enumerate() {
+            belief.observe(o, t.checked_sub(1).map(|i| &actions[i]));
+        }
+        belief
     }
 
     #[test]
-    fn the_speed_posterior_matches_brute_force() {
+    fn the_speed_posterior_matches_brute_force_on_the_envs_own_speeds() {
         for p in [0.2, 0.5] {
             let model = Posterior::Speed {
                 lo: 0.0,
                 hi: 3.0,
                 flip: p / 2.0,
             };
-            let theta = 1.7;
             let mut rng = ChaCha8Rng::seed_from_u64(3);
-            let mut belief = model.start();
-            belief.observe(&cheetah_obs(0.0, -1.0));
-            let mut evidence = Vec::new();
-            let mut last = 0.0;
-            for _ in 0..30 {
-                let vx = rng.random::<f64>() * 3.0;
-                let speed = 0.5 * (last + vx);
-                let truth = if speed > theta { 1.0 } else { -1.0 };
-                let ind = if rng.random::<f64>() < p {
-                    if rng.random::<bool>() {
-                        1.0
-                    } else {
-                        -1.0
-                    }
-                } else {
-                    truth
-                };
-                belief.observe(&cheetah_obs(vx, ind));
-                evidence.push((speed, ind > 0.0));
-                last = vx;
-            }
-            let (mean, sd) = belief.mean_std();
+            let (obs, actions, speeds, _) = cheetah_episode(p, 11, 40, None, |_| {
+                (0..6).map(|_| rng.random::<f64>() * 2.0 - 1.0).collect()
+            });
+            let (mean, sd) = believe(&model, &obs, &actions).mean_std();
             let flip: f64 = p / 2.0;
             let (bm, bs) = brute_force(
                 200_000,
                 |r| vec![r.random::<f64>() * 3.0],
                 |t| {
-                    evidence
+                    speeds
                         .iter()
-                        .map(|&(s, f)| if (s > t[0]) == f { (1.0 - flip).ln() } else { flip.ln() })
+                        .zip(&obs[1..])
+                        .map(|(&s, o)| {
+                            if (s > t[0]) == (o[CHEETAH_INDICATOR] > 0.0) {
+                                (1.0 - flip).ln()
+                            } else {
+                                flip.ln()
+                            }
+                        })
                         .sum()
                 },
             );
@@ -468,12 +528,12 @@ mod tests {
         };
         let mut env = EnvKind::AntGoal.make(&options).unwrap();
         let mut belief = Posterior::for_env(EnvKind::AntGoal, &options).unwrap().start();
-        belief.observe(&env.reset(5).unwrap().imitator);
+        belief.observe(&env.reset(5).unwrap().imitator, None);
         let mut rng = ChaCha8Rng::seed_from_u64(0);
         for _ in 0..20 {
             let a: Vec<f64> = (0..8).map(|_| rng.random::<f64>() * 2.0 - 1.0).collect();
             let step = env.step(Action::Continuous(&a)).unwrap();
-            belief.observe(&step.obs.imitator);
+            belief.observe(&step.obs.imitator, None);
         }
         let (mean, _) = belief.mean_std();
         let goal = env.latent();
@@ -481,26 +541,48 @@ mod tests {
             (mean[0] - goal[0]).abs() < 1e-9 && (mean[1] - goal[1]).abs() < 1e-9,
             "{mean:?} vs {goal:?}"
         );
-        // halfcheetah-speed without noise: the speed estimate puts θ on the indicator's side
-        // nearly always.
-        let options = EnvOptions {
-            indicator_noise: Some(0.0),
-            ..Default::default()
-        };
-        let (mut agree, mut steps) = (0, 0);
+        // halfcheetah-speed without noise, with θ where an imitator runs, at the speeds the
+        // episode itself reaches (the median forward one, so that the speed crosses θ again and again
+        // and many steps lie close to it): the replayed speed is the env's, so every
+        // indicator agrees with it and θ keeps the highest weight.
+        let model = Posterior::for_env(EnvKind::HalfCheetahSpeed, &options).unwrap();
+        let mut crossings = 0;
         for seed in 0..5 {
-            let mut env = EnvKind::HalfCheetahSpeed.make(&options).unwrap();
-            let mut last = env.reset(seed).unwrap().imitator[CHEETAH_VX];
-            let theta = env.latent()[0];
-            for _ in 0..200 {
-                let a: Vec<f64> = (0..6).map(|_| rng.random::<f64>() * 2.0 - 1.0).collect();
-                let o = env.step(Action::Continuous(&a)).unwrap().obs.imitator;
-                let speed = 0.5 * (last + o[CHEETAH_VX]);
-                agree += usize::from((speed > theta) == (o[CHEETAH_INDICATOR] > 0.0));
-                steps += 1;
-                last = o[CHEETAH_VX];
+            let random = |seed| {
+                let mut noise = ChaCha8Rng::seed_from_u64(seed);
+                move |_: &[f64]| -> Vec<f64> { (0..6).map(|_| noise.random::<f64>() * 2.0 - 1.0).collect() }
+            };
+            let (_, _, first, _) = cheetah_episode(0.0, seed, 300, None, random(seed));
+            // Random actions run slowly: the median of the forward speeds (θ's prior is [0, 3)).
+            let mut forward: Vec<f64> = first.into_iter().filter(|&v| v > 0.0).collect();
+            forward.sort_by(f64::total_cmp);
+            let median = forward[forward.len() / 2];
+            let (obs, actions, speeds, theta) = cheetah_episode(0.0, seed, 300, Some(median), random(seed));
+            let mut replay = Replay::default();
+            for (t, speed) in speeds.iter().enumerate() {
+                let OwnedAction::Continuous(a) = &actions[t] else {
+                    unreachable!()
+                };
+                let replayed = replay.speed(&obs[t][..CHEETAH_INDICATOR], a).unwrap();
+                assert!(
+                    (replayed - speed).abs() < 1e-6,
+                    "seed {seed} step {t}: {replayed} vs {speed}"
+                );
             }
+            crossings += speeds.windows(2).filter(|w| (w[0] > theta) != (w[1] > theta)).count();
+            let belief = believe(&model, &obs, &actions);
+            let Belief::Speed { cells, log_w, .. } = &belief else {
+                unreachable!()
+            };
+            let top = log_w.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let at_theta = cells.iter().position(|&c| c >= theta).unwrap_or(cells.len() - 1);
+            assert!(log_w[at_theta] >= top - 1e-9, "seed {seed}: θ {theta} lost its weight");
+            let (mean, sd) = belief.mean_std();
+            assert!(
+                (mean[0] - theta).abs() < 3.0 * sd[0] + 0.01,
+                "seed {seed}: {mean:?} ± {sd:?} vs {theta}"
+            );
         }
-        assert!(agree as f64 >= 0.95 * steps as f64, "{agree} of {steps}");
+        assert!(crossings >= 20, "the policy ran near θ only {crossings} times");
     }
 }

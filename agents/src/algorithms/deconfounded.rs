@@ -970,7 +970,7 @@ impl ProbeByStep {
                     let mut belief = posterior.start();
                     let mut at = Vec::with_capacity(steps.len());
                     for (t, o) in e.obs.iter().enumerate() {
-                        belief.observe(o);
+                        belief.observe(o, t.checked_sub(1).map(|i| &e.actions[i]));
                         if steps.contains(&t) {
                             at.push(belief.mean_std().0);
                         }

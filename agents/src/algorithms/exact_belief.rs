@@ -70,12 +70,12 @@ impl ExactBeliefImitator {
             .map(|e| {
                 let mut belief = self.posterior.start();
                 let mut means = Vec::with_capacity(e.obs.len());
-                for obs in &e.obs {
-                    belief.observe(obs);
+                for (t, obs) in e.obs.iter().enumerate() {
+                    belief.observe(obs, t.checked_sub(1).map(|i| &e.actions[i]));
                     means.push(belief.mean_std().0);
                 }
                 if self.config.policy_latent == PolicyLatent::Hindsight {
-                    belief.observe(&e.last_obs);
+                    belief.observe(&e.last_obs, e.actions.last());
                     let last = belief.mean_std().0;
                     means.iter_mut().for_each(|m| m.clone_from(&last));
                 }
@@ -136,6 +136,8 @@ impl ExactBeliefImitator {
 pub struct ExactBeliefActor<'a> {
     imitator: &'a ExactBeliefImitator,
     beliefs: Vec<Belief>,
+    /// The actions taken since the last step's observations: the evidence of the next.
+    taken: Option<Vec<OwnedAction>>,
     /// θ̂ of the last step (in θ's units), for recordings.
     last: Option<Vec<Vec<f32>>>,
     rng: ChaCha8Rng,
@@ -146,6 +148,7 @@ impl<'a> ExactBeliefActor<'a> {
         ExactBeliefActor {
             imitator,
             beliefs: (0..batch).map(|_| imitator.posterior.start()).collect(),
+            taken: None,
             last: None,
             rng: ChaCha8Rng::seed_from_u64(0),
         }
@@ -157,8 +160,9 @@ impl crate::acting::policy::BatchPolicy for ExactBeliefActor<'_> {
         let im = self.imitator;
         let mut x = Vec::with_capacity(imitator.len() * im.policy.width());
         let mut shown = Vec::with_capacity(imitator.len());
-        for (obs, belief) in imitator.iter().zip(&mut self.beliefs) {
-            belief.observe(obs);
+        let taken = self.taken.take();
+        for (i, (obs, belief)) in imitator.iter().zip(&mut self.beliefs).enumerate() {
+            belief.observe(obs, taken.as_ref().and_then(|a| a.get(i)));
             let theta = match im.config.act_on {
                 ActOn::Mean => belief.mean_std().0,
                 ActOn::Sample => belief.sample(&mut self.rng),
@@ -170,7 +174,9 @@ impl crate::acting::policy::BatchPolicy for ExactBeliefActor<'_> {
         self.last = Some(shown);
         im.policy.distributions(x)
     }
-    fn taken(&mut self, _actions: &[OwnedAction]) {}
+    fn taken(&mut self, actions: &[OwnedAction]) {
+        self.taken = Some(actions.to_vec());
+    }
     fn head(&self) -> ActionHead {
         self.imitator.head()
     }
