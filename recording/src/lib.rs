@@ -142,10 +142,12 @@ fn builder(kind: EnvKind, part: &str, name: &str, id: &str, place: &str) -> Resu
 
 impl Recording {
     /// Starts a recording of `kind` that will be saved at `path`, named `name` in the
-    /// viewer: the episodes and scores (application `deconfound-<kind>`, opening on the
-    /// `step` timeline) and, beside them in the file, the learning curves
-    /// (`deconfound-<kind>-training`, opening on [`PROGRESS`]).
-    pub fn create(path: &Path, kind: EnvKind, name: &str) -> Result<Recording> {
+    /// viewer: the episodes and scores (application `deconfound-<kind><variant>`, opening
+    /// on the `step` timeline) and, beside them in the file, the learning curves
+    /// (`deconfound-<kind><variant>-training`, opening on [`PROGRESS`]). The viewer keeps
+    /// one layout per application: recordings whose layouts differ (benches of other
+    /// options or learners) need a `variant` of their own to open side by side.
+    pub fn create(path: &Path, kind: EnvKind, variant: &str, name: &str) -> Result<Recording> {
         // Before any work: the target must be one this process may replace.
         check_target(path)?;
         let place = path.display().to_string();
@@ -153,7 +155,7 @@ impl Recording {
         // path in it keeps two recordings of alike runs (a bench and its variant in another
         // folder) apart when a viewer opens both.
         let id = format!("{name} · {}", path.display());
-        let (stream, storage) = builder(kind, "", name, &id, &place)?
+        let (stream, storage) = builder(kind, variant, name, &id, &place)?
             .memory()
             .map_err(|e| io_err(path, format!("cannot start: {e}")))?;
         let target = Target::File {
@@ -162,7 +164,7 @@ impl Recording {
         };
         let curves_id = format!("{id} · training");
         let curves_name = format!("{name} · training");
-        let (curves, curves_storage) = builder(kind, "-training", &curves_name, &curves_id, &place)?
+        let (curves, curves_storage) = builder(kind, &format!("{variant}-training"), &curves_name, &curves_id, &place)?
             .memory()
             .map_err(|e| io_err(path, format!("cannot start: {e}")))?;
         start(&curves, &curves_name, &place)?;
@@ -549,7 +551,7 @@ mod tests {
     #[test]
     fn a_recorded_episode_reads_back_with_its_scene_and_speeds() {
         let path = std::env::temp_dir().join(format!("deconfound-rec-{}.rrd", std::process::id()));
-        let mut rec = Recording::create(&path, EnvKind::HalfCheetahSpeed, "test").unwrap();
+        let mut rec = Recording::create(&path, EnvKind::HalfCheetahSpeed, "", "test").unwrap();
         rec.properties(&[("env", "halfcheetah-speed".into())]).unwrap();
         rec.summary("| learner | score |\n| --- | --- |\n| a | 1 |").unwrap();
         let options = EnvOptions {

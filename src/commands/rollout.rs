@@ -115,7 +115,7 @@ fn record(
     imitator: Option<&agents::orchestration::learners::Imitator>,
 ) -> anyhow::Result<()> {
     let kind = args.env;
-    let rec = recording::Recording::create(path, kind, &format!("deconfound rollout {kind} {}", args.policy))?;
+    let rec = recording::Recording::create(path, kind, "", &format!("deconfound rollout {kind} {}", args.policy))?;
     rec.properties(&[
         ("env", kind.to_string()),
         ("policy", args.policy.clone()),

@@ -18,7 +18,7 @@ const PREFIX: &str = ".deconfound-tmp-";
 
 /// FNV-1a: a stable hash (std's hasher may change between releases, and the names must
 /// mean the same to every build on a shared folder).
-pub(crate) fn fnv1a(bytes: &[u8]) -> u64 {
+pub fn fnv1a(bytes: &[u8]) -> u64 {
     bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
         (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
     })

@@ -267,7 +267,12 @@ pub fn write_outputs(setup: &Setup, out: &Path, mut cells: Vec<Cell>, start: Ins
     write_atomic(&out.join("summary.md"), markdown(&summary).as_bytes())?;
     super::super::plot::write_png(
         &out.join("curves.png"),
-        &format!("{} — {} preset, {} seeds", summary.env, summary.preset, summary.seeds),
+        &format!(
+            "{} — {} preset, {}",
+            super::report::title(&summary),
+            summary.preset,
+            super::report::seeds(summary.seeds)
+        ),
         &panels(&summary, &cells, &plan.algos),
     )?;
     record(&out.join("recording.rrd"), &summary, &cells, &cells_dir)?;

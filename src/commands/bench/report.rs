@@ -27,7 +27,9 @@ pub(super) fn record(path: &Path, summary: &Summary, cells: &[Cell], cells_dir: 
         summary.preset,
         option_flags(&summary.env_options)
     );
-    let mut rec = recording::Recording::create(path, kind, &name)?;
+    let learners: std::collections::BTreeSet<&str> = cells.iter().map(|c| c.algo.as_str()).collect();
+    let variant = variant(&option_flags(&summary.env_options), &learners);
+    let mut rec = recording::Recording::create(path, kind, &variant, &name)?;
     rec.properties(&[
         ("env", summary.env.clone()),
         ("preset", summary.preset.clone()),
@@ -45,7 +47,7 @@ pub(super) fn record(path: &Path, summary: &Summary, cells: &[Cell], cells_dir: 
     let learners: std::collections::BTreeSet<&str> = cells.iter().map(|c| c.algo.as_str()).collect();
     for learner in learners {
         let mine: Vec<&Cell> = cells.iter().filter(|c| c.algo == learner).collect();
-        let label = format!("{learner} (mean of {} seeds)", mine.len());
+        let label = format!("{learner} (mean of {})", seeds(mine.len() as u64));
         rec.style(learner, &label, rgb(color_of(learner)));
         rec.curve_by_progress(learner, &mean_curve(&mine))?;
     }
@@ -63,6 +65,31 @@ pub(super) fn record(path: &Path, summary: &Summary, cells: &[Cell], cells_dir: 
 }
 
 /// The env options as the flags that set them (none for the defaults).
+/// What sets a bench's layout apart from another's of the same env, for its recording's
+/// application id: its options by name, and a hash of its options and learners (two
+/// benches that differ only in their learners lay out other views).
+fn variant(flags: &str, learners: &std::collections::BTreeSet<&str>) -> String {
+    let slug: String = flags
+        .split_whitespace()
+        .map(|w| {
+            w.trim_start_matches("--")
+                .chars()
+                .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' })
+                .collect::<String>()
+        })
+        .collect::<Vec<_>>()
+        .join("-");
+    let key = format!("{flags} {}", learners.iter().copied().collect::<Vec<_>>().join(","));
+    // Stable across builds: the same bench gets the same id every time.
+    let hash = agents::records::temporary::fnv1a(key.as_bytes());
+    let named = if slug.is_empty() {
+        String::new()
+    } else {
+        format!("-{slug}")
+    };
+    format!("{named}-{:06x}", hash & 0xff_ffff)
+}
+
 fn option_flags(options: &envs::EnvOptions) -> String {
     let mut flags = String::new();
     if let Some(indicator) = options.indicator {
@@ -236,14 +263,39 @@ pub(super) fn panels(s: &Summary, cells: &[Cell], algos: &[Algo]) -> Vec<super::
     vec![loss, second]
 }
 
+/// The bench's env with the options that set it apart (a sweep's level, polar's
+/// indicator): what its headings name first.
+pub(super) fn title(s: &Summary) -> String {
+    format!("{}{}", s.env, option_flags(&s.env_options))
+}
+
+/// "1 seed", "3 seeds".
+pub(super) fn seeds(n: u64) -> String {
+    if n == 1 {
+        "1 seed".to_string()
+    } else {
+        format!("{n} seeds")
+    }
+}
+
+/// A mean ± its standard error over seeds, to two decimals: "n/a" for one seed, where
+/// there is no spread to estimate.
+fn plus_minus(mean: f64, sem: f64, seeds: u64) -> String {
+    if seeds < 2 {
+        format!("{mean:.2} ± n/a")
+    } else {
+        format!("{mean:.2} ± {sem:.2}")
+    }
+}
+
 pub(super) fn markdown(s: &Summary) -> String {
     let set = match s.eval_set {
         agents::acting::eval::EvalSet::Report => "fixed seeds",
         agents::acting::eval::EvalSet::Validation => "the validation seeds (not the reported ones)",
     };
     let mut md = format!(
-        "# {} — {} preset, {} seeds\n\nCommand: `{}`  \nCommit: `{}`  \nEvaluation: {} episodes of {} steps on {set}; random policy return {:.2}, expert return {:.2} ({} {:.3}).\n\n",
-        s.env, s.preset, s.seeds, s.command, s.commit, s.eval_episodes, s.horizon, s.random_return, s.expert_return, s.metric_name, s.expert_metric
+        "# {} — {} preset, {}\n\nCommand: `{}`  \nCommit: `{}`  \nEvaluation: {} episodes of {} steps on {set}; random policy return {:.2}, expert return {:.2} ({} {:.3}).\n\n",
+        title(s), s.preset, seeds(s.seeds), s.command, s.commit, s.eval_episodes, s.horizon, s.random_return, s.expert_return, s.metric_name, s.expert_metric
     );
     if let Some(caution) = &s.caution {
         md.push_str(&format!("**Few seeds:** {caution}.\n\n"));
@@ -273,9 +325,8 @@ pub(super) fn markdown(s: &Summary) -> String {
         );
         match (&a.gap_to_true_conditional, &a.gap_to_true_interventional) {
             (Some(c), Some(i)) => md.push_str(&format!(
-                "| {name} | {:.2} ± {:.2} | {:.3} [{:.3}, {:.3}] | {spread} | {:.3} | {:.3} | {:.3} / {:.3} | {:.3} / {:.3} | {:.1} |\n",
-                a.mean_return,
-                a.sem_return,
+                "| {name} | {} | {:.3} [{:.3}, {:.3}] | {spread} | {:.3} | {:.3} | {:.3} / {:.3} | {:.3} / {:.3} | {:.1} |\n",
+                plus_minus(a.mean_return, a.sem_return, s.seeds),
                 a.normalized,
                 a.ci95[0],
                 a.ci95[1],
@@ -292,8 +343,14 @@ pub(super) fn markdown(s: &Summary) -> String {
                 a.wall_s
             )),
             _ => md.push_str(&format!(
-                "| {name} | {:.2} ± {:.2} | {:.3} [{:.3}, {:.3}] | {spread} | {:.3} | {:.3} | {:.1} |\n",
-                a.mean_return, a.sem_return, a.normalized, a.ci95[0], a.ci95[1], a.iqm, a.mean_metric, a.wall_s
+                "| {name} | {} | {:.3} [{:.3}, {:.3}] | {spread} | {:.3} | {:.3} | {:.1} |\n",
+                plus_minus(a.mean_return, a.sem_return, s.seeds),
+                a.normalized,
+                a.ci95[0],
+                a.ci95[1],
+                a.iqm,
+                a.mean_metric,
+                a.wall_s
             )),
         }
     }
@@ -323,4 +380,43 @@ pub(super) fn markdown(s: &Summary) -> String {
     }
     md.push_str(&format!("\nStatistics: {}.\n", s.statistics));
     md
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn benches_of_other_options_or_learners_get_applications_of_their_own() {
+        let all: std::collections::BTreeSet<&str> = ["naive-bc", "oracle-bc"].into();
+        let fewer: std::collections::BTreeSet<&str> = ["naive-bc"].into();
+        let polar = option_flags(&envs::EnvOptions {
+            indicator: Some(envs::AntIndicator::Polar),
+            ..Default::default()
+        });
+        let level = option_flags(&envs::EnvOptions {
+            indicator_noise: Some(2.5),
+            ..Default::default()
+        });
+        let ids = [
+            variant("", &all),
+            variant("", &fewer),
+            variant(&polar, &all),
+            variant(&level, &all),
+        ];
+        for (i, a) in ids.iter().enumerate() {
+            for b in &ids[i + 1..] {
+                assert_ne!(a, b);
+            }
+            // Characters an application id keeps as they are (rerun maps dots and others).
+            assert!(a.chars().all(|c| c.is_ascii_alphanumeric() || c == '-'), "{a}");
+        }
+        // The same bench, the same id; the level by name, early in it.
+        assert_eq!(variant(&level, &all), variant(&level, &all));
+        assert!(ids[3].starts_with("-indicator-noise-2-5-"), "{}", ids[3]);
+        assert!(ids[2].starts_with("-indicator-polar-"), "{}", ids[2]);
+        assert_eq!((seeds(1), seeds(3)), ("1 seed".to_string(), "3 seeds".to_string()));
+        assert_eq!(plus_minus(1.234, 0.0, 1), "1.23 ± n/a");
+        assert_eq!(plus_minus(1.234, 0.5, 2), "1.23 ± 0.50");
+    }
 }
