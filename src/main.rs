@@ -40,11 +40,14 @@ fn main() -> ExitCode {
         Ok(cli) => cli,
         Err(e) => return commands::report_usage_error(e),
     };
-    match commands::run(cli) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
+    // A panic (the hook above has said what it was) ends like any other error, with
+    // status 1, not the 101 of an unwound main.
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| commands::run(cli))) {
+        Ok(Ok(())) => ExitCode::SUCCESS,
+        Ok(Err(e)) => {
             let _ = writeln!(std::io::stderr(), "error: {}", commands::one_line(&format!("{e:#}")));
             ExitCode::FAILURE
         }
+        Err(_) => ExitCode::FAILURE,
     }
 }

@@ -666,11 +666,11 @@ fn mujoco_smoke_benches_write_summary_plot_and_recording_and_resume() {
         let contents = recording::read_back(&dir.join("recording.rrd")).unwrap();
         assert!(contents.has_layout, "{env}: the recording carries its layout");
         // The episodes and the curves, each a recording with its own application (layout).
+        // Both of the bench's own: `deconfound-<env>-<variant>` and its `-training`.
         let apps: Vec<String> = contents.application_ids.iter().cloned().collect();
-        assert_eq!(
-            apps,
-            [format!("deconfound-{env}"), format!("deconfound-{env}-training")]
-        );
+        assert_eq!(apps.len(), 2, "{apps:?}");
+        assert!(apps[0].starts_with(&format!("deconfound-{env}-")), "{apps:?}");
+        assert_eq!(apps[1], format!("{}-training", apps[0]));
         for (entity, timelines) in &contents.timelines {
             let own = if entity.starts_with("/eval/") {
                 "step"

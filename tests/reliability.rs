@@ -50,15 +50,13 @@ fn a_second_run_on_one_folder_is_refused_and_a_killed_runs_folder_is_free() {
         .unwrap();
     let lock = dir.join(".deconfound.lock");
     wait_for_lock(&dir, &mut first.0);
-    for args in [
-        smoke_bench(out, &["--seeds", "1"]),
-        vec![
-            "train", "--env", "bandit", "--algo", "naive-bc", "--preset", "smoke", "--out", out,
-        ],
-    ] {
-        let e = one_line_error(&args);
-        assert!(e.contains(&format!("in use by process {}", first.0.id())), "{e}");
-    }
+    let e = one_line_error(&smoke_bench(out, &["--seeds", "1"]));
+    assert!(e.contains(&format!("in use by process {}", first.0.id())), "{e}");
+    // A train into a bench's folder is refused whether the bench runs or not.
+    let e = one_line_error(&[
+        "train", "--env", "bandit", "--algo", "naive-bc", "--preset", "smoke", "--out", out,
+    ]);
+    assert!(e.contains("the bench writes alone"), "{e}");
     // Killed: its lock file and possibly a temporary file stay behind; the kernel has
     // released the lock, and the next run removes the temporary file.
     drop(first);
@@ -732,10 +730,12 @@ fn a_users_files_under_an_output_folder_survive_every_command() {
     succeeds(&smoke_bench(out, &["--seeds", "1", "--algos", "naive-bc", "--subset"]));
     assert_users_files_kept(&dir, "a killed-then-resumed bench");
 
-    // A linked --out: the folder it points at keeps its files too.
-    let target = dir.join("target");
+    // A linked --out: the folder it points at keeps its files too (beside the bench's
+    // folder: nothing but the bench writes in it).
+    let side = temp("users-side");
+    let target = side.join("target");
     plant_users_files(&target);
-    let link = dir.join("link");
+    let link = side.join("link");
     std::os::unix::fs::symlink(&target, &link).unwrap();
     let train = |out: &Path, extra: &[&str]| {
         let mut args = vec![
@@ -749,7 +749,7 @@ fn a_users_files_under_an_output_folder_survive_every_command() {
     assert_users_files_kept(&target, "train through a link");
 
     // Files that train writes, left in a folder by someone else, are not replaced unasked.
-    let other = dir.join("other");
+    let other = side.join("other");
     std::fs::create_dir_all(&other).unwrap();
     std::fs::write(other.join("eval.json"), b"mine").unwrap();
     std::fs::write(other.join("curve.csv"), b"mine").unwrap();
@@ -759,7 +759,7 @@ fn a_users_files_under_an_output_folder_survive_every_command() {
         "{e}"
     );
     assert_eq!(std::fs::read(other.join("eval.json")).unwrap(), b"mine");
-    let weights_only = dir.join("weights-only");
+    let weights_only = side.join("weights-only");
     std::fs::create_dir_all(&weights_only).unwrap();
     std::fs::write(weights_only.join("imitator.safetensors"), b"mine").unwrap();
     let e = String::from_utf8_lossy(&train(&weights_only, &[]).stderr).to_string();
@@ -778,11 +778,11 @@ fn a_users_files_under_an_output_folder_survive_every_command() {
     assert_eq!(std::fs::read(other.join("summary.md")).unwrap(), b"mine");
 
     // A recording never replaces a file that is not one; a live one never extends one.
-    std::fs::write(dir.join("notes2.txt"), b"mine").unwrap();
-    std::fs::write(dir.join("notes.rrd"), b"mine").unwrap();
-    let live_out = dir.join("live");
+    std::fs::write(side.join("notes2.txt"), b"mine").unwrap();
+    std::fs::write(side.join("notes.rrd"), b"mine").unwrap();
+    let live_out = side.join("live");
     for (name, says) in [("notes2.txt", "end in .rrd"), ("notes.rrd", "not a rerun recording")] {
-        let record = dir.join(name);
+        let record = side.join(name);
         let e = one_line_error(&[
             "rollout",
             "--env",
@@ -808,6 +808,7 @@ fn a_users_files_under_an_output_folder_survive_every_command() {
         }
         assert_eq!(std::fs::read(&record).unwrap(), b"mine");
     }
+    let _ = std::fs::remove_dir_all(&side);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -861,8 +862,7 @@ fn folders_held_by_a_running_bench_are_refused_to_cells_trains_and_other_namespa
     // The last cell: still to train while the holder runs.
     let e = one_line_error(&["cell", "--out", bench_out, "--index", "199"]);
     assert!(e.contains(&in_use), "cell: {e}");
-    // A folder of its own inside the bench's (its cells/ are refused by name, see
-    // `a_bench_never_trains_over_another_runs_files_in_a_cell_folder`).
+    // Any folder inside the bench's is the bench's.
     let inside = bench_dir.join("notes/run");
     let e = one_line_error(&[
         "train",
@@ -875,10 +875,7 @@ fn folders_held_by_a_running_bench_are_refused_to_cells_trains_and_other_namespa
         "--out",
         inside.to_str().unwrap(),
     ]);
-    assert!(
-        e.contains("lies inside") && e.contains(&in_use.replace("in use by ", "")),
-        "train: {e}"
-    );
+    assert!(e.contains("the bench writes alone"), "train: {e}");
     // A second holder in another PID namespace, where the holder's PID means nothing (a
     // stand-in for another node of a cluster on a shared filesystem).
     let namespaced = Command::new("unshare")
@@ -905,8 +902,9 @@ fn a_cell_whose_checkpoint_was_replaced_is_not_reused() {
     budget["bc"]["lr"] = 0.02.into();
     let file = dir.join("other-lr.json");
     std::fs::write(&file, budget.to_string()).unwrap();
-    // Trained elsewhere (a train into a bench's cells/ is refused) and copied over the cell's.
-    let other = dir.join("other-lr");
+    // Trained elsewhere (a train into a bench's folder is refused) and copied over the cell's.
+    let elsewhere = temp("replaced-elsewhere");
+    let other = elsewhere.join("other-lr");
     succeeds(&[
         "train",
         "--env",
@@ -1146,18 +1144,49 @@ fn rayon_num_threads_is_capped_at_the_cores() {
 }
 
 #[test]
-fn a_train_inside_a_finished_bench_keeps_a_later_bench_and_collect_out() {
+fn no_run_but_the_bench_writes_inside_a_bench_folder() {
     let dir = temp("inside");
     let out = dir.to_str().unwrap();
-    let full = json(&smoke_bench(out, &["--seeds", "1", "--algos", "naive-bc", "--json"]));
-    // A train long enough to be caught running, into a folder inside the finished bench's.
-    let mut budget = full["budget"].clone();
-    budget["bc"]["grad_steps"] = 10_000_000.into();
-    let file = dir.join("slow.json");
-    std::fs::write(&file, budget.to_string()).unwrap();
-    let cell = dir.join("runs/naive-bc-seed0");
-    let mut train = Command::new(env!("CARGO_BIN_EXE_deconfound"))
-        .args([
+    succeeds(&smoke_bench(out, &["--seeds", "1", "--algos", "naive-bc"]));
+    let recording = std::fs::read(dir.join("recording.rrd")).unwrap();
+    // A train or expert into the bench's folder, its cells or any folder below it.
+    for place in ["", "cells/naive-bc-seed0", "runs/mine/deeper"] {
+        let target = dir.join(place);
+        for args in [
+            vec!["train", "--env", "bandit", "--algo", "naive-bc", "--preset", "smoke"],
+            vec![
+                "expert",
+                "train",
+                "--env",
+                "halfcheetah-speed",
+                "--steps",
+                "640",
+                "--horizon",
+                "20",
+            ],
+        ] {
+            let mut args = args.clone();
+            args.extend(["--out", target.to_str().unwrap()]);
+            let e = one_line_error(&args);
+            assert!(e.contains("the bench writes alone"), "{place}: {e}");
+        }
+    }
+    assert!(!dir.join("runs").exists(), "a refused run created its folder");
+    // A recording into the bench's folder: its own recording, a file beside it, a stream.
+    for file in ["recording.rrd", "mine.rrd", "cells/x.rrd"] {
+        let path = dir.join(file);
+        let e = one_line_error(&[
+            "rollout",
+            "--env",
+            "bandit",
+            "--episodes",
+            "1",
+            "--record",
+            path.to_str().unwrap(),
+        ]);
+        assert!(e.contains("the bench writes alone"), "{file}: {e}");
+        let save = format!("save:{}", path.display());
+        let e = one_line_error(&[
             "train",
             "--env",
             "bandit",
@@ -1165,39 +1194,19 @@ fn a_train_inside_a_finished_bench_keeps_a_later_bench_and_collect_out() {
             "naive-bc",
             "--preset",
             "smoke",
-            "--overwrite",
-            "--budget",
-        ])
-        .arg(&file)
-        .arg("--out")
-        .arg(&cell)
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .map(common::Running)
-        .unwrap();
-    wait_for_lock(&cell, &mut train.0);
-    for args in [
-        smoke_bench(out, &["--seeds", "1", "--algos", "naive-bc"]),
-        vec!["collect", "--out", out],
-    ] {
-        let e = one_line_error(&args);
-        assert!(e.contains("runs that are still going"), "{args:?}: {e}");
+            "--out",
+            temp("inside-elsewhere").to_str().unwrap(),
+            "--rerun",
+            &save,
+        ]);
+        assert!(e.contains("the bench writes alone"), "{file}: {e}");
     }
-    // A refused run creates nothing inside the held folder.
-    let deep = cell.join("deep/deeper");
-    let e = one_line_error(&[
-        "train",
-        "--env",
-        "bandit",
-        "--algo",
-        "naive-bc",
-        "--out",
-        deep.to_str().unwrap(),
-    ]);
-    assert!(e.contains("lies inside"), "{e}");
-    assert!(!cell.join("deep").exists());
-    drop(train);
+    assert_eq!(std::fs::read(dir.join("recording.rrd")).unwrap(), recording);
+    assert!(!dir.join("mine.rrd").exists() && !dir.join("cells/x.rrd").exists());
+    // The bench itself goes on as before.
+    succeeds(&smoke_bench(out, &["--seeds", "1", "--algos", "naive-bc"]));
     let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(temp("inside-elsewhere"));
 }
 
 #[test]
@@ -1386,8 +1395,9 @@ fn an_edited_cell_is_refused_by_name() {
     let path = dir.join("cells/naive-bc-seed0.json");
     let original: Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
     let n = original["episode_returns"].as_array().unwrap().len();
-    let edits: [(&str, Value, &str); 4] = [
+    let edits: [(&str, Value, &str); 5] = [
         ("episode_returns", Value::from(vec![1e6; n]), "average"),
+        ("metric", Value::from(0.99), "best-arm rates average"),
         (
             "episode_returns",
             Value::from(vec![0.0; 3]),
@@ -1404,6 +1414,28 @@ fn an_edited_cell_is_refused_by_name() {
         assert!(e.contains("naive-bc-seed0.json") && e.contains(says), "{key}: {e}");
         assert!(e.len() < 400, "{e}");
     }
+    // On a robot the metric is checked against the episodes' own.
+    let robot = dir.join("robot");
+    let r = robot.to_str().unwrap();
+    succeeds(&[
+        "bench",
+        "--env",
+        "halfcheetah-speed",
+        "--preset",
+        "smoke",
+        "--seeds",
+        "1",
+        "--algos",
+        "naive-bc",
+        "--out",
+        r,
+    ]);
+    let path = robot.join("cells/naive-bc-seed0.json");
+    let mut cell: Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    cell["metric"] = Value::from(cell["metric"].as_f64().unwrap() + 0.5);
+    std::fs::write(&path, cell.to_string()).unwrap();
+    let e = one_line_error(&["collect", "--out", r]);
+    assert!(e.contains("episode metrics average"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -1669,7 +1701,7 @@ fn a_bench_never_trains_over_another_runs_files_in_a_cell_folder() {
         "--out",
         &format!("{b}/cells/naive-bc-seed1"),
     ]);
-    assert!(e.contains("lies inside the bench folder"), "{e}");
+    assert!(e.contains("the bench writes alone"), "{e}");
     // What a kill before the cell's record, then a gail train's files, would leave.
     let gail = dir.join("gail");
     succeeds(&[
@@ -1786,5 +1818,79 @@ fn folders_and_files_of_the_wrong_kind_are_named_as_such() {
         expert.to_str().unwrap(),
     ]);
     assert!(e.contains("expert format 2"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn another_benchs_or_sweeps_folder_is_refused_even_as_a_subset() {
+    let dir = temp("other-bench");
+    let bench = dir.join("b");
+    let b = bench.to_str().unwrap();
+    succeeds(&smoke_bench(b, &["--seeds", "1", "--algos", "naive-bc"]));
+    let summary = std::fs::read(bench.join("summary.json")).unwrap();
+    let e = one_line_error(&[
+        "bench",
+        "--env",
+        "halfcheetah-speed",
+        "--preset",
+        "smoke",
+        "--seeds",
+        "1",
+        "--algos",
+        "exact-belief",
+        "--subset",
+        "--out",
+        b,
+    ]);
+    assert!(
+        e.contains("the folder of another bench") && e.contains("env bandit"),
+        "{e}"
+    );
+    let e = one_line_error(&[
+        "bench", "--env", "bandit", "--preset", "cpu", "--seeds", "1", "--algos", "naive-bc", "--subset", "--out", b,
+    ]);
+    assert!(e.contains("preset smoke"), "{e}");
+    assert_eq!(std::fs::read(bench.join("summary.json")).unwrap(), summary);
+    // A sweep's folder, by another env's sweep.
+    let sweep = dir.join("s");
+    let s = sweep.to_str().unwrap();
+    let sweep_of = |env: &str, values: &str, extra: &[&str]| {
+        let mut args = vec![
+            "sweep", "--env", env, "--preset", "smoke", "--seeds", "1", "--algos", "naive-bc", "--values", values,
+            "--out", s,
+        ];
+        args.extend_from_slice(extra);
+        args.iter().map(|a| a.to_string()).collect::<Vec<_>>()
+    };
+    let args = sweep_of("ant-goal", "0,5", &[]);
+    succeeds(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let before = std::fs::read(sweep.join("summary.json")).unwrap();
+    let args = sweep_of("halfcheetah-speed", "0.35", &["--subset"]);
+    let e = one_line_error(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(e.contains("a sweep of ant-goal"), "{e}");
+    assert_eq!(std::fs::read(sweep.join("summary.json")).unwrap(), before);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_cell_keeps_a_task_record_it_did_not_write_and_a_full_stdout_is_status_1() {
+    let dir = temp("task-record");
+    let out = dir.to_str().unwrap();
+    // A bench's cell made unfinished again, with a task record someone else wrote; the
+    // cell trains without --log, so it writes no record and removes none.
+    succeeds(&smoke_bench(out, &["--seeds", "1", "--algos", "naive-bc"]));
+    let cell = dir.join("cells/naive-bc-seed0");
+    std::fs::remove_file(dir.join("cells/naive-bc-seed0.json")).unwrap();
+    std::fs::write(cell.join("task.json"), b"my notes").unwrap();
+    succeeds(&["cell", "--out", out, "--index", "0"]);
+    assert!(dir.join("cells/naive-bc-seed0.json").is_file());
+    assert_eq!(std::fs::read(cell.join("task.json")).unwrap(), b"my notes");
+    let full = std::process::Command::new(env!("CARGO_BIN_EXE_deconfound"))
+        .args(["envs", "--json"])
+        .stdout(std::fs::File::create("/dev/full").unwrap())
+        .output()
+        .unwrap();
+    assert_eq!(full.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&full.stderr).starts_with("error: cannot write to standard output"));
     let _ = std::fs::remove_dir_all(&dir);
 }

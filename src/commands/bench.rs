@@ -30,6 +30,7 @@ use std::time::Instant;
 
 #[derive(Args, Debug)]
 pub struct BenchArgs {
+    /// Environment: halfcheetah-speed, ant-goal or bandit (see `deconfound envs`).
     #[arg(long)]
     env: EnvKind,
     /// Comma-separated learners (default: all that apply to the env).
@@ -147,6 +148,7 @@ fn run_here(plan: &Plan, out: &Path, rerun: &super::options::RerunArgs, json: bo
     let cells_dir = out.join("cells");
     rerun.check_not(&out.join("recording.rrd"))?;
     Plan::check_folder(out)?;
+    plan.check_same_bench(out)?;
     let _lock = take_bench_folder(out)?;
     super::plot::ensure_font()?;
     let mut setup = Setup::new(plan)?;

@@ -24,6 +24,7 @@ enum ExpertCommand {
 
 #[derive(Args, Debug)]
 struct TrainArgs {
+    /// Environment: halfcheetah-speed or ant-goal (the bandit's expert is known exactly).
     #[arg(long)]
     env: EnvKind,
     /// Total environment steps (default: the env's expert config).
@@ -57,6 +58,7 @@ struct TrainArgs {
 
 #[derive(Args, Debug)]
 struct EvalArgs {
+    /// Environment: halfcheetah-speed or ant-goal (the bandit's expert is known exactly).
     #[arg(long)]
     env: EnvKind,
     #[arg(long, default_value_t = 50, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=100_000))]
@@ -91,6 +93,8 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     };
     a.env.make(&env_options)?;
     let out = a.out.unwrap_or_else(|| default_train_dir(a.env));
+    super::support::refuse_in_a_bench(&out, "--out")?;
+    a.rerun.check_outside_benches()?;
     let _lock = take_output_folder(&out)?;
     // Never an imitator's folder: its curve.csv would be replaced.
     super::support::refuse_to_replace(

@@ -8,7 +8,7 @@ pub struct EnvArgs {
     /// replaced by a random sign (default 0.2); ant-goal: the standard deviation of the
     /// indicator's noise (default 5 m for `cartesian`, 0.1 for `polar`; at most 1000). The
     /// bandit has none.
-    #[arg(long, value_name = "X")]
+    #[arg(long, value_name = "X", allow_negative_numbers = true)]
     pub indicator_noise: Option<f64>,
     /// ant-goal only: the indicator's encoding, `cartesian` (the goal's xy offset, the
     /// default) or `polar` (distance and raw heading, the paper's: one observation
@@ -114,6 +114,14 @@ pub struct RerunArgs {
 impl RerunArgs {
     pub fn given(&self) -> bool {
         self.rerun.is_some()
+    }
+
+    /// Refuses a `save:` file in a bench's folder, for the commands other than `bench`.
+    pub fn check_outside_benches(&self) -> anyhow::Result<()> {
+        match &self.rerun {
+            Some(recording::live::Sink::Save(file)) => super::support::refuse_in_a_bench(file, "--rerun save:"),
+            _ => Ok(()),
+        }
     }
 
     /// Refuses a `save:` file that is `path`, a file the command writes itself.

@@ -12,7 +12,7 @@ use std::time::Duration;
 pub struct PerfArgs {
     /// Measurement time per environment and part, in seconds (the PPO loop runs three
     /// rounds of the iterations that the first fits in it).
-    #[arg(long, default_value_t = 6.0)]
+    #[arg(long, default_value_t = 6.0, allow_negative_numbers = true)]
     seconds: f64,
     /// Measure only this environment.
     #[arg(long)]

@@ -184,6 +184,7 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
     // Held until the recording is written: no other run writes the file meanwhile.
     let _recording_lock = match &args.record {
         Some(path) => {
+            super::support::refuse_in_a_bench(path, "--record")?;
             let replaces = recording::check_target(path)?;
             let lock = agents::records::lock::FileLock::exclusive(path)?;
             if replaces {

@@ -63,6 +63,20 @@ fn refuse_inside_a_bench(dir: &std::path::Path) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Refuses an output of a command other than `bench` (a `train` folder, a recording) at or
+/// under a bench's folder: everything there is the bench's (`what` names the output).
+pub fn refuse_in_a_bench(path: &std::path::Path, what: &str) -> anyhow::Result<()> {
+    let Some(real) = real_path(path) else { return Ok(()) };
+    if let Some(bench) = real.ancestors().find(|a| a.join("plan.json").is_file()) {
+        anyhow::bail!(
+            "{what} {} lies in the bench folder {}, whose files the bench writes alone; choose one outside it",
+            path.display(),
+            bench.display()
+        );
+    }
+    Ok(())
+}
+
 /// Refuses to write into `dir` when it holds any of `outputs`, which this command would
 /// replace: `what` says whose they are and how to go on.
 pub fn refuse_to_replace(dir: &std::path::Path, outputs: &[&str], what: &str) -> anyhow::Result<()> {

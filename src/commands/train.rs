@@ -13,15 +13,18 @@ use std::path::{Path, PathBuf};
 
 #[derive(Args, Debug)]
 pub struct TrainArgs {
+    /// Environment: halfcheetah-speed, ant-goal or bandit (see `deconfound envs`).
     #[arg(long)]
     env: EnvKind,
-    /// Learner: oracle-bc, naive-bc, dagger, deconfounded, gail (and exact-belief on the
-    /// robots, true-conditional and true-interventional on the bandit).
+    /// Learner: oracle-bc, naive-bc, markov-bc, dagger, deconfounded, deconfounded-offline,
+    /// gail (and exact-belief on the robots, true-conditional and true-interventional on the
+    /// bandit).
     #[arg(long)]
     algo: String,
     #[arg(long, default_value = "cpu")]
     preset: Preset,
-    #[arg(long, default_value_t = 0)]
+    /// Training seed.
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     seed: u64,
     /// Output folder (default: runs/<env>/<algo>-seed<S>).
     #[arg(long)]
@@ -81,6 +84,8 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     // Refused before the folder is taken, so that a refused run creates nothing.
     algo.check_options(args.env, &env_options)?;
     let expert = expert_for(args.env, args.learner.expert.as_deref())?;
+    super::support::refuse_in_a_bench(&out, "--out")?;
+    args.rerun.check_outside_benches()?;
     let _lock = take_output_folder(&out)?;
     // --overwrite replaces an imitator, never an expert's files (its curve.csv among them).
     super::support::refuse_to_replace(

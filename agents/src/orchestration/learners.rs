@@ -267,6 +267,24 @@ pub struct Shapes {
     pub obs_groups: Vec<(String, usize)>,
 }
 
+impl fmt::Display for Shapes {
+    /// As an error message names them: "18 observations, 1 entry of θ, 6 continuous actions".
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let actions = match self.head {
+            ActionHead::Categorical(n) => format!("{n} discrete actions"),
+            ActionHead::Gaussian(n) => format!("{n} continuous actions"),
+        };
+        let groups: Vec<String> = self.obs_groups.iter().map(|(n, s)| format!("{n} {s}")).collect();
+        write!(
+            f,
+            "{} observations ({}), {} entries of θ, {actions}",
+            self.obs_dim,
+            groups.join(", "),
+            self.latent_dim
+        )
+    }
+}
+
 impl Shapes {
     pub fn of(kind: EnvKind, options: &EnvOptions) -> Result<Shapes> {
         let env = kind.make(options)?;
@@ -863,7 +881,7 @@ pub fn load(dir: &Path, kind: Option<EnvKind>) -> Result<(Imitator, ImitatorMeta
         .map_err(|e| bad(format!("budget: {e}")))?;
     if shapes != meta.shapes {
         return Err(bad(format!(
-            "imitator shapes {:?} do not fit {env} ({:?})",
+            "the imitator is built for {}, and {env} has {}; it belongs to another env or version: retrain it",
             meta.shapes, shapes
         )));
     }

@@ -68,6 +68,7 @@ fn run_cell(setup: &Setup, id: CellId, dir: &Path) -> anyhow::Result<Cell> {
         online_return: 0.0,
         metric: 0.0,
         episode_returns: Vec::new(),
+        episode_metrics: Vec::new(),
         best_arm_online: Vec::new(),
         best_arm_expert: Vec::new(),
         curve: trained.curve,
@@ -110,6 +111,7 @@ fn score(plan: &Plan, imitator: &learners::Imitator, cell: &mut Cell) -> anyhow:
         cell.online_return = r.results.iter().map(|e| e.ret).sum::<f64>() / n;
         cell.metric = r.results.iter().map(|e| e.metric).sum::<f64>() / n;
         cell.episode_returns = r.results.iter().map(|e| e.ret).collect();
+        cell.episode_metrics = r.results.iter().map(|e| e.metric).collect();
     }
     Ok(())
 }
@@ -328,7 +330,11 @@ pub fn run(args: CellArgs) -> anyhow::Result<()> {
     let trained = Setup::new(&plan).and_then(|setup| train_cell(&setup, id, &args.out));
     match trained {
         Ok(cell) => {
-            let _ = std::fs::remove_file(dir.join(TASK_FILE));
+            // Only the record this task wrote (with --log): a file of that name otherwise is
+            // someone else's.
+            if args.log.is_some() {
+                let _ = std::fs::remove_file(dir.join(TASK_FILE));
+            }
             eprintln!(
                 "finished {} seed {} in {:.1} s: return {:.2}",
                 id.algo, id.seed, cell.wall_s, cell.online_return

@@ -132,6 +132,26 @@ fn check_scores(cell: &Cell, eval_episodes: usize) -> Result<(), String> {
             cell.online_return
         ));
     }
+    // The metric likewise, from what it is the mean of (cells of older versions record
+    // neither per-episode metrics nor, on the robots, anything else to check it by).
+    let (parts, of) = match (&cell.episode_metrics, &cell.best_arm_online) {
+        (m, _) if !m.is_empty() => (m, "episode metrics"),
+        (_, b) if !b.is_empty() => (b, "best-arm rates"),
+        _ => return Ok(()),
+    };
+    if of == "episode metrics" && parts.len() != eval_episodes {
+        return Err(format!(
+            "it records {} episode metrics, not one per evaluation episode ({eval_episodes})",
+            parts.len()
+        ));
+    }
+    let mean = parts.iter().sum::<f64>() / parts.len() as f64;
+    if !parts.iter().all(|x| x.is_finite()) || (mean - cell.metric).abs() > 1e-9 * cell.metric.abs().max(1.0) {
+        return Err(format!(
+            "its {of} average {mean} where it records a metric of {}",
+            cell.metric
+        ));
+    }
     Ok(())
 }
 
@@ -375,6 +395,40 @@ impl Plan {
             &outputs,
             "it is not a bench's folder (it has no plan.json), and a bench would replace them; choose another --out",
         )
+    }
+
+    /// Refuses to write this plan over another bench's in `out`: a bench folder holds one
+    /// env, preset, environment, expert and set of evaluation episodes (`--subset` means
+    /// fewer learners or seeds of the same bench, never another bench).
+    pub fn check_same_bench(&self, out: &Path) -> anyhow::Result<()> {
+        if std::fs::symlink_metadata(out.join(PLAN_FILE)).is_err() {
+            return Ok(());
+        }
+        let old = Plan::load(out)?;
+        let mut differs = Vec::new();
+        if old.kind != self.kind {
+            differs.push(format!("env {}", old.kind));
+        }
+        if old.preset != self.preset {
+            differs.push(format!("preset {}", old.preset));
+        }
+        if self.kind.resolve(&old.env()) != self.kind.resolve(&self.env()) {
+            differs.push("other environment options".to_string());
+        }
+        if old.expert != self.expert {
+            differs.push("another expert".to_string());
+        }
+        if old.budget.eval_set != self.budget.eval_set {
+            differs.push("the other evaluation set".to_string());
+        }
+        if !differs.is_empty() {
+            bail!(
+                "{} is the folder of another bench ({}); choose another --out",
+                out.display(),
+                differs.join(", ")
+            );
+        }
+        Ok(())
     }
 
     /// Every finished cell (checked), and the indices of the cells still to train.

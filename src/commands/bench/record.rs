@@ -27,6 +27,11 @@ pub struct Cell {
     /// written before it was recorded get it when a bench collects them).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub episode_returns: Vec<f64>,
+    /// The task metric of every evaluation episode on the robots, in the same order
+    /// (absent in cells written before it was recorded, and on the bandit, whose metric is
+    /// the mean of `best_arm_online`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub episode_metrics: Vec<f64>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub best_arm_online: Vec<f64>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]

@@ -322,6 +322,7 @@ pub fn launch(plan: &Plan, out: &Path, args: &SlurmArgs, json: bool) -> anyhow::
     let cells_dir = out.join("cells");
     let ids = plan.cells();
     Plan::check_folder(&out)?;
+    plan.check_same_bench(&out)?;
     let _lock = if args.dry_run {
         None
     } else {

@@ -31,6 +31,7 @@ const DEFAULT_ALGOS: [Algo; 7] = [
 
 #[derive(Args, Debug)]
 pub struct SweepArgs {
+    /// Environment: halfcheetah-speed or ant-goal (the bandit has no strength to sweep).
     #[arg(long)]
     env: EnvKind,
     /// Confounding strengths, comma-separated values of --indicator-noise (default:
@@ -309,7 +310,7 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
     } else {
         Some(take_output_folder(&root)?)
     };
-    refuse_to_shrink(&root, &values, args.subset)?;
+    refuse_to_shrink(&root, kind, args.preset, &values, args.subset)?;
     let mut dry_runs = Vec::new();
     for (value, bench) in levels {
         if Some(value) == default_level {
@@ -371,7 +372,7 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
 
 /// Refuses a sweep whose summary would drop strengths that the summary already in `root`
 /// has, unless it is a subset.
-fn refuse_to_shrink(root: &Path, values: &[f64], subset: bool) -> anyhow::Result<()> {
+fn refuse_to_shrink(root: &Path, kind: EnvKind, preset: Preset, values: &[f64], subset: bool) -> anyhow::Result<()> {
     let path = root.join("summary.json");
     if root.join("plan.json").is_file() {
         bail!(
@@ -387,14 +388,25 @@ fn refuse_to_shrink(root: &Path, values: &[f64], subset: bool) -> anyhow::Result
             "it is not a sweep's folder (it has no summary.json), and a sweep would replace them; choose another --out",
         );
     }
-    if subset {
-        return Ok(());
-    }
     #[derive(Deserialize)]
     struct Values {
         values: Vec<f64>,
+        env: String,
+        preset: String,
     }
     let old: Values = load_json(&path)?;
+    // `--subset` means fewer strengths of the same sweep, never another sweep.
+    if old.env != kind.name() || old.preset != preset.name() {
+        bail!(
+            "{} is the folder of a sweep of {} ({} preset); choose another --out",
+            root.display(),
+            old.env,
+            old.preset
+        );
+    }
+    if subset {
+        return Ok(());
+    }
     let left_out: Vec<String> = old
         .values
         .iter()
