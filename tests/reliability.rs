@@ -50,8 +50,17 @@ fn a_second_run_on_one_folder_is_refused_and_a_killed_runs_folder_is_free() {
         .unwrap();
     let lock = dir.join(".deconfound.lock");
     wait_for_lock(&dir, &mut first.0);
+    // The plan is written just after the lock is taken.
+    let start = std::time::Instant::now();
+    while !dir.join("plan.json").exists() {
+        assert!(start.elapsed().as_secs() < 60, "the bench never wrote its plan");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
     let e = one_line_error(&smoke_bench(out, &["--seeds", "1"]));
     assert!(e.contains(&format!("in use by process {}", first.0.id())), "{e}");
+    // collect names the running bench rather than advising to rerun it.
+    let e = one_line_error(&["collect", "--out", out]);
+    assert!(e.contains("a bench is training them now"), "{e}");
     // A train into a bench's folder is refused whether the bench runs or not.
     let e = one_line_error(&[
         "train", "--env", "bandit", "--algo", "naive-bc", "--preset", "smoke", "--out", out,

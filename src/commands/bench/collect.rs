@@ -301,6 +301,14 @@ pub fn run(args: CollectArgs) -> anyhow::Result<()> {
     // Read-only until every cell is known to be finished: tasks may still be writing.
     plan.check_nothing_left_out(&cells_dir)?;
     let (done, todo) = plan.progress(&cells_dir)?;
+    if !todo.is_empty() && agents::records::lock::FolderLock::is_held(&args.out) {
+        bail!(
+            "{} of {} cells have not finished, and a bench is training them now ({} is in use); wait for it to end (it writes the summary itself)",
+            todo.len(),
+            plan.cells().len(),
+            args.out.display()
+        );
+    }
     if !todo.is_empty() {
         bail!(
             "{} of {} cells have not finished: {}; rerun the bench to train only these, then collect again",
