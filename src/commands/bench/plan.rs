@@ -134,17 +134,19 @@ fn check_scores(cell: &Cell, eval_episodes: usize) -> Result<(), String> {
     }
     // The metric likewise, from what it is the mean of (cells of older versions record
     // neither per-episode metrics nor, on the robots, anything else to check it by).
-    let (parts, of) = match (&cell.episode_metrics, &cell.best_arm_online) {
-        (m, _) if !m.is_empty() => (m, "episode metrics"),
-        (_, b) if !b.is_empty() => (b, "best-arm rates"),
-        _ => return Ok(()),
+    let (parts, of) = if !cell.episode_metrics.is_empty() {
+        if cell.episode_metrics.len() != eval_episodes {
+            return Err(format!(
+                "it records {} episode metrics, not one per evaluation episode ({eval_episodes})",
+                cell.episode_metrics.len()
+            ));
+        }
+        (&cell.episode_metrics, "episode metrics")
+    } else if !cell.best_arm_online.is_empty() {
+        (&cell.best_arm_online, "best-arm rates")
+    } else {
+        return Ok(());
     };
-    if of == "episode metrics" && parts.len() != eval_episodes {
-        return Err(format!(
-            "it records {} episode metrics, not one per evaluation episode ({eval_episodes})",
-            parts.len()
-        ));
-    }
     let mean = parts.iter().sum::<f64>() / parts.len() as f64;
     if !parts.iter().all(|x| x.is_finite()) || (mean - cell.metric).abs() > 1e-9 * cell.metric.abs().max(1.0) {
         return Err(format!(
